@@ -1,0 +1,556 @@
+//! Configuration: one typed tree for every tunable of the engine (and, later, the daemon), with
+//! `config/default.toml` compiled in as the single source of defaults.
+//!
+//! A user's file is merged key by key over the embedded default, so it only needs the keys it
+//! changes. Unknown keys, wrong types and out-of-range values are errors that name the key.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+
+/// The embedded default configuration, `config/default.toml`.
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The text is not valid TOML.
+    #[error("invalid TOML: {0}")]
+    Syntax(String),
+    /// A key that the configuration does not have.
+    #[error("unknown key `{key}`")]
+    UnknownKey { key: String },
+    /// A key whose value has the wrong type.
+    #[error("key `{key}`: expected {expected}, found {found}")]
+    WrongType {
+        key: String,
+        expected: &'static str,
+        found: &'static str,
+    },
+    /// A value the typed tree cannot take (for example an unknown mode name).
+    #[error("invalid value: {0}")]
+    Invalid(String),
+    /// A value outside its allowed range.
+    #[error("key `{key}` = {value}: {expected}")]
+    OutOfRange {
+        key: &'static str,
+        value: String,
+        expected: String,
+    },
+    /// The geometry the configuration describes cannot be driven within the limits.
+    #[error("geometry: {0}")]
+    Geometry(String),
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub intersection: IntersectionConfig,
+    pub vehicle: VehicleConfig,
+    pub limits: LimitsConfig,
+    pub risk: RiskConfig,
+    pub cost: CostConfig,
+    pub game: GameConfig,
+    pub tick: TickConfig,
+}
+
+/// Layout of the intersection (model.md §2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IntersectionConfig {
+    pub lanes_per_arm: u32,
+    pub lane_width_m: f64,
+    pub decision_zone_radius_m: f64,
+    pub turn_radius_margin_m: f64,
+    pub conflict_area_margin_m: f64,
+    pub movements: Vec<Vec<Movement>>,
+}
+
+/// A movement through the intersection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Movement {
+    Left,
+    Straight,
+    Right,
+}
+
+impl Movement {
+    /// The name used in route ids.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Movement::Left => "left",
+            Movement::Straight => "straight",
+            Movement::Right => "right",
+        }
+    }
+}
+
+/// Default vehicle parameters (model.md §3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    pub front_axle_m: f64,
+    pub rear_axle_m: f64,
+    pub length_m: f64,
+    pub width_m: f64,
+    pub tyre_road_mu: f64,
+}
+
+/// Constraint bounds (Table I).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    pub ttc_min_s: f64,
+    pub lateral_error_max_m: f64,
+    pub heading_error_max_deg: f64,
+    pub speed_max_mps: f64,
+    pub jerk_max_mps3: f64,
+    pub accel_max_mps2: f64,
+    pub steer_max_deg: f64,
+}
+
+/// Gravity used by the side-slip bound.
+pub const GRAVITY_MPS2: f64 = 9.81;
+
+impl LimitsConfig {
+    /// The largest steering angle allowed by both the steering limit and the side-slip bound
+    /// |β| ≤ atan(0.02·μ·g) with β = atan(l_r/l · tan δ).
+    pub fn steer_limit_rad(&self, vehicle: &VehicleConfig) -> f64 {
+        let beta_max = (0.02 * vehicle.tyre_road_mu * GRAVITY_MPS2).atan();
+        let wheelbase = vehicle.front_axle_m + vehicle.rear_axle_m;
+        let slip_steer = (beta_max.tan() * wheelbase / vehicle.rear_axle_m).atan();
+        self.steer_max_deg.to_radians().min(slip_steer)
+    }
+}
+
+/// Risk field and weight gates (model.md §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskConfig {
+    pub height_coefficient: f64,
+    pub prediction_time_s: f64,
+    pub widening_slope: f64,
+    pub widening_steer_gain_per_rad: f64,
+    pub gamma_safe: f64,
+    pub weight_on: f64,
+    pub sample_period_s: f64,
+    pub gate_enabled: bool,
+}
+
+/// Cost terms (model.md §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CostConfig {
+    pub horizon_s: f64,
+    pub lateral_xi_s2: f64,
+    pub lane_keeping_lateral_weight: f64,
+    pub lane_keeping_heading_weight: f64,
+    pub longitudinal_scale: f64,
+    pub lateral_scale: f64,
+    pub lane_keeping_scale: f64,
+    pub efficiency_scale: f64,
+    pub speed_floor_mps: f64,
+}
+
+/// Game mode (model.md §6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GameMode {
+    /// Participation from aggressiveness, p = exp(−π κ²).
+    Fuzzy,
+    /// Every vehicle for itself, p ≡ 0.
+    Noncooperative,
+    /// The grand coalition, p ≡ 1.
+    Grand,
+}
+
+impl GameMode {
+    /// All modes, in the order the tables list them.
+    pub const ALL: [GameMode; 3] = [GameMode::Noncooperative, GameMode::Fuzzy, GameMode::Grand];
+
+    /// The mode's name as written in config and on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GameMode::Fuzzy => "fuzzy",
+            GameMode::Noncooperative => "noncooperative",
+            GameMode::Grand => "grand",
+        }
+    }
+}
+
+impl fmt::Display for GameMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for GameMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "fuzzy" => Ok(GameMode::Fuzzy),
+            "noncooperative" => Ok(GameMode::Noncooperative),
+            "grand" => Ok(GameMode::Grand),
+            other => Err(format!(
+                "unknown mode `{other}` (expected fuzzy, noncooperative or grand)"
+            )),
+        }
+    }
+}
+
+/// Which solver handles the QP subproblems.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QpBackend {
+    /// The exact dense active-set method of `engine::qp::dense`.
+    Dense,
+    /// Clarabel's interior-point method.
+    Clarabel,
+}
+
+/// Solver settings of the game.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GameConfig {
+    pub mode: GameMode,
+    pub max_players: u32,
+    pub max_sweeps: u32,
+    pub tolerance: f64,
+    pub max_sqp_iterations: u32,
+    pub slack_penalty: f64,
+    pub qp_backend: QpBackend,
+    pub feasibility_tolerance: f64,
+    pub verification_tolerance: f64,
+}
+
+/// Tick timing (model.md §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TickConfig {
+    pub period_ms: u32,
+    pub stale_after_ms: u32,
+    pub drop_after_ms: u32,
+    pub decision_validity_ticks: u32,
+}
+
+impl TickConfig {
+    /// The tick period in seconds.
+    pub fn period_s(&self) -> f64 {
+        f64::from(self.period_ms) / 1000.0
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config::from_toml_str("").expect("the embedded default configuration is valid")
+    }
+}
+
+impl Config {
+    /// Parses a configuration text, merged over the embedded default, and validates it.
+    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
+        let mut base: toml::Table = DEFAULT_TOML
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(format!("embedded default: {e}")))?;
+        let user: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        merge(&mut base, user, "")?;
+        let config: Config = toml::Value::Table(base)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads, merges and validates a configuration file.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Config::from_toml_str(&text)
+    }
+
+    /// Checks every range; the first key out of range is the error.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let i = &self.intersection;
+        check_u("intersection.lanes_per_arm", i.lanes_per_arm, 1, 6)?;
+        check_f("intersection.lane_width_m", i.lane_width_m, 2.0, 6.0)?;
+        check_f(
+            "intersection.decision_zone_radius_m",
+            i.decision_zone_radius_m,
+            10.0,
+            500.0,
+        )?;
+        check_f(
+            "intersection.turn_radius_margin_m",
+            i.turn_radius_margin_m,
+            0.0,
+            20.0,
+        )?;
+        check_f(
+            "intersection.conflict_area_margin_m",
+            i.conflict_area_margin_m,
+            0.0,
+            10.0,
+        )?;
+        if i.movements.len() != i.lanes_per_arm as usize {
+            return Err(ConfigError::OutOfRange {
+                key: "intersection.movements",
+                value: format!("{} lists", i.movements.len()),
+                expected: format!(
+                    "one list of movements per lane ({} lanes)",
+                    i.lanes_per_arm
+                ),
+            });
+        }
+        if i.movements.iter().all(|m| m.is_empty()) {
+            return Err(ConfigError::OutOfRange {
+                key: "intersection.movements",
+                value: "no movement".into(),
+                expected: "at least one movement on some lane".into(),
+            });
+        }
+        let v = &self.vehicle;
+        check_f("vehicle.front_axle_m", v.front_axle_m, 0.3, 5.0)?;
+        check_f("vehicle.rear_axle_m", v.rear_axle_m, 0.3, 5.0)?;
+        check_f("vehicle.length_m", v.length_m, 1.0, 20.0)?;
+        check_f("vehicle.width_m", v.width_m, 0.5, 3.5)?;
+        check_f("vehicle.tyre_road_mu", v.tyre_road_mu, 0.05, 1.5)?;
+        let l = &self.limits;
+        check_f("limits.ttc_min_s", l.ttc_min_s, 0.1, 10.0)?;
+        check_f("limits.lateral_error_max_m", l.lateral_error_max_m, 0.01, 2.0)?;
+        check_f(
+            "limits.heading_error_max_deg",
+            l.heading_error_max_deg,
+            0.1,
+            30.0,
+        )?;
+        check_f("limits.speed_max_mps", l.speed_max_mps, 1.0, 40.0)?;
+        check_f("limits.jerk_max_mps3", l.jerk_max_mps3, 0.1, 50.0)?;
+        check_f("limits.accel_max_mps2", l.accel_max_mps2, 0.5, 15.0)?;
+        check_f("limits.steer_max_deg", l.steer_max_deg, 1.0, 45.0)?;
+        let r = &self.risk;
+        check_f("risk.height_coefficient", r.height_coefficient, 1e-6, 10.0)?;
+        check_f("risk.prediction_time_s", r.prediction_time_s, 0.5, 10.0)?;
+        check_f("risk.widening_slope", r.widening_slope, 0.0, 1.0)?;
+        check_f(
+            "risk.widening_steer_gain_per_rad",
+            r.widening_steer_gain_per_rad,
+            0.0,
+            20.0,
+        )?;
+        check_f("risk.gamma_safe", r.gamma_safe, 0.0, 1e3)?;
+        check_f("risk.weight_on", r.weight_on, 0.0, 1e4)?;
+        check_f("risk.sample_period_s", r.sample_period_s, 0.01, 2.0)?;
+        let c = &self.cost;
+        check_f("cost.horizon_s", c.horizon_s, 0.1, 5.0)?;
+        check_f("cost.lateral_xi_s2", c.lateral_xi_s2, 1e-6, 10.0)?;
+        check_f(
+            "cost.lane_keeping_lateral_weight",
+            c.lane_keeping_lateral_weight,
+            0.0,
+            1e4,
+        )?;
+        check_f(
+            "cost.lane_keeping_heading_weight",
+            c.lane_keeping_heading_weight,
+            0.0,
+            1e5,
+        )?;
+        check_f("cost.longitudinal_scale", c.longitudinal_scale, 0.0, 1e4)?;
+        check_f("cost.lateral_scale", c.lateral_scale, 0.0, 1e4)?;
+        check_f("cost.lane_keeping_scale", c.lane_keeping_scale, 0.0, 1e4)?;
+        check_f("cost.efficiency_scale", c.efficiency_scale, 0.0, 1e4)?;
+        check_f("cost.speed_floor_mps", c.speed_floor_mps, 1e-3, 2.0)?;
+        let g = &self.game;
+        check_u("game.max_players", g.max_players, 1, 256)?;
+        check_u("game.max_sweeps", g.max_sweeps, 1, 1000)?;
+        check_f("game.tolerance", g.tolerance, 1e-9, 1.0)?;
+        check_u("game.max_sqp_iterations", g.max_sqp_iterations, 1, 100)?;
+        check_f("game.slack_penalty", g.slack_penalty, 1.0, 1e8)?;
+        check_f(
+            "game.feasibility_tolerance",
+            g.feasibility_tolerance,
+            1e-9,
+            1.0,
+        )?;
+        check_f(
+            "game.verification_tolerance",
+            g.verification_tolerance,
+            0.0,
+            1.0,
+        )?;
+        let t = &self.tick;
+        check_u("tick.period_ms", t.period_ms, 10, 2000)?;
+        check_u("tick.stale_after_ms", t.stale_after_ms, 10, 60_000)?;
+        check_u("tick.drop_after_ms", t.drop_after_ms, 10, 600_000)?;
+        check_u(
+            "tick.decision_validity_ticks",
+            t.decision_validity_ticks,
+            1,
+            100,
+        )?;
+        if t.drop_after_ms < t.stale_after_ms {
+            return Err(ConfigError::OutOfRange {
+                key: "tick.drop_after_ms",
+                value: t.drop_after_ms.to_string(),
+                expected: format!("at least tick.stale_after_ms ({})", t.stale_after_ms),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn check_f(key: &'static str, value: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key,
+            value: value.to_string(),
+            expected: format!("must be in [{lo}, {hi}]"),
+        })
+    }
+}
+
+fn check_u(key: &'static str, value: u32, lo: u32, hi: u32) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key,
+            value: value.to_string(),
+            expected: format!("must be in [{lo}, {hi}]"),
+        })
+    }
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a float",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a datetime",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+    }
+}
+
+/// Merges `user` over `base`; every user key must exist in `base` with a compatible type.
+fn merge(base: &mut toml::Table, user: toml::Table, prefix: &str) -> Result<(), ConfigError> {
+    for (k, v) in user {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        let Some(slot) = base.get_mut(&k) else {
+            return Err(ConfigError::UnknownKey { key });
+        };
+        match (slot, v) {
+            (toml::Value::Table(b), toml::Value::Table(u)) => merge(b, u, &key)?,
+            (slot @ toml::Value::Float(_), toml::Value::Integer(n)) => {
+                *slot = toml::Value::Float(n as f64)
+            }
+            (slot, v) if std::mem::discriminant(slot) == std::mem::discriminant(&v) => *slot = v,
+            (slot, v) => {
+                return Err(ConfigError::WrongType {
+                    key,
+                    expected: type_name(slot),
+                    found: type_name(&v),
+                })
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_parses_and_validates() {
+        let c = Config::default();
+        assert_eq!(c.game.mode, GameMode::Fuzzy);
+        assert_eq!(c.tick.period_ms, 100);
+        assert_eq!(c.intersection.lanes_per_arm, 2);
+    }
+
+    #[test]
+    fn every_default_key_is_commented() {
+        // Each key line must be preceded by a comment line or another key line of its block.
+        let mut commented = false;
+        for line in DEFAULT_TOML.lines() {
+            let t = line.trim();
+            if t.starts_with('#') {
+                commented = true;
+            } else if t.is_empty() || t.starts_with('[') {
+                commented = false;
+            } else if t.contains('=') {
+                assert!(commented, "key without a comment above it: {t}");
+            }
+        }
+    }
+
+    #[test]
+    fn partial_file_overrides_only_its_keys() {
+        let c = Config::from_toml_str("[game]\nmode = \"grand\"\n[tick]\nperiod_ms = 50\n").unwrap();
+        assert_eq!(c.game.mode, GameMode::Grand);
+        assert_eq!(c.tick.period_ms, 50);
+        assert_eq!(c.limits.speed_max_mps, 8.0);
+    }
+
+    #[test]
+    fn integer_accepted_for_float_key() {
+        let c = Config::from_toml_str("[intersection]\nlane_width_m = 3\n").unwrap();
+        assert_eq!(c.intersection.lane_width_m, 3.0);
+    }
+
+    #[test]
+    fn unknown_key_names_the_key() {
+        let e = Config::from_toml_str("[game]\nmaxsweeps = 3\n").unwrap_err();
+        assert_eq!(e.to_string(), "unknown key `game.maxsweeps`");
+        let e = Config::from_toml_str("[nonsense]\n").unwrap_err();
+        assert_eq!(e.to_string(), "unknown key `nonsense`");
+    }
+
+    #[test]
+    fn wrong_type_names_the_key() {
+        let e = Config::from_toml_str("[tick]\nperiod_ms = \"fast\"\n").unwrap_err();
+        assert!(e.to_string().contains("tick.period_ms"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_names_the_key() {
+        let e = Config::from_toml_str("[limits]\nspeed_max_mps = -1.0\n").unwrap_err();
+        assert!(e.to_string().contains("limits.speed_max_mps"), "{e}");
+        let e = Config::from_toml_str("[game]\nmax_sweeps = 0\n").unwrap_err();
+        assert!(e.to_string().contains("game.max_sweeps"), "{e}");
+    }
+
+    #[test]
+    fn unknown_mode_is_an_error() {
+        let e = Config::from_toml_str("[game]\nmode = \"chaos\"\n").unwrap_err();
+        assert!(e.to_string().contains("chaos"), "{e}");
+    }
+
+    #[test]
+    fn steer_limit_is_the_side_slip_bound() {
+        let c = Config::default();
+        let d = c.limits.steer_limit_rad(&c.vehicle).to_degrees();
+        assert!((d - 18.45).abs() < 0.05, "{d}");
+    }
+}

@@ -1,0 +1,341 @@
+//! Conflict points and shared lane segments, computed from the route geometry.
+//!
+//! Cross points are transversal intersections of two centrelines (line–line, line–arc,
+//! arc–arc, solved exactly). Confluence points are where two routes from different lanes begin
+//! to share an outgoing lane. Shared segments (the same lane before a diverge or after a merge)
+//! carry the leading-vehicle relation.
+
+use super::layout::Route;
+use super::path::{wrap_angle, Path, Segment, Vec2};
+use crate::config::Config;
+use serde::Serialize;
+
+/// What kind of conflict two routes have at a point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ConflictKind {
+    /// The centrelines cross.
+    Cross,
+    /// The routes join the same outgoing lane.
+    Confluence,
+}
+
+/// A conflict point between routes `route_a` < `route_b`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConflictPoint {
+    pub kind: ConflictKind,
+    pub route_a: usize,
+    pub route_b: usize,
+    pub point: Vec2,
+    /// Arc length of the point on each route.
+    pub s_a_m: f64,
+    pub s_b_m: f64,
+    /// Angle between the two headings at the point (0 for a confluence).
+    pub angle_rad: f64,
+    /// Conflict area on each route: the arc-length interval in which a nominal vehicle could
+    /// overlap a nominal vehicle of the other route near the point.
+    pub area_a_m: (f64, f64),
+    pub area_b_m: (f64, f64),
+}
+
+impl ConflictPoint {
+    /// Arc length of the point on `route`, which must be one of the pair.
+    pub fn s_on(&self, route: usize) -> f64 {
+        if route == self.route_a {
+            self.s_a_m
+        } else {
+            self.s_b_m
+        }
+    }
+    /// Conflict area on `route`.
+    pub fn area_on(&self, route: usize) -> (f64, f64) {
+        if route == self.route_a {
+            self.area_a_m
+        } else {
+            self.area_b_m
+        }
+    }
+    /// The other route of the pair.
+    pub fn other(&self, route: usize) -> usize {
+        if route == self.route_a {
+            self.route_b
+        } else {
+            self.route_a
+        }
+    }
+}
+
+/// Two routes share a lane over `[from_m, to_m]` of `route`; on `other` the same place is at
+/// `s + offset_m`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct SharedSegment {
+    pub route: usize,
+    pub other: usize,
+    pub from_m: f64,
+    pub to_m: f64,
+    pub offset_m: f64,
+}
+
+const EPS: f64 = 1e-9;
+/// Intersections at a smaller angle than this are tangencies (merges), not crossings.
+const MIN_CROSS_SIN: f64 = 0.05;
+
+/// Arc-length parameters (on a, on b) of the transversal intersections of two segments.
+fn segment_intersections(a: &Segment, b: &Segment) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    match (a, b) {
+        (
+            Segment::Line {
+                start: p,
+                heading_rad: ha,
+                length_m: la,
+            },
+            Segment::Line {
+                start: q,
+                heading_rad: hb,
+                length_m: lb,
+            },
+        ) => {
+            let (da, db) = (Vec2::from_heading(*ha), Vec2::from_heading(*hb));
+            let den = da.cross(db);
+            if den.abs() > EPS {
+                let t = q.sub(*p).cross(db) / den;
+                let u = q.sub(*p).cross(da) / den;
+                if (-EPS..=la + EPS).contains(&t) && (-EPS..=lb + EPS).contains(&u) {
+                    out.push((t, u));
+                }
+            }
+        }
+        (Segment::Line { .. }, Segment::Arc { .. }) => {
+            for (u, t) in line_arc(b, a) {
+                out.push((t, u));
+            }
+        }
+        (Segment::Arc { .. }, Segment::Line { .. }) => out = line_arc(a, b),
+        (
+            Segment::Arc {
+                centre: c1,
+                radius_m: r1,
+                ..
+            },
+            Segment::Arc {
+                centre: c2,
+                radius_m: r2,
+                ..
+            },
+        ) => {
+            let d = c2.sub(*c1);
+            let dn = d.norm();
+            if dn > EPS && dn < r1 + r2 - EPS && dn > (r1 - r2).abs() + EPS {
+                let x = (dn * dn + r1 * r1 - r2 * r2) / (2.0 * dn);
+                let h = (r1 * r1 - x * x).max(0.0).sqrt();
+                let base = c1.add(d.scale(x / dn));
+                let perp = d.scale(1.0 / dn).left();
+                for sgn in [1.0, -1.0] {
+                    let p = base.add(perp.scale(sgn * h));
+                    if let (Some(t), Some(u)) = (arc_param(a, p), arc_param(b, p)) {
+                        out.push((t, u));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Intersections of arc `arc` with line `line`: (parameter on arc, parameter on line).
+fn line_arc(arc: &Segment, line: &Segment) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let (Segment::Arc {
+        centre, radius_m, ..
+    }, Segment::Line {
+        start,
+        heading_rad,
+        length_m,
+    }) = (arc, line)
+    else {
+        return out;
+    };
+    let d = Vec2::from_heading(*heading_rad);
+    let m = start.sub(*centre);
+    let b = m.dot(d);
+    let c = m.dot(m) - radius_m * radius_m;
+    let disc = b * b - c;
+    if disc <= EPS {
+        return out; // misses, or touches tangentially
+    }
+    for t in [-b - disc.sqrt(), -b + disc.sqrt()] {
+        if (-EPS..=length_m + EPS).contains(&t) {
+            let p = start.add(d.scale(t));
+            if let Some(u) = arc_param(arc, p) {
+                out.push((u, t));
+            }
+        }
+    }
+    out
+}
+
+/// The arc-length parameter of a point lying on an arc's circle, if it is within the arc.
+fn arc_param(arc: &Segment, p: Vec2) -> Option<f64> {
+    let Segment::Arc {
+        centre,
+        radius_m,
+        start_angle_rad,
+        sweep_rad,
+    } = *arc
+    else {
+        return None;
+    };
+    let travelled = wrap_angle(sweep_rad.signum() * (p.sub(centre).angle() - start_angle_rad));
+    let t = travelled * radius_m;
+    (-1e-7..=arc.length_m() + 1e-7)
+        .contains(&t)
+        .then_some(t.max(0.0))
+}
+
+/// All transversal crossings of two paths as (s on a, s on b, point, angle).
+fn path_crossings(a: &Path, b: &Path) -> Vec<(f64, f64, Vec2, f64)> {
+    let mut out: Vec<(f64, f64, Vec2, f64)> = Vec::new();
+    for (i, sa) in a.segments.iter().enumerate() {
+        for (j, sb) in b.segments.iter().enumerate() {
+            for (t, u) in segment_intersections(sa, sb) {
+                let s_a = a.offsets_m[i] + t;
+                let s_b = b.offsets_m[j] + u;
+                let p = a.point_at(s_a);
+                let angle = wrap_angle(b.heading_at(s_b) - a.heading_at(s_a)).abs();
+                if angle.sin() < MIN_CROSS_SIN {
+                    continue;
+                }
+                if out.iter().any(|o| o.2.dist(p) < 1e-6) {
+                    continue; // found again at a segment joint
+                }
+                out.push((s_a, s_b, p, angle));
+            }
+        }
+    }
+    out
+}
+
+/// Collinear overlaps of line segments of two paths: (from on a, to on a, offset to b).
+fn path_overlaps(a: &Path, b: &Path) -> Vec<(f64, f64, f64)> {
+    let mut out = Vec::new();
+    for (i, sa) in a.segments.iter().enumerate() {
+        for (j, sb) in b.segments.iter().enumerate() {
+            let (
+                Segment::Line {
+                    start: p,
+                    heading_rad: ha,
+                    length_m: la,
+                },
+                Segment::Line {
+                    start: q,
+                    heading_rad: hb,
+                    length_m: lb,
+                },
+            ) = (sa, sb)
+            else {
+                continue;
+            };
+            let da = Vec2::from_heading(*ha);
+            let db = Vec2::from_heading(*hb);
+            if da.cross(db).abs() > 1e-9 || da.dot(db) < 0.0 {
+                continue;
+            }
+            if da.cross(q.sub(*p)).abs() > 1e-6 {
+                continue; // parallel but not on the same line
+            }
+            let u0 = q.sub(*p).dot(da);
+            let from = u0.max(0.0);
+            let to = (u0 + lb).min(*la);
+            if to - from > 1e-6 {
+                let s_from = a.offsets_m[i] + from;
+                let s_b_from = b.offsets_m[j] + (from - u0);
+                out.push((s_from, a.offsets_m[i] + to, s_b_from - s_from));
+            }
+        }
+    }
+    out
+}
+
+/// The conflict points and shared segments of a set of routes.
+pub fn find_conflicts(
+    routes: &[Route],
+    config: &Config,
+) -> (Vec<ConflictPoint>, Vec<SharedSegment>) {
+    let length = config.vehicle.length_m;
+    let width = config.vehicle.width_m;
+    let margin = config.intersection.conflict_area_margin_m;
+    let mut points = Vec::new();
+    let mut shared = Vec::new();
+    for a in 0..routes.len() {
+        for b in 0..routes.len() {
+            if a == b {
+                continue;
+            }
+            let (pa, pb) = (&routes[a].path, &routes[b].path);
+            for (from, to, offset) in path_overlaps(pa, pb) {
+                shared.push(SharedSegment {
+                    route: a,
+                    other: b,
+                    from_m: from,
+                    to_m: to,
+                    offset_m: offset,
+                });
+                let s_b = from + offset;
+                // A shared lane that does not start at both routes' beginnings is a merge.
+                if a < b && (from > 1e-6 || s_b > 1e-6) {
+                    let area_a = (
+                        approach_start(pa, pb, from, width + margin) - length / 2.0,
+                        from + length / 2.0 + margin,
+                    );
+                    let area_b = (
+                        approach_start(pb, pa, s_b, width + margin) - length / 2.0,
+                        s_b + length / 2.0 + margin,
+                    );
+                    points.push(ConflictPoint {
+                        kind: ConflictKind::Confluence,
+                        route_a: a,
+                        route_b: b,
+                        point: pa.point_at(from),
+                        s_a_m: from,
+                        s_b_m: s_b,
+                        angle_rad: 0.0,
+                        area_a_m: area_a,
+                        area_b_m: area_b,
+                    });
+                }
+            }
+            if a < b {
+                for (s_a, s_b, p, angle) in path_crossings(pa, pb) {
+                    let half = length / 2.0 + width / (2.0 * angle.sin().max(0.3)) + margin;
+                    points.push(ConflictPoint {
+                        kind: ConflictKind::Cross,
+                        route_a: a,
+                        route_b: b,
+                        point: p,
+                        s_a_m: s_a,
+                        s_b_m: s_b,
+                        angle_rad: angle,
+                        area_a_m: (s_a - half, s_a + half),
+                        area_b_m: (s_b - half, s_b + half),
+                    });
+                }
+            }
+        }
+    }
+    (points, shared)
+}
+
+/// Walking back from `s_merge` on `a`, the first arc length at which `a` is at least `clear_m`
+/// from `b`'s centreline.
+fn approach_start(a: &Path, b: &Path, s_merge: f64, clear_m: f64) -> f64 {
+    let step = 0.05;
+    let mut s = s_merge;
+    while s > 0.0 {
+        if b.project(a.point_at(s)).distance_m >= clear_m {
+            return s;
+        }
+        s -= step;
+    }
+    0.0
+}

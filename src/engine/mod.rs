@@ -1,0 +1,3 @@
+//! The decision engine: a pure, deterministic library (no IO, clocks, threads or randomness).
+
+pub mod geometry;
