@@ -1,0 +1,155 @@
+//! An exact primal active-set method for small, strictly convex QPs with a known feasible
+//! start (Nocedal & Wright, Algorithm 16.3), on stack arrays: no allocation, no clock.
+//!
+//! Every best-response subproblem is elastic (its slack variables absorb any violation), so a
+//! feasible start always exists, and the Hessian is positive definite by construction. On such
+//! problems of a handful of variables this is one to two orders of magnitude faster than an
+//! interior-point solver's set-up and iterations; `tests.rs` checks it against Clarabel.
+
+use super::{Qp, QpSolution, QpStatus, MAX_ROWS, MAX_VARS};
+
+const KKT: usize = MAX_VARS + MAX_VARS;
+const MAX_ITERATIONS: u32 = 100;
+
+/// Solves `qp` from the feasible point `start`.
+pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
+    let n = qp.n;
+    let mut z = [0.0; MAX_VARS];
+    z[..n].copy_from_slice(&start[..n]);
+    let fail = QpSolution {
+        status: QpStatus::Failed,
+        z,
+        iterations: 0,
+    };
+    let scale = 1.0 + qp.b[..qp.m].iter().fold(0.0f64, |m, b| m.max(b.abs()));
+    if qp.max_violation(&z) > 1e-9 * scale {
+        return fail;
+    }
+    let mut working = [0usize; MAX_VARS];
+    let mut w_len = 0usize;
+    let mut in_w = [false; MAX_ROWS];
+    for it in 0..MAX_ITERATIONS {
+        // Gradient at z.
+        let mut grad = [0.0; MAX_VARS];
+        for i in 0..n {
+            grad[i] = qp.c[i] + (0..n).map(|j| qp.g[i][j] * z[j]).sum::<f64>();
+        }
+        // KKT system [G Aᵀ; A 0] [p; λ] = [−grad; 0].
+        let k = n + w_len;
+        let mut m = [[0.0; KKT + 1]; KKT];
+        for i in 0..n {
+            m[i][..n].copy_from_slice(&qp.g[i][..n]);
+            for (wi, &row) in working[..w_len].iter().enumerate() {
+                m[i][n + wi] = qp.a[row][i];
+                m[n + wi][i] = qp.a[row][i];
+            }
+            m[i][k] = -grad[i];
+        }
+        let Some(x) = solve_linear(&mut m, k) else {
+            return QpSolution {
+                iterations: it,
+                ..fail
+            };
+        };
+        let p = &x[..n];
+        let p_norm = p.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let z_norm = 1.0 + z[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        if p_norm <= 1e-12 * z_norm {
+            // Stationary on the working set: check the multipliers' signs.
+            let mut worst = None;
+            let mut worst_val = -1e-12;
+            for wi in 0..w_len {
+                let lambda = x[n + wi];
+                if lambda < worst_val {
+                    worst_val = lambda;
+                    worst = Some(wi);
+                }
+            }
+            match worst {
+                None => {
+                    return QpSolution {
+                        status: QpStatus::Solved,
+                        z,
+                        iterations: it + 1,
+                    }
+                }
+                Some(wi) => {
+                    in_w[working[wi]] = false;
+                    working.copy_within(wi + 1..w_len, wi);
+                    w_len -= 1;
+                }
+            }
+        } else {
+            let mut alpha = 1.0;
+            let mut blocking = None;
+            for row in 0..qp.m {
+                if in_w[row] {
+                    continue;
+                }
+                let ap: f64 = (0..n).map(|j| qp.a[row][j] * p[j]).sum();
+                if ap > 1e-14 {
+                    let az: f64 = (0..n).map(|j| qp.a[row][j] * z[j]).sum();
+                    let step = ((qp.b[row] - az) / ap).max(0.0);
+                    if step < alpha {
+                        alpha = step;
+                        blocking = Some(row);
+                    }
+                }
+            }
+            for j in 0..n {
+                z[j] += alpha * p[j];
+            }
+            if let Some(row) = blocking {
+                if w_len == n {
+                    // Cannot happen for independent rows; treat as numerical failure.
+                    return QpSolution {
+                        iterations: it + 1,
+                        ..fail
+                    };
+                }
+                working[w_len] = row;
+                w_len += 1;
+                in_w[row] = true;
+            }
+        }
+    }
+    QpSolution {
+        status: QpStatus::IterationLimit,
+        z,
+        iterations: MAX_ITERATIONS,
+    }
+}
+
+/// Gaussian elimination with partial pivoting on the augmented `k × (k+1)` matrix `m`.
+fn solve_linear(m: &mut [[f64; KKT + 1]; KKT], k: usize) -> Option<[f64; KKT]> {
+    let scale = (0..k)
+        .flat_map(|i| (0..k).map(move |j| (i, j)))
+        .fold(0.0f64, |a, (i, j)| a.max(m[i][j].abs()));
+    let tiny = 1e-13 * scale.max(1e-300);
+    for col in 0..k {
+        let piv = (col..k)
+            .max_by(|&a, &b| m[a][col].abs().total_cmp(&m[b][col].abs()))
+            .expect("non-empty range");
+        if m[piv][col].abs() <= tiny {
+            return None;
+        }
+        m.swap(col, piv);
+        for r in col + 1..k {
+            let f = m[r][col] / m[col][col];
+            if f != 0.0 {
+                for c in col..=k {
+                    m[r][c] -= f * m[col][c];
+                }
+            }
+        }
+    }
+    let mut x = [0.0; KKT];
+    for r in (0..k).rev() {
+        let mut v = m[r][k];
+        for c in r + 1..k {
+            v -= m[r][c] * x[c];
+        }
+        x[r] = v / m[r][r];
+    }
+    Some(x)
+}
