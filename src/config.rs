@@ -59,6 +59,7 @@ pub struct Config {
     pub risk: RiskConfig,
     pub cost: CostConfig,
     pub game: GameConfig,
+    pub safety: SafetyConfig,
     pub tick: TickConfig,
 }
 
@@ -232,10 +233,19 @@ pub struct GameConfig {
     pub verification_tolerance: f64,
 }
 
+/// The safety layer's own commands (model.md §8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    pub brake_mps2: f64,
+    pub stop_margin_m: f64,
+}
+
 /// Tick timing (model.md §7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TickConfig {
+    pub max_vehicles: u32,
     pub period_ms: u32,
     pub stale_after_ms: u32,
     pub drop_after_ms: u32,
@@ -391,7 +401,11 @@ impl Config {
             0.0,
             1.0,
         )?;
+        let s = &self.safety;
+        check_f("safety.brake_mps2", s.brake_mps2, 0.5, 15.0)?;
+        check_f("safety.stop_margin_m", s.stop_margin_m, 0.0, 20.0)?;
         let t = &self.tick;
+        check_u("tick.max_vehicles", t.max_vehicles, 1, 100_000)?;
         check_u("tick.period_ms", t.period_ms, 10, 2000)?;
         check_u("tick.stale_after_ms", t.stale_after_ms, 10, 60_000)?;
         check_u("tick.drop_after_ms", t.drop_after_ms, 10, 600_000)?;

@@ -8,7 +8,7 @@ pub mod path;
 
 pub use conflicts::{ConflictKind, ConflictPoint, SharedSegment};
 pub use layout::{rect_overlaps_square, Route};
-pub use path::{Path, Projection, Segment, Vec2};
+pub use path::{wrap_angle, Path, Projection, Segment, Vec2};
 
 use crate::config::{Config, ConfigError, Movement};
 use serde::Serialize;

@@ -1,0 +1,375 @@
+//! One player's best response: minimise its objective J_i(u_i; u_−i) over u_i = [a_i, δ_i]
+//! subject to its constraints, by sequential quadratic programming.
+//!
+//! Each iteration builds a quadratic model from finite differences (six evaluations of the
+//! objective, which is cheap because prediction is closed-form), linearises the nonlinear
+//! constraints, and solves the elastic QP
+//!
+//! ```text
+//! min ½dᵀHd + gᵀd + M·Σs + ½ε·Σs²
+//! s.t. box ∩ trust region on u + d,  c_k + ∇c_k·d − s_group(k) ≤ 0,  s ≥ 0
+//! ```
+//!
+//! which always has a solution (d = 0 with large enough slack is feasible). A backtracking line
+//! search on the merit J + M·violation accepts the step. The hard boxes (acceleration, jerk,
+//! steering including the side-slip bound) hold exactly for every iterate.
+
+use super::cost::{Agent, CostModel, Pred};
+use super::qp::{self, Qp, QpStatus};
+use crate::config::Config;
+
+/// The objective of a player: `self_weight·V^i + Σ weight_k·V^k` over its dependents.
+#[derive(Debug, Clone, Default)]
+pub struct Objective {
+    pub self_weight: f64,
+    pub dependents: Vec<(usize, f64)>,
+}
+
+/// Constraint violations of one agent, by group, in each constraint's unit.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Violation {
+    /// Speed outside [0, v_max] at the end of the horizon (m/s, linear in a).
+    pub speed: f64,
+    /// The TTC constraint to the leader (m/s).
+    pub ttc: f64,
+    /// Lateral error beyond its bound (m).
+    pub lateral: f64,
+    /// Heading error beyond its bound (rad).
+    pub heading: f64,
+}
+
+impl Violation {
+    pub fn sum(&self) -> f64 {
+        self.speed + self.ttc + self.lateral + self.heading
+    }
+    /// Violation of the safety constraint (TTC); tracking limits are reported separately.
+    pub fn safety(&self) -> f64 {
+        self.ttc
+    }
+    /// Violation of the tracking limits (speed box, lateral and heading error).
+    pub fn tracking(&self) -> f64 {
+        self.speed.max(self.lateral).max(self.heading)
+    }
+}
+
+/// Counters of one best response.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BestResponseStats {
+    pub sqp_iterations: u32,
+    pub qp_solves: u32,
+    pub qp_failures: u32,
+    pub evaluations: u32,
+}
+
+const STEP_A: f64 = 1e-3;
+const STEP_D: f64 = 1e-4;
+const SLACK_EPS: f64 = 1.0;
+
+/// Evaluates objective and constraint values at `u` for agent `i`, leaving `preds[i]` set to
+/// the prediction for `u`.
+struct Evaluator<'m, 'a> {
+    model: &'m CostModel<'a>,
+    agents: &'m [Agent],
+    objective: &'m Objective,
+    i: usize,
+    /// The lateral prediction depends on δ only: the last one computed, keyed by δ's bits.
+    lateral_cache: std::cell::Cell<(u64, f64, f64)>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Point {
+    j: f64,
+    /// ttc (0 without a leader), lateral, heading (signed values, not violations).
+    c: [f64; 3],
+}
+
+impl Evaluator<'_, '_> {
+    fn eval(&self, preds: &mut [Pred], u: [f64; 2]) -> Point {
+        let agent = &self.agents[self.i];
+        let (key, mut lat, mut head) = self.lateral_cache.get();
+        if key != u[1].to_bits() {
+            (lat, head) = self.model.lateral(agent, u[1]);
+            self.lateral_cache.set((u[1].to_bits(), lat, head));
+        }
+        preds[self.i] = self.model.predict_with_lateral(agent, u, lat, head);
+        let mut j = self.objective.self_weight * self.model.cost(self.agents, preds, self.i);
+        for &(k, w) in &self.objective.dependents {
+            j += w * self.model.cost(self.agents, preds, k);
+        }
+        let cv = self.model.constraints(self.agents, preds, self.i);
+        Point {
+            j,
+            c: [cv.ttc.unwrap_or(0.0), cv.lateral_m, cv.heading_err_rad],
+        }
+    }
+}
+
+/// `u` clamped into the agent's hard boxes.
+fn clamp_to_boxes(agent: &Agent, u: [f64; 2]) -> [f64; 2] {
+    [
+        u[0].clamp(agent.accel_box.0, agent.accel_box.1),
+        u[1].clamp(agent.steer_box.0, agent.steer_box.1),
+    ]
+}
+
+/// The merit function the line search decreases: objective plus penalised violation.
+fn merit_of(config: &Config, agent: &Agent, p: &Point, u: [f64; 2]) -> f64 {
+    p.j + config.game.slack_penalty * violation(config, agent, u, p.c).sum()
+}
+
+/// Violations of agent `i` at decision `u` with constraint values `c`.
+fn violation(config: &Config, agent: &Agent, u: [f64; 2], c: [f64; 3]) -> Violation {
+    let l = &config.limits;
+    let t = config.cost.horizon_s;
+    let v_end = agent.state.speed_mps + u[0] * t;
+    Violation {
+        speed: (v_end - l.speed_max_mps).max(-v_end).max(0.0),
+        ttc: if agent.leader.is_some() {
+            c[0].max(0.0)
+        } else {
+            0.0
+        },
+        lateral: (c[1].abs() - l.lateral_error_max_m).max(0.0),
+        heading: (c[2].abs() - l.heading_error_max_deg.to_radians()).max(0.0),
+    }
+}
+
+/// Computes agent `i`'s best response from `u0`. `preds` holds every agent's prediction at the
+/// current decisions; on return `preds[i]` matches the returned decision.
+pub fn best_response(
+    model: &CostModel,
+    agents: &[Agent],
+    preds: &mut [Pred],
+    objective: &Objective,
+    i: usize,
+    u0: [f64; 2],
+) -> ([f64; 2], Violation, BestResponseStats) {
+    let config = model.config;
+    let g = &config.game;
+    let agent = &agents[i];
+    let ev = Evaluator {
+        model,
+        agents,
+        objective,
+        i,
+        lateral_cache: std::cell::Cell::new((f64::NAN.to_bits() ^ 1, 0.0, 0.0)),
+    };
+    let clamp = |u: [f64; 2]| clamp_to_boxes(agent, u);
+    let merit = |p: &Point, u: [f64; 2]| merit_of(config, agent, p, u);
+    let mut stats = BestResponseStats::default();
+    let (mut u, here) = sqp(&ev, preds, clamp(u0), &mut stats);
+    // The lateral safety term is a bump, so the objective can have a second basin within the
+    // (narrow, jerk-limited) acceleration box: probe the box's ends and middle and, if one is
+    // better, run the SQP again from there.
+    let m_here = merit(&here, u);
+    let probes = [
+        agent.accel_box.0,
+        0.5 * (agent.accel_box.0 + agent.accel_box.1),
+        agent.accel_box.1,
+    ];
+    let mut best_probe: Option<([f64; 2], f64)> = None;
+    for a in probes {
+        let cand = [a, u[1]];
+        let pt = ev.eval(preds, cand);
+        stats.evaluations += 1;
+        let m = merit(&pt, cand);
+        if m < m_here - 1e-9 * (1.0 + m_here.abs()) && best_probe.is_none_or(|(_, b)| m < b) {
+            best_probe = Some((cand, m));
+        }
+    }
+    if let Some((cand, _)) = best_probe {
+        let (u2, here2) = sqp(&ev, preds, cand, &mut stats);
+        if merit(&here2, u2) < m_here {
+            u = u2;
+        }
+    }
+    // Leave the prediction consistent with the returned decision.
+    preds[i] = model.predict(agent, u);
+    let c = model.constraints(agents, preds, i);
+    let viol = violation(
+        config,
+        agent,
+        u,
+        [c.ttc.unwrap_or(0.0), c.lateral_m, c.heading_err_rad],
+    );
+    (u, viol, stats)
+}
+
+/// The SQP iterations of a best response from `u` (inside the boxes).
+fn sqp(
+    ev: &Evaluator,
+    preds: &mut [Pred],
+    mut u: [f64; 2],
+    stats: &mut BestResponseStats,
+) -> ([f64; 2], Point) {
+    let model = ev.model;
+    let config = model.config;
+    let g = &config.game;
+    let agent = &ev.agents[ev.i];
+    let m_pen = g.slack_penalty;
+    let clamp = |u: [f64; 2]| clamp_to_boxes(agent, u);
+    let merit = |p: &Point, u: [f64; 2]| merit_of(config, agent, p, u);
+    let mut here = ev.eval(preds, u);
+    stats.evaluations += 1;
+    let mut trust = [
+        (agent.accel_box.1 - agent.accel_box.0).max(1e-3),
+        0.1f64,
+    ];
+    let t_h = config.cost.horizon_s;
+    let l = &config.limits;
+    for _ in 0..g.max_sqp_iterations {
+        stats.sqp_iterations += 1;
+        // Finite-difference quadratic model of J and linearisation of the constraints.
+        let pa = ev.eval(preds, [u[0] + STEP_A, u[1]]);
+        let ma = ev.eval(preds, [u[0] - STEP_A, u[1]]);
+        let pd = ev.eval(preds, [u[0], u[1] + STEP_D]);
+        let md = ev.eval(preds, [u[0], u[1] - STEP_D]);
+        let pp = ev.eval(preds, [u[0] + STEP_A, u[1] + STEP_D]);
+        stats.evaluations += 5;
+        let grad = [
+            (pa.j - ma.j) / (2.0 * STEP_A),
+            (pd.j - md.j) / (2.0 * STEP_D),
+        ];
+        let mut h = [
+            (pa.j - 2.0 * here.j + ma.j) / (STEP_A * STEP_A),
+            (pp.j - pa.j - pd.j + here.j) / (STEP_A * STEP_D),
+            (pd.j - 2.0 * here.j + md.j) / (STEP_D * STEP_D),
+        ];
+        regularise(&mut h);
+        let jac: [[f64; 2]; 3] = std::array::from_fn(|k| {
+            [
+                (pa.c[k] - ma.c[k]) / (2.0 * STEP_A),
+                (pd.c[k] - md.c[k]) / (2.0 * STEP_D),
+            ]
+        });
+        if !(grad.iter().chain(h.iter()).all(|v| v.is_finite())) {
+            break;
+        }
+
+        // The elastic QP in z = [da, dδ, s_speed, s_ttc, s_lat, s_head].
+        let mut p = Qp::new(6);
+        p.g[0][0] = h[0];
+        p.g[0][1] = h[1];
+        p.g[1][0] = h[1];
+        p.g[1][1] = h[2];
+        p.c[0] = grad[0];
+        p.c[1] = grad[1];
+        for s in 2..6 {
+            p.g[s][s] = SLACK_EPS;
+            p.c[s] = m_pen;
+        }
+        let a_hi = agent.accel_box.1.min(u[0] + trust[0]);
+        let a_lo = agent.accel_box.0.max(u[0] - trust[0]);
+        let d_hi = agent.steer_box.1.min(u[1] + trust[1]);
+        let d_lo = agent.steer_box.0.max(u[1] - trust[1]);
+        p.push_row(&[1.0], a_hi - u[0]);
+        p.push_row(&[-1.0], u[0] - a_lo);
+        p.push_row(&[0.0, 1.0], d_hi - u[1]);
+        p.push_row(&[0.0, -1.0], u[1] - d_lo);
+        for s in 2..6 {
+            let mut row = [0.0; 6];
+            row[s] = -1.0;
+            p.push_row(&row, 0.0);
+        }
+        let v_end = agent.state.speed_mps + u[0] * t_h;
+        p.push_row(&[t_h, 0.0, -1.0], l.speed_max_mps - v_end);
+        p.push_row(&[-t_h, 0.0, -1.0], v_end);
+        if agent.leader.is_some() {
+            p.push_row(&[jac[0][0], jac[0][1], 0.0, -1.0], -here.c[0]);
+        }
+        let y_max = l.lateral_error_max_m;
+        p.push_row(&[jac[1][0], jac[1][1], 0.0, 0.0, -1.0], y_max - here.c[1]);
+        p.push_row(&[-jac[1][0], -jac[1][1], 0.0, 0.0, -1.0], y_max + here.c[1]);
+        let phi_max = l.heading_error_max_deg.to_radians();
+        p.push_row(
+            &[jac[2][0], jac[2][1], 0.0, 0.0, 0.0, -1.0],
+            phi_max - here.c[2],
+        );
+        p.push_row(
+            &[-jac[2][0], -jac[2][1], 0.0, 0.0, 0.0, -1.0],
+            phi_max + here.c[2],
+        );
+        // Feasible start: d = 0 with each slack at its group's violation.
+        let here_viol = violation(config, agent, u, here.c);
+        let start = [
+            0.0,
+            0.0,
+            here_viol.speed,
+            here_viol.ttc,
+            here_viol.lateral,
+            here_viol.heading,
+        ];
+        let sol = qp::solve(&p, &start, g.qp_backend);
+        stats.qp_solves += 1;
+        if sol.status == QpStatus::Failed {
+            stats.qp_failures += 1;
+            break;
+        }
+        let d = [sol.z[0], sol.z[1]];
+        let step_size = d[0].abs().max(d[1].abs());
+        if step_size < g.tolerance * 0.1 {
+            break;
+        }
+        // Predicted decrease of the merit from the QP model.
+        let m0 = merit(&here, u);
+        let quad = grad[0] * d[0]
+            + grad[1] * d[1]
+            + 0.5 * (h[0] * d[0] * d[0] + 2.0 * h[1] * d[0] * d[1] + h[2] * d[1] * d[1]);
+        let predicted = (m0 - (here.j + quad + m_pen * sol.z[2..6].iter().sum::<f64>())).max(0.0);
+        let mut alpha = 1.0;
+        let mut accepted = false;
+        for _ in 0..8 {
+            let cand = clamp([u[0] + alpha * d[0], u[1] + alpha * d[1]]);
+            let pt = ev.eval(preds, cand);
+            stats.evaluations += 1;
+            if merit(&pt, cand) <= m0 - 1e-4 * alpha * predicted {
+                u = cand;
+                here = pt;
+                accepted = true;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if !accepted {
+            trust[0] *= 0.25;
+            trust[1] *= 0.25;
+            if trust[0] < 1e-6 && trust[1] < 1e-7 {
+                break;
+            }
+        } else if alpha * step_size < g.tolerance * 0.1 {
+            break;
+        }
+    }
+    (u, here)
+}
+
+/// Makes a symmetric 2×2 matrix [h0 h1; h1 h2] positive definite by shifting its spectrum.
+fn regularise(h: &mut [f64; 3]) {
+    let tr = h[0] + h[2];
+    let det_term = ((h[0] - h[2]).powi(2) + 4.0 * h[1] * h[1]).sqrt();
+    let lmin = 0.5 * (tr - det_term);
+    let lmax = 0.5 * (tr + det_term);
+    let floor = 1e-6 + 1e-6 * lmax.abs();
+    if lmin < floor {
+        let shift = floor - lmin;
+        h[0] += shift;
+        h[2] += shift;
+    }
+}
+
+/// Violation of agent `i` at its current prediction and decision `u`.
+pub fn current_violation(
+    model: &CostModel,
+    agents: &[Agent],
+    preds: &[Pred],
+    i: usize,
+    u: [f64; 2],
+) -> Violation {
+    let c = model.constraints(agents, preds, i);
+    violation(
+        model.config,
+        &agents[i],
+        u,
+        [c.ttc.unwrap_or(0.0), c.lateral_m, c.heading_err_rad],
+    )
+}

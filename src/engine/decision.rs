@@ -1,0 +1,109 @@
+//! The engine's output: one decision per vehicle and a report on the tick.
+
+use super::allocation::Verification;
+use super::game::{SolveStats, SolveStatus};
+use super::geometry::{Vec2, VehicleClass};
+use super::roles::GateCounts;
+use crate::config::GameMode;
+use serde::Serialize;
+
+/// Which step of the fallback chain (Algorithm 1 and model.md §6) produced a decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fallback {
+    /// The game's solution in the configured mode passed verification.
+    None,
+    /// The vehicle failed verification and was re-solved with p_i = 0.
+    PZero,
+    /// The tick fell back to the noncooperative equilibrium.
+    Noncooperative,
+    /// The safety layer's own command (no usable solution, stale vehicle, or over capacity).
+    SafeStop,
+}
+
+impl Fallback {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Fallback::None => "none",
+            Fallback::PZero => "p_zero",
+            Fallback::Noncooperative => "noncooperative",
+            Fallback::SafeStop => "safe_stop",
+        }
+    }
+}
+
+/// Another vehicle this one interacts with through a conflict point.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConflictRef {
+    pub vehicle_id: String,
+    pub point: Vec2,
+}
+
+/// The decision for one vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Decision {
+    pub vehicle_id: String,
+    pub accel_mps2: f64,
+    pub steer_rad: f64,
+    pub class: VehicleClass,
+    /// Whether the vehicle was a player of this tick's game.
+    pub player: bool,
+    /// Participation in the grand coalition actually used (after any p_i = 0 fallback).
+    pub participation: f64,
+    pub fallback: Fallback,
+    /// Why a fallback or safe command was used, when it was.
+    pub reason: Option<String>,
+    /// V^i at the returned decisions.
+    pub cost: f64,
+    /// H_i, the fuzzy Shapley allocation, and V_i^S, the cost at the noncooperative
+    /// equilibrium (players only).
+    pub allocated_cost: Option<f64>,
+    pub standalone_cost: Option<f64>,
+    pub leader: Option<String>,
+    pub conflict: Option<ConflictRef>,
+    pub route_s_m: f64,
+    pub lateral_error_m: f64,
+    pub stale: bool,
+}
+
+/// Counts of decisions by fallback.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FallbackCounts {
+    pub p_zero: u32,
+    pub noncooperative: u32,
+    pub safe_stop: u32,
+}
+
+/// What happened in one tick, for logs, metrics and the benchmark. Wall time is measured by
+/// the caller; the engine has no clock.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TickReport {
+    pub tick: u64,
+    pub mode: GameMode,
+    pub vehicles: u32,
+    pub players: u32,
+    /// Status of the game in the configured mode (or of the noncooperative game in that mode).
+    pub status: SolveStatus,
+    pub residual: f64,
+    /// Work over every game solved this tick (mode, noncooperative, re-solves).
+    pub stats: SolveStats,
+    /// Games solved this tick.
+    pub games: u32,
+    /// Largest violation of a safety constraint (TTC to the leader) and of a tracking limit
+    /// (speed box, lateral and heading error) among the returned decisions.
+    pub max_safety_violation: f64,
+    pub max_tracking_violation: f64,
+    pub fallbacks: FallbackCounts,
+    pub gates: GateCounts,
+    /// The verification of the first allocation (None in noncooperative mode or without
+    /// players).
+    pub verification: Option<Verification>,
+}
+
+/// Everything one tick produces.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TickOutput {
+    /// One decision per vehicle of the snapshot, in vehicle-id order.
+    pub decisions: Vec<Decision>,
+    pub report: TickReport,
+}

@@ -1,0 +1,231 @@
+//! The equilibrium of the fuzzy coalitional game (eqs. 26–32) by Gauss–Seidel best responses.
+//!
+//! Player i's objective is J_i = p_i·V^{S_g} + (1 − p_i)·V^i with V^{S_g} = Σ_j p_j·V^j
+//! (model.md §6). Dropping the terms u_i cannot move, that is
+//! J_i = (p_i² + 1 − p_i)·V^i + Σ_{k ∈ dep(i)} p_i·p_k·V^k, where dep(i) are the players whose
+//! cost reads i's prediction (i is their leader, or their selected NV). p ≡ 0 gives the
+//! noncooperative game (31), p ≡ 1 block-coordinate descent on Σ V^i (32), and the same code
+//! serves all three modes. Vehicles that are not players (outside vehicles, vehicles beyond the
+//! decision zone) are optimised alongside with their own cost only; stale vehicles are held.
+
+use super::best_response::{best_response, current_violation, Objective, Violation};
+use super::cost::{Agent, CostModel, Pred};
+use serde::Serialize;
+
+/// Lets the caller stop the solver (for example at a wall-clock deadline) without the engine
+/// reading a clock itself. Checked before every best response.
+pub trait Budget {
+    /// True when the solver must stop and return its best iterate.
+    fn exhausted(&mut self) -> bool;
+}
+
+/// No budget beyond the configured iteration caps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Unlimited;
+
+impl Budget for Unlimited {
+    fn exhausted(&mut self) -> bool {
+        false
+    }
+}
+
+/// A budget of a fixed number of best responses (deterministic, for tests and replay).
+#[derive(Debug, Clone, Copy)]
+pub struct BestResponseBudget(pub u64);
+
+impl Budget for BestResponseBudget {
+    fn exhausted(&mut self) -> bool {
+        if self.0 == 0 {
+            return true;
+        }
+        self.0 -= 1;
+        false
+    }
+}
+
+/// How a game solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    /// No decision moved more than the tolerance in the last sweep.
+    Converged,
+    /// The sweep cap was reached first.
+    IterationLimit,
+    /// The caller's budget ran out; the best iterate so far is returned.
+    BudgetExhausted,
+    /// A non-finite value appeared; the solution must not be used.
+    Failed,
+    /// Nothing to solve (no players).
+    Empty,
+}
+
+/// Work counters of a solve.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct SolveStats {
+    pub sweeps: u32,
+    pub best_responses: u32,
+    pub sqp_iterations: u32,
+    pub qp_solves: u32,
+    pub qp_failures: u32,
+    pub evaluations: u64,
+}
+
+impl SolveStats {
+    pub fn add(&mut self, o: &SolveStats) {
+        self.sweeps += o.sweeps;
+        self.best_responses += o.best_responses;
+        self.sqp_iterations += o.sqp_iterations;
+        self.qp_solves += o.qp_solves;
+        self.qp_failures += o.qp_failures;
+        self.evaluations += o.evaluations;
+    }
+}
+
+/// The result of a game solve.
+#[derive(Debug, Clone)]
+pub struct GameSolution {
+    pub u: Vec<[f64; 2]>,
+    pub preds: Vec<Pred>,
+    pub violations: Vec<Violation>,
+    pub status: SolveStatus,
+    /// Largest change of a decision in the last sweep.
+    pub residual: f64,
+    pub stats: SolveStats,
+}
+
+impl GameSolution {
+    /// Largest safety-constraint violation among `agents`.
+    pub fn max_safety_violation(&self, agents: impl IntoIterator<Item = usize>) -> f64 {
+        agents
+            .into_iter()
+            .map(|i| self.violations[i].safety())
+            .fold(0.0, f64::max)
+    }
+    /// Largest tracking-limit violation of any agent.
+    pub fn max_tracking_violation(&self) -> f64 {
+        self.violations
+            .iter()
+            .map(Violation::tracking)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The objectives of every agent for participation vector `p` (0 for non-players).
+pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Objective> {
+    let n = agents.len();
+    let mut out: Vec<Objective> = (0..n)
+        .map(|i| Objective {
+            self_weight: if is_player[i] {
+                p[i] * p[i] + 1.0 - p[i]
+            } else {
+                1.0
+            },
+            dependents: Vec::new(),
+        })
+        .collect();
+    for k in 0..n {
+        if !is_player[k] {
+            continue;
+        }
+        let mut push = |i: usize| {
+            if i != k && is_player[i] {
+                let w = p[i] * p[k];
+                if w > 0.0 && !out[i].dependents.iter().any(|&(d, _)| d == k) {
+                    out[i].dependents.push((k, w));
+                }
+            }
+        };
+        if let Some(l) = agents[k].leader {
+            push(l.agent);
+        }
+        if let Some(c) = agents[k].conflict {
+            if agents[k].w_lat > 0.0 {
+                push(c.agent);
+            }
+        }
+    }
+    out
+}
+
+/// Solves the game from `start` (one decision per agent).
+pub fn solve_game(
+    model: &CostModel,
+    agents: &[Agent],
+    objectives: &[Objective],
+    start: &[[f64; 2]],
+    budget: &mut dyn Budget,
+) -> GameSolution {
+    let n = agents.len();
+    let g = &model.config.game;
+    let mut u: Vec<[f64; 2]> = (0..n).map(|i| agents[i].fixed.unwrap_or(start[i])).collect();
+    let mut preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
+    let mut violations: Vec<Violation> = (0..n)
+        .map(|i| current_violation(model, agents, &preds, i, u[i]))
+        .collect();
+    let mut stats = SolveStats::default();
+    let optimised: Vec<usize> = (0..n).filter(|&i| agents[i].fixed.is_none()).collect();
+    if optimised.is_empty() {
+        return GameSolution {
+            u,
+            preds,
+            violations,
+            status: SolveStatus::Empty,
+            residual: 0.0,
+            stats,
+        };
+    }
+    let total_safety = |v: &[Violation]| v.iter().map(Violation::safety).sum::<f64>();
+    let mut best: Option<(f64, Vec<[f64; 2]>, Vec<Pred>, Vec<Violation>, f64)> = None;
+    let mut status = SolveStatus::IterationLimit;
+    let mut residual = f64::INFINITY;
+    'sweeps: for _ in 0..g.max_sweeps {
+        stats.sweeps += 1;
+        residual = 0.0;
+        for &i in &optimised {
+            if budget.exhausted() {
+                status = SolveStatus::BudgetExhausted;
+                break 'sweeps;
+            }
+            let (ui, _, s) = best_response(model, agents, &mut preds, &objectives[i], i, u[i]);
+            stats.best_responses += 1;
+            stats.sqp_iterations += s.sqp_iterations;
+            stats.qp_solves += s.qp_solves;
+            stats.qp_failures += s.qp_failures;
+            stats.evaluations += u64::from(s.evaluations);
+            residual = residual.max((ui[0] - u[i][0]).abs().max((ui[1] - u[i][1]).abs()));
+            u[i] = ui;
+        }
+        for i in 0..n {
+            violations[i] = current_violation(model, agents, &preds, i, u[i]);
+        }
+        let safety = total_safety(&violations);
+        if best.as_ref().is_none_or(|b| safety <= b.0 + 1e-12) {
+            best = Some((safety, u.clone(), preds.clone(), violations.clone(), residual));
+        }
+        if residual <= g.tolerance {
+            status = SolveStatus::Converged;
+            break;
+        }
+    }
+    if let Some((_, bu, bp, bv, br)) = best {
+        if status != SolveStatus::Converged {
+            u = bu;
+            preds = bp;
+            violations = bv;
+            residual = br;
+        }
+    }
+    let finite = u.iter().all(|x| x[0].is_finite() && x[1].is_finite())
+        && preds.iter().all(|p| p.s_m.is_finite() && p.speed_mps.is_finite());
+    if !finite {
+        status = SolveStatus::Failed;
+    }
+    GameSolution {
+        u,
+        preds,
+        violations,
+        status,
+        residual,
+        stats,
+    }
+}

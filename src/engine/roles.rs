@@ -1,0 +1,225 @@
+//! Step 2 of a tick (model.md §7): from validated reports to agents with frozen roles.
+//!
+//! Classifies each vehicle RV/PV/OV, finds its leading vehicle (LV) on a shared lane and its
+//! neighbour conflict vehicles (NV) at conflict points neither has passed, evaluates the risk
+//! gates of eq. 19 and selects the one conflict point whose lateral term is largest. All of it
+//! is frozen for the tick so the cost stays smooth inside the solver.
+
+use super::aggressiveness::{efficiency_weight, safety_weight};
+use super::cost::{Agent, LateralConflict, Leader};
+use super::geometry::{Intersection, VehicleClass};
+use super::risk_field::RiskField;
+use super::vehicle_model::{State, VehicleParams};
+use crate::config::Config;
+
+/// Counts of the gate decisions of one tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct GateCounts {
+    /// Leader relations, and how many of them have ω_log switched on.
+    pub leaders: u32,
+    pub leaders_on: u32,
+    /// (vehicle, NV, conflict point) candidates, and how many pass the gate.
+    pub lateral_candidates: u32,
+    pub lateral_on: u32,
+}
+
+/// Largest value of `field` at the positions `agent` is predicted to occupy over t_p, moving
+/// along its route at its current speed.
+fn field_on_prediction(
+    config: &Config,
+    x: &Intersection,
+    field: &RiskField,
+    agent: &Agent,
+) -> f64 {
+    let r = &config.risk;
+    let path = &x.routes[agent.route].path;
+    let n = (r.prediction_time_s / r.sample_period_s).round() as usize;
+    (0..=n)
+        .map(|k| {
+            let t = k as f64 * r.sample_period_s;
+            field.at(path.point_at(agent.s_m + agent.state.speed_mps * t))
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Γ^i(j) of eq. 19: i's field (from its current state) at j's predicted positions.
+pub fn risk_of(config: &Config, x: &Intersection, i: &Agent, j: &Agent) -> f64 {
+    let f = RiskField::new(&config.risk, &i.params, &i.state, i.steer_now_rad, i.kappa);
+    field_on_prediction(config, x, &f, j)
+}
+
+/// Fills in leaders, conflicts and gates for `agents`; `is_player[k]` says which agents are in
+/// the game (only players are neighbour conflict vehicles, and only players have them).
+pub fn assign_roles(
+    config: &Config,
+    x: &Intersection,
+    agents: &mut [Agent],
+    is_player: &[bool],
+) -> GateCounts {
+    let gate = config.risk.gate_enabled;
+    let gamma0 = config.risk.gamma_safe;
+    let on = config.risk.weight_on;
+    let mut counts = GateCounts::default();
+    let fields: Vec<RiskField> = agents
+        .iter()
+        .map(|a| RiskField::new(&config.risk, &a.params, &a.state, a.steer_now_rad, a.kappa))
+        .collect();
+    let n = agents.len();
+    for j in 0..n {
+        // Leader: the nearest vehicle ahead on a lane this route shares (itself included).
+        let route = agents[j].route;
+        let mut best: Option<(f64, Leader)> = None;
+        for k in 0..n {
+            if k == j {
+                continue;
+            }
+            let other = agents[k].route;
+            let same_route = (other == route).then_some((f64::NEG_INFINITY, f64::INFINITY, 0.0));
+            let shared = x.shared_of_route[route]
+                .iter()
+                .map(|&s| &x.shared_segments[s])
+                .filter(|s| s.other == other)
+                .map(|s| (s.from_m, s.to_m, s.offset_m));
+            for (from, to, offset) in same_route.into_iter().chain(shared) {
+                let s_on_mine = agents[k].s_m - offset;
+                let ahead = s_on_mine - agents[j].s_m;
+                // The leader must be on the shared stretch (with a body length of slack).
+                let slack = agents[k].params.length_m;
+                if ahead > 0.0
+                    && s_on_mine >= from - slack
+                    && s_on_mine <= to + slack
+                    && best.is_none_or(|(d, _)| ahead < d)
+                {
+                    best = Some((
+                        ahead,
+                        Leader {
+                            agent: k,
+                            offset_m: offset,
+                        },
+                    ));
+                }
+            }
+        }
+        agents[j].leader = best.map(|(_, l)| l);
+        agents[j].w_log = 0.0;
+        if let Some(l) = agents[j].leader {
+            counts.leaders += 1;
+            let hot = !gate
+                || field_on_prediction(config, x, &fields[j], &agents[l.agent]) > gamma0;
+            if hot {
+                counts.leaders_on += 1;
+                agents[j].w_log = on;
+            }
+        }
+
+        // Lateral conflict: the candidate with the largest term among those the gate passes.
+        agents[j].conflict = None;
+        agents[j].w_lat = 0.0;
+        if !is_player[j] {
+            continue;
+        }
+        let floor = config.cost.speed_floor_mps;
+        let xi = config.cost.lateral_xi_s2;
+        let mut chosen: Option<(f64, LateralConflict)> = None;
+        for &cp_idx in &x.conflicts_of_route[route] {
+            let cp = &x.conflict_points[cp_idx];
+            let s_self = cp.s_on(route);
+            if agents[j].s_m >= s_self {
+                continue; // already passed
+            }
+            let other_route = cp.other(route);
+            for k in 0..n {
+                if k == j || !is_player[k] || agents[k].route != other_route {
+                    continue;
+                }
+                let s_other = cp.s_on(other_route);
+                if agents[k].s_m >= s_other {
+                    continue;
+                }
+                counts.lateral_candidates += 1;
+                let hot = !gate
+                    || field_on_prediction(config, x, &fields[j], &agents[k]) > gamma0
+                    || field_on_prediction(config, x, &fields[k], &agents[j]) > gamma0;
+                if !hot {
+                    continue;
+                }
+                counts.lateral_on += 1;
+                let t_j = (s_self - agents[j].s_m) / agents[j].state.speed_mps.max(floor);
+                let t_k = (s_other - agents[k].s_m) / agents[k].state.speed_mps.max(floor);
+                let term = 1.0 / ((t_j - t_k).powi(2) + xi);
+                if chosen.is_none_or(|(t, _)| term > t) {
+                    chosen = Some((
+                        term,
+                        LateralConflict {
+                            agent: k,
+                            point: cp_idx,
+                            s_self_m: s_self,
+                            s_other_m: s_other,
+                        },
+                    ));
+                }
+            }
+        }
+        if let Some((_, cf)) = chosen {
+            agents[j].conflict = Some(cf);
+            agents[j].w_lat = on;
+        }
+    }
+    counts
+}
+
+/// Builds an agent (without roles) from a validated state.
+#[allow(clippy::too_many_arguments)]
+pub fn make_agent(
+    config: &Config,
+    x: &Intersection,
+    vehicle: usize,
+    route: usize,
+    params: VehicleParams,
+    state: State,
+    steer_now_rad: f64,
+    kappa: f64,
+    accel_prev_mps2: f64,
+) -> Agent {
+    let l = &config.limits;
+    let pr = x.routes[route].path.project(state.position());
+    let class = x.classify(
+        route,
+        pr.s_m,
+        state.position(),
+        state.heading_rad,
+        params.length_m,
+        params.width_m,
+    );
+    let a_max = l.accel_max_mps2;
+    let a_prev = accel_prev_mps2.clamp(-a_max, a_max);
+    let step = l.jerk_max_mps3 * config.tick.period_s();
+    let d_max = config.limits.steer_limit_rad(&config.vehicle);
+    Agent {
+        vehicle,
+        route,
+        params,
+        state,
+        steer_now_rad,
+        kappa,
+        k_s: safety_weight(kappa),
+        k_e: efficiency_weight(kappa),
+        class,
+        s_m: pr.s_m,
+        lateral_m: pr.lateral_m,
+        heading_err_rad: super::geometry::path::wrap_angle(state.heading_rad - pr.heading_rad),
+        accel_prev_mps2: a_prev,
+        accel_box: ((a_prev - step).max(-a_max), (a_prev + step).min(a_max)),
+        steer_box: (-d_max, d_max),
+        leader: None,
+        w_log: 0.0,
+        conflict: None,
+        w_lat: 0.0,
+        fixed: None,
+    }
+}
+
+/// Whether a class takes part in the game (paper: RVs and PVs are the players).
+pub fn is_player_class(class: VehicleClass) -> bool {
+    matches!(class, VehicleClass::RV | VehicleClass::PV)
+}

@@ -1,0 +1,526 @@
+//! [`Engine::step`]: one decision round (model.md §7, steps 2–4) as a pure function of the
+//! snapshot, the engine's persistent state (warm starts and previous commands) and the
+//! configuration.
+
+use super::aggressiveness::participation_in;
+use super::allocation::{fuzzy_shapley, verify};
+use super::best_response::Violation;
+use super::cost::{Agent, CostModel, Pred};
+use super::decision::{ConflictRef, Decision, Fallback, FallbackCounts, TickOutput, TickReport};
+use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, SolveStatus};
+use super::geometry::Intersection;
+use super::roles::{assign_roles, is_player_class, make_agent};
+use super::safe_command::{lane_keeping_steer, safe_accel};
+use super::snapshot::{Snapshot, SnapshotError};
+use super::vehicle_model::{State, VehicleParams};
+use crate::config::{Config, ConfigError, GameMode};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// What the engine remembers about a vehicle between ticks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Memory {
+    /// The command sent last tick (the jerk limit's reference).
+    accel_mps2: f64,
+    /// Warm starts: the last solution of the configured mode's game and of the noncooperative
+    /// game.
+    u_mode: [f64; 2],
+    u_noncooperative: [f64; 2],
+}
+
+/// The agents of one tick with their frozen roles.
+struct Prepared {
+    agents: Vec<Agent>,
+    is_player: Vec<bool>,
+    players: Vec<usize>,
+    stale: Vec<bool>,
+    over_capacity: Vec<bool>,
+    gates: super::roles::GateCounts,
+}
+
+/// A vehicle's own cost under a unilateral change of its decision.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UnilateralCost {
+    pub cost: f64,
+    /// Sum of its constraint violations (0 when every constraint holds).
+    pub violation: f64,
+    /// The hard boxes of its decision this tick.
+    pub accel_box: (f64, f64),
+    pub steer_box: (f64, f64),
+}
+
+/// The decision engine.
+#[derive(Debug, Clone)]
+pub struct Engine {
+    config: Config,
+    intersection: Intersection,
+    memory: BTreeMap<String, Memory>,
+}
+
+impl Engine {
+    /// An engine for a validated configuration.
+    pub fn new(config: Config) -> Result<Engine, ConfigError> {
+        config.validate()?;
+        let intersection = Intersection::from_config(&config)?;
+        Ok(Engine {
+            config,
+            intersection,
+            memory: BTreeMap::new(),
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub fn intersection(&self) -> &Intersection {
+        &self.intersection
+    }
+
+    /// The configured game mode.
+    pub fn mode(&self) -> GameMode {
+        self.config.game.mode
+    }
+
+    /// Changes the game mode from the next tick on.
+    pub fn set_mode(&mut self, mode: GameMode) {
+        if mode != self.config.game.mode {
+            self.config.game.mode = mode;
+            for m in self.memory.values_mut() {
+                m.u_mode = m.u_noncooperative;
+            }
+        }
+    }
+
+    /// Forgets every vehicle (warm starts and previous commands).
+    pub fn reset(&mut self) {
+        self.memory.clear();
+    }
+
+    /// Checks a snapshot without changing any state; returns the vehicles' route indices in
+    /// snapshot order.
+    pub fn validate(&self, snapshot: &Snapshot) -> Result<Vec<usize>, SnapshotError> {
+        let max = self.config.tick.max_vehicles as usize;
+        if snapshot.vehicles.len() > max {
+            return Err(SnapshotError::TooManyVehicles {
+                count: snapshot.vehicles.len(),
+                max,
+            });
+        }
+        let mut seen = BTreeSet::new();
+        snapshot
+            .vehicles
+            .iter()
+            .map(|v| {
+                v.validate()?;
+                if !seen.insert(v.id.as_str()) {
+                    return Err(SnapshotError::DuplicateId { id: v.id.clone() });
+                }
+                self.intersection
+                    .route_index(&v.route)
+                    .ok_or_else(|| SnapshotError::UnknownRoute {
+                        id: v.id.clone(),
+                        route: v.route.clone(),
+                    })
+            })
+            .collect()
+    }
+
+    /// Step 2 of a tick: agents in vehicle-id order with classes, roles and gates.
+    fn prepare(&self, snapshot: &Snapshot) -> Result<Prepared, SnapshotError> {
+        let routes = self.validate(snapshot)?;
+        let config = &self.config;
+        let x = &self.intersection;
+        // Agents in vehicle-id order, so the answer never depends on the snapshot's order.
+        let mut order: Vec<usize> = (0..snapshot.vehicles.len()).collect();
+        order.sort_by(|&a, &b| snapshot.vehicles[a].id.cmp(&snapshot.vehicles[b].id));
+        let mut agents: Vec<Agent> = Vec::with_capacity(order.len());
+        let mut stale = Vec::with_capacity(order.len());
+        let mut in_zone = Vec::with_capacity(order.len());
+        for &vi in &order {
+            let r = &snapshot.vehicles[vi];
+            let params = VehicleParams {
+                front_axle_m: config.vehicle.front_axle_m,
+                rear_axle_m: config.vehicle.rear_axle_m,
+                length_m: r.length_m.unwrap_or(config.vehicle.length_m),
+                width_m: r.width_m.unwrap_or(config.vehicle.width_m),
+            };
+            let state = State {
+                x_m: r.x_m,
+                y_m: r.y_m,
+                heading_rad: r.heading_rad,
+                speed_mps: r.speed_mps.min(config.limits.speed_max_mps),
+            };
+            let a_prev = self
+                .memory
+                .get(&r.id)
+                .map_or(r.accel_mps2, |m| m.accel_mps2);
+            let agent = make_agent(
+                config,
+                x,
+                vi,
+                routes[vi],
+                params,
+                state,
+                r.steer_rad,
+                r.kappa,
+                a_prev,
+            );
+            stale.push(r.report_age_ms > f64::from(config.tick.stale_after_ms));
+            in_zone.push(x.in_decision_zone(state.position()));
+            agents.push(agent);
+        }
+        let n = agents.len();
+
+        // Players: RVs and PVs in the decision zone with fresh reports, nearest the conflict
+        // zone first when there are more than the game may hold.
+        let mut candidates: Vec<usize> = (0..n)
+            .filter(|&i| in_zone[i] && !stale[i] && is_player_class(agents[i].class))
+            .collect();
+        let to_cz = |a: &Agent| (x.routes[a.route].cz_entry_s_m - a.s_m).max(0.0);
+        candidates.sort_by(|&a, &b| {
+            to_cz(&agents[a])
+                .total_cmp(&to_cz(&agents[b]))
+                .then(a.cmp(&b))
+        });
+        let max_players = config.game.max_players as usize;
+        let over: Vec<usize> = candidates.split_off(candidates.len().min(max_players));
+        let mut is_player = vec![false; n];
+        for &i in &candidates {
+            is_player[i] = true;
+        }
+        let mut over_capacity = vec![false; n];
+        for &i in &over {
+            over_capacity[i] = true;
+        }
+        for i in 0..n {
+            if stale[i] || over_capacity[i] {
+                // Held vehicles are predicted doing what they report; they get safe commands.
+                let r = &snapshot.vehicles[agents[i].vehicle];
+                agents[i].fixed = Some([r.accel_mps2, r.steer_rad]);
+            }
+        }
+        let gates = assign_roles(config, x, &mut agents, &is_player);
+        let players = (0..n).filter(|&i| is_player[i]).collect();
+        Ok(Prepared {
+            agents,
+            is_player,
+            players,
+            stale,
+            over_capacity,
+            gates,
+        })
+    }
+
+    /// A vehicle's own cost V^i and constraint violation if it alone changed its decision to
+    /// `u`, everyone else keeping `decided` (one decision per vehicle, in vehicle-id order).
+    /// Evaluated against the engine's state *before* the tick that produced `decided`: call it
+    /// on a clone taken before [`Engine::step`]. For equilibrium checks and diagnostics.
+    pub fn unilateral_cost(
+        &self,
+        snapshot: &Snapshot,
+        decided: &[[f64; 2]],
+        vehicle_id: &str,
+        u: [f64; 2],
+    ) -> Result<Option<UnilateralCost>, SnapshotError> {
+        let prep = self.prepare(snapshot)?;
+        let model = CostModel::new(&self.config, &self.intersection);
+        let agents = &prep.agents;
+        let Some(i) = (0..agents.len())
+            .find(|&i| snapshot.vehicles[agents[i].vehicle].id == vehicle_id)
+        else {
+            return Ok(None);
+        };
+        let mut preds: Vec<Pred> = (0..agents.len())
+            .map(|k| model.predict(&agents[k], decided[k]))
+            .collect();
+        preds[i] = model.predict(&agents[i], u);
+        let v = super::best_response::current_violation(&model, agents, &preds, i, u);
+        Ok(Some(UnilateralCost {
+            cost: model.cost(agents, &preds, i),
+            violation: v.sum(),
+            accel_box: agents[i].accel_box,
+            steer_box: agents[i].steer_box,
+        }))
+    }
+
+    /// Runs one tick. On a snapshot error nothing changes.
+    pub fn step(
+        &mut self,
+        snapshot: &Snapshot,
+        budget: &mut dyn Budget,
+    ) -> Result<TickOutput, SnapshotError> {
+        let Prepared {
+            agents,
+            is_player,
+            players,
+            stale,
+            over_capacity,
+            gates,
+        } = self.prepare(snapshot)?;
+        let config = &self.config;
+        let x = &self.intersection;
+        let model = CostModel::new(config, x);
+        let mode = config.game.mode;
+        let n = agents.len();
+        let held: Vec<bool> = (0..n).map(|i| agents[i].fixed.is_some()).collect();
+
+        // Warm starts.
+        let default_u = |a: &Agent| {
+            [
+                a.accel_prev_mps2.clamp(a.accel_box.0, a.accel_box.1),
+                lane_keeping_steer(config, x, a),
+            ]
+        };
+        let id_of = |i: usize| snapshot.vehicles[agents[i].vehicle].id.as_str();
+        let start_nc: Vec<[f64; 2]> = (0..n)
+            .map(|i| {
+                self.memory
+                    .get(id_of(i))
+                    .map_or_else(|| default_u(&agents[i]), |m| m.u_noncooperative)
+            })
+            .collect();
+        let start_mode: Vec<[f64; 2]> = (0..n)
+            .map(|i| {
+                self.memory
+                    .get(id_of(i))
+                    .map_or_else(|| default_u(&agents[i]), |m| m.u_mode)
+            })
+            .collect();
+
+        let mut stats = SolveStats::default();
+        let mut games = 0u32;
+        let zeros = vec![0.0; n];
+        let nc = solve_game(
+            &model,
+            &agents,
+            &objectives(&agents, &is_player, &zeros),
+            &start_nc,
+            budget,
+        );
+        games += 1;
+        stats.add(&nc.stats);
+        let tol = config.game.feasibility_tolerance;
+        let usable = |s: &GameSolution| {
+            s.status != SolveStatus::Failed && s.max_safety_violation(players.iter().copied()) <= tol
+        };
+        let costs = |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
+        let v_s = costs(&nc.preds);
+
+        let mut p: Vec<f64> = (0..n)
+            .map(|i| {
+                if is_player[i] {
+                    participation_in(mode, agents[i].kappa)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut fallback = vec![Fallback::None; n];
+        let mut reason: Vec<Option<String>> = vec![None; n];
+        let mut verification = None;
+        let mut allocated: Vec<Option<f64>> = vec![None; n];
+        let chosen: GameSolution;
+        let mut mode_warm: Option<Vec<[f64; 2]>> = None;
+        let mut status = nc.status;
+        let mut residual = nc.residual;
+        if mode == GameMode::Noncooperative || players.is_empty() {
+            for &i in &players {
+                allocated[i] = Some(v_s[i]);
+            }
+            chosen = nc.clone();
+        } else {
+            let game = solve_game(
+                &model,
+                &agents,
+                &objectives(&agents, &is_player, &p),
+                &start_mode,
+                budget,
+            );
+            games += 1;
+            stats.add(&game.stats);
+            mode_warm = Some(game.u.clone());
+            status = game.status;
+            residual = game.residual;
+            let check = |sol: &GameSolution, p: &[f64]| {
+                let v_g = costs(&sol.preds);
+                let pp: Vec<f64> = players.iter().map(|&i| p[i]).collect();
+                let vg: Vec<f64> = players.iter().map(|&i| v_g[i]).collect();
+                let vs: Vec<f64> = players.iter().map(|&i| v_s[i]).collect();
+                let h = fuzzy_shapley(&pp, &vg, &vs);
+                let ver = verify(&pp, &vg, &vs, &h, config.game.verification_tolerance);
+                (h, ver)
+            };
+            let (h, ver) = check(&game, &p);
+            verification = Some(ver.clone());
+            if usable(&game) && ver.passed() {
+                for (k, &i) in players.iter().enumerate() {
+                    allocated[i] = Some(h[k]);
+                }
+                chosen = game;
+            } else {
+                // Algorithm 1, step 21: failing vehicles (all of them if the solve failed or
+                // the coalition is not superadditive) get p_i = 0 and the game is solved again.
+                let all = !usable(&game) || !ver.superadditive || !ver.collective_ok;
+                let zeroed: Vec<usize> = if all {
+                    players.clone()
+                } else {
+                    ver.individual_failures.iter().map(|&k| players[k]).collect()
+                };
+                let why = if !usable(&game) {
+                    "the game's solution violates a safety constraint or failed"
+                } else if !ver.superadditive {
+                    "the coalition is not superadditive"
+                } else {
+                    "individual rationality failed"
+                };
+                for &i in &zeroed {
+                    p[i] = 0.0;
+                }
+                let retry_ok = if zeroed.len() < players.len() {
+                    let again = solve_game(
+                        &model,
+                        &agents,
+                        &objectives(&agents, &is_player, &p),
+                        &game.u,
+                        budget,
+                    );
+                    games += 1;
+                    stats.add(&again.stats);
+                    let (h2, ver2) = check(&again, &p);
+                    if usable(&again) && ver2.passed() {
+                        for (k, &i) in players.iter().enumerate() {
+                            allocated[i] = Some(h2[k]);
+                        }
+                        for &i in &zeroed {
+                            fallback[i] = Fallback::PZero;
+                            reason[i] = Some(why.to_string());
+                        }
+                        status = again.status;
+                        residual = again.residual;
+                        Some(again)
+                    } else {
+                        None
+                    }
+                } else {
+                    None
+                };
+                chosen = match retry_ok {
+                    Some(s) => s,
+                    None => {
+                        for &i in &players {
+                            p[i] = 0.0;
+                            fallback[i] = Fallback::Noncooperative;
+                            reason[i] = Some(why.to_string());
+                            allocated[i] = Some(v_s[i]);
+                        }
+                        nc.clone()
+                    }
+                };
+            }
+        }
+
+        // Safe commands where no usable solution exists for a vehicle.
+        let mut u = chosen.u.clone();
+        let mut counts = FallbackCounts::default();
+        for i in 0..n {
+            let unusable = is_player[i] && chosen.violations[i].safety() > tol;
+            let failed = chosen.status == SolveStatus::Failed;
+            let why = if stale[i] {
+                Some("stale report")
+            } else if over_capacity[i] {
+                Some("more players than game.max_players")
+            } else if failed {
+                Some("the solver failed")
+            } else if unusable && !usable(&nc) {
+                Some("no solution satisfies the TTC constraint")
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                fallback[i] = Fallback::SafeStop;
+                reason[i] = Some(why.to_string());
+                let steer = if held[i] || failed || !u[i][1].is_finite() {
+                    lane_keeping_steer(config, x, &agents[i])
+                } else {
+                    u[i][1]
+                };
+                u[i] = [safe_accel(config, x, &agents, i, &chosen.violations[i]), steer];
+            }
+            match fallback[i] {
+                Fallback::None => {}
+                Fallback::PZero => counts.p_zero += 1,
+                Fallback::Noncooperative => counts.noncooperative += 1,
+                Fallback::SafeStop => counts.safe_stop += 1,
+            }
+        }
+
+        // The decisions and their costs at the decisions actually sent.
+        let preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
+        let final_cost = costs(&preds);
+        let violations: Vec<Violation> = (0..n)
+            .map(|i| super::best_response::current_violation(&model, &agents, &preds, i, u[i]))
+            .collect();
+        let decisions: Vec<Decision> = (0..n)
+            .map(|i| {
+                let a = &agents[i];
+                Decision {
+                    vehicle_id: id_of(i).to_string(),
+                    accel_mps2: u[i][0],
+                    steer_rad: u[i][1],
+                    class: a.class,
+                    player: is_player[i],
+                    participation: p[i],
+                    fallback: fallback[i],
+                    reason: reason[i].clone(),
+                    cost: final_cost[i],
+                    allocated_cost: allocated[i],
+                    standalone_cost: is_player[i].then_some(v_s[i]),
+                    leader: a.leader.map(|l| id_of(l.agent).to_string()),
+                    conflict: a.conflict.map(|c| ConflictRef {
+                        vehicle_id: id_of(c.agent).to_string(),
+                        point: x.conflict_points[c.point].point,
+                    }),
+                    route_s_m: a.s_m,
+                    lateral_error_m: a.lateral_m,
+                    stale: stale[i],
+                }
+            })
+            .collect();
+
+        // Persistent state: previous commands and warm starts (the mode's own solution, even
+        // when a fallback was sent, so the next tick starts where this one's game ended).
+        let present: BTreeSet<&str> = (0..n).map(id_of).collect();
+        self.memory.retain(|id, _| present.contains(id.as_str()));
+        let mode_u = mode_warm.unwrap_or_else(|| nc.u.clone());
+        for i in 0..n {
+            self.memory.insert(
+                id_of(i).to_string(),
+                Memory {
+                    accel_mps2: u[i][0],
+                    u_mode: mode_u[i],
+                    u_noncooperative: nc.u[i],
+                },
+            );
+        }
+
+        let report = TickReport {
+            tick: snapshot.tick,
+            mode,
+            vehicles: n as u32,
+            players: players.len() as u32,
+            status,
+            residual,
+            stats,
+            games,
+            max_safety_violation: players
+                .iter()
+                .map(|&i| violations[i].safety())
+                .fold(0.0, f64::max),
+            max_tracking_violation: violations.iter().map(Violation::tracking).fold(0.0, f64::max),
+            fallbacks: counts,
+            gates,
+            verification,
+        };
+        Ok(TickOutput { decisions, report })
+    }
+}

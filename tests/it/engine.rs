@@ -1,0 +1,404 @@
+//! The decision engine as a specification: game properties on the paper's snapshots, limits on
+//! random snapshots, determinism, and invalid input as error values.
+
+use intersection_manager::config::{Config, GameMode};
+use intersection_manager::engine::vehicle_model::{advance, State, VehicleParams};
+use intersection_manager::engine::{
+    Engine, Fallback, Snapshot, SnapshotError, TickOutput, Unlimited, VehicleReport,
+};
+use intersection_manager::scenarios::{paper_case, paper_case_names};
+use proptest::prelude::*;
+
+fn engine(mode: GameMode) -> Engine {
+    let mut c = Config::default();
+    c.game.mode = mode;
+    Engine::new(c).unwrap()
+}
+
+fn case(name: &str, e: &Engine) -> Snapshot {
+    paper_case(name).unwrap().snapshot(e.intersection())
+}
+
+/// Moves every vehicle of `snap` by one tick under the decisions, as an ideal vehicle would.
+fn drive(e: &Engine, snap: &Snapshot, out: &TickOutput) -> Snapshot {
+    let c = e.config();
+    let p = VehicleParams {
+        front_axle_m: c.vehicle.front_axle_m,
+        rear_axle_m: c.vehicle.rear_axle_m,
+        length_m: c.vehicle.length_m,
+        width_m: c.vehicle.width_m,
+    };
+    let mut next = snap.clone();
+    next.tick += 1;
+    for v in &mut next.vehicles {
+        let d = out
+            .decisions
+            .iter()
+            .find(|d| d.vehicle_id == v.id)
+            .unwrap();
+        let s = State {
+            x_m: v.x_m,
+            y_m: v.y_m,
+            heading_rad: v.heading_rad,
+            speed_mps: v.speed_mps,
+        };
+        let n = advance(
+            &p,
+            &s,
+            d.accel_mps2,
+            d.steer_rad,
+            c.tick.period_s(),
+            c.limits.speed_max_mps,
+        );
+        v.x_m = n.x_m;
+        v.y_m = n.y_m;
+        v.heading_rad = n.heading_rad;
+        v.speed_mps = n.speed_mps;
+        v.accel_mps2 = d.accel_mps2;
+        v.steer_rad = d.steer_rad;
+    }
+    next
+}
+
+/// The snapshots of a scenario over its first `ticks` ticks in `mode`, with the engine state
+/// before each.
+fn trajectory(name: &str, mode: GameMode, ticks: usize) -> Vec<(Engine, Snapshot, TickOutput)> {
+    let mut e = engine(mode);
+    let mut snap = case(name, &e);
+    let mut out = Vec::new();
+    for _ in 0..ticks {
+        let before = e.clone();
+        let o = e.step(&snap, &mut Unlimited).unwrap();
+        let next = drive(&e, &snap, &o);
+        out.push((before, snap, o));
+        snap = next;
+    }
+    out
+}
+
+fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, out: &TickOutput) {
+    let c = e.config();
+    let steer_lim = c.limits.steer_limit_rad(&c.vehicle);
+    let jerk_step = c.limits.jerk_max_mps3 * c.tick.period_s();
+    assert_eq!(out.decisions.len(), snap.vehicles.len());
+    for d in &out.decisions {
+        assert!(d.accel_mps2.is_finite() && d.steer_rad.is_finite(), "{d:?}");
+        assert!(d.accel_mps2.abs() <= c.limits.accel_max_mps2 + 1e-12, "{d:?}");
+        assert!(d.steer_rad.abs() <= steer_lim + 1e-12, "{d:?}");
+        let a_prev = prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
+        assert!(
+            (d.accel_mps2 - a_prev).abs() <= jerk_step + 1e-9,
+            "jerk: {} after {a_prev}",
+            d.accel_mps2
+        );
+        // Side slip |β| ≤ atan(0.02·μ·g).
+        let beta = (c.vehicle.rear_axle_m / (c.vehicle.front_axle_m + c.vehicle.rear_axle_m)
+            * d.steer_rad.tan())
+        .atan();
+        assert!(beta.abs() <= (0.02 * c.vehicle.tyre_road_mu * 9.81f64).atan() + 1e-12);
+    }
+}
+
+#[test]
+fn every_paper_case_runs_in_every_mode_within_the_limits() {
+    for name in paper_case_names() {
+        for mode in GameMode::ALL {
+            let traj = trajectory(&name, mode, 40);
+            for (k, (_, snap, out)) in traj.iter().enumerate() {
+                let prev = |id: &str| {
+                    if k == 0 {
+                        0.0
+                    } else {
+                        traj[k - 1]
+                            .2
+                            .decisions
+                            .iter()
+                            .find(|d| d.vehicle_id == id)
+                            .unwrap()
+                            .accel_mps2
+                    }
+                };
+                limits_hold(&traj[0].0, snap, &prev, out);
+                assert_ne!(out.report.status, intersection_manager::engine::SolveStatus::Failed);
+            }
+        }
+    }
+}
+
+#[test]
+fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
+    for name in paper_case_names() {
+        for (_, _, out) in trajectory(&name, GameMode::Grand, 30) {
+            let players: Vec<_> = out.decisions.iter().filter(|d| d.player).collect();
+            if players.iter().any(|d| d.fallback != Fallback::None) {
+                continue;
+            }
+            let grand: f64 = players.iter().map(|d| d.cost).sum();
+            let nc: f64 = players.iter().map(|d| d.standalone_cost.unwrap()).sum();
+            assert!(
+                grand <= nc + 1e-6 * (1.0 + nc.abs()),
+                "{name} tick {}: grand {grand} > noncooperative {nc}",
+                out.report.tick
+            );
+        }
+    }
+}
+
+/// In the noncooperative equilibrium no vehicle can lower its own cost (with its constraint
+/// penalty) by changing only its own decision within its limits.
+#[test]
+fn noncooperative_solution_is_an_equilibrium() {
+    let penalty = Config::default().game.slack_penalty;
+    for name in ["paper-case1-b", "paper-case2", "paper-case3"] {
+        for (before, snap, out) in trajectory(name, GameMode::Noncooperative, 25)
+            .into_iter()
+            .step_by(4)
+        {
+            let decided: Vec<[f64; 2]> = out
+                .decisions
+                .iter()
+                .map(|d| [d.accel_mps2, d.steer_rad])
+                .collect();
+            for (k, d) in out.decisions.iter().enumerate() {
+                if d.fallback != Fallback::None {
+                    continue;
+                }
+                let at = |u: [f64; 2]| {
+                    let c = before
+                        .unilateral_cost(&snap, &decided, &d.vehicle_id, u)
+                        .unwrap()
+                        .unwrap();
+                    (c.cost + penalty * c.violation, c)
+                };
+                let (here, c0) = at(decided[k]);
+                let (a0, a1) = c0.accel_box;
+                let (s0, s1) = c0.steer_box;
+                let mut best = f64::INFINITY;
+                for ia in 0..=20 {
+                    for is in 0..=40 {
+                        let u = [
+                            a0 + (a1 - a0) * ia as f64 / 20.0,
+                            s0 + (s1 - s0) * is as f64 / 40.0,
+                        ];
+                        best = best.min(at(u).0);
+                    }
+                }
+                let tol = 1e-3 * (1.0 + here.abs());
+                assert!(
+                    best >= here - tol,
+                    "{name} tick {} {}: own cost {here} but a unilateral change reaches {best}",
+                    out.report.tick,
+                    d.vehicle_id
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fuzzy_allocation_passes_verification_on_the_paper_cases() {
+    for name in paper_case_names() {
+        let (_, _, out) = trajectory(&name, GameMode::Fuzzy, 1).remove(0);
+        let v = out.report.verification.expect("fuzzy mode verifies");
+        assert!(v.passed(), "{name}: {v:?}");
+        for d in out.decisions.iter().filter(|d| d.player) {
+            let h = d.allocated_cost.unwrap();
+            assert!(h <= d.standalone_cost.unwrap() * (1.0 + 1e-6) + 1e-6, "{d:?}");
+        }
+    }
+}
+
+#[test]
+fn same_input_gives_bit_identical_decisions() {
+    for mode in GameMode::ALL {
+        let a = trajectory("paper-case3", mode, 15);
+        let b = trajectory("paper-case3", mode, 15);
+        for ((_, _, x), (_, _, y)) in a.iter().zip(&b) {
+            for (p, q) in x.decisions.iter().zip(&y.decisions) {
+                assert_eq!(p.accel_mps2.to_bits(), q.accel_mps2.to_bits());
+                assert_eq!(p.steer_rad.to_bits(), q.steer_rad.to_bits());
+            }
+            assert_eq!(x.report, y.report);
+        }
+    }
+}
+
+#[test]
+fn snapshot_order_does_not_matter() {
+    let mut e1 = engine(GameMode::Fuzzy);
+    let mut e2 = engine(GameMode::Fuzzy);
+    let snap = case("paper-case3", &e1);
+    let mut rev = snap.clone();
+    rev.vehicles.reverse();
+    let a = e1.step(&snap, &mut Unlimited).unwrap();
+    let b = e2.step(&rev, &mut Unlimited).unwrap();
+    assert_eq!(a, b);
+}
+
+fn report(id: &str) -> VehicleReport {
+    VehicleReport {
+        id: id.to_string(),
+        route: "M1-inside-left".into(),
+        x_m: -20.0,
+        y_m: -2.0,
+        heading_rad: 0.0,
+        speed_mps: 5.0,
+        accel_mps2: 0.0,
+        steer_rad: 0.0,
+        kappa: 0.0,
+        length_m: None,
+        width_m: None,
+        report_age_ms: 0.0,
+    }
+}
+
+#[test]
+fn invalid_snapshots_are_error_values() {
+    let mut e = engine(GameMode::Fuzzy);
+    type Edit = fn(&mut VehicleReport);
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        ("nan x", |r| r.x_m = f64::NAN, "x_m"),
+        ("infinite y", |r| r.y_m = f64::INFINITY, "y_m"),
+        ("negative speed", |r| r.speed_mps = -1.0, "speed_mps"),
+        ("absurd speed", |r| r.speed_mps = 1e6, "speed_mps"),
+        ("nan heading", |r| r.heading_rad = f64::NAN, "heading_rad"),
+        ("accel", |r| r.accel_mps2 = 100.0, "accel_mps2"),
+        ("steer", |r| r.steer_rad = 3.0, "steer_rad"),
+        ("kappa", |r| r.kappa = 1.5, "kappa"),
+        ("length", |r| r.length_m = Some(0.0), "length_m"),
+        ("width", |r| r.width_m = Some(f64::NAN), "width_m"),
+        ("age", |r| r.report_age_ms = -5.0, "report_age_ms"),
+        ("route", |r| r.route = "M9-inside-left".into(), "route"),
+        ("id", |r| r.id = "bad id!".into(), "id"),
+        ("long id", |r| r.id = "x".repeat(10_000), "id"),
+        ("empty id", |r| r.id = String::new(), "id"),
+    ];
+    for (what, edit, field) in cases {
+        let mut r = report("V1");
+        edit(&mut r);
+        let snap = Snapshot {
+            tick: 1,
+            vehicles: vec![report("V0"), r],
+        };
+        let err = e.step(&snap, &mut Unlimited).unwrap_err();
+        let msg = err.to_string();
+        match &err {
+            SnapshotError::InvalidField { field: f, .. } => assert_eq!(*f, field, "{what}"),
+            SnapshotError::UnknownRoute { .. } => assert_eq!(field, "route", "{what}"),
+            SnapshotError::InvalidId { .. } => assert_eq!(field, "id", "{what}"),
+            other => panic!("{what}: unexpected {other:?}"),
+        }
+        assert!(msg.len() < 300, "{what}: error message too long: {msg}");
+    }
+    let dup = Snapshot {
+        tick: 1,
+        vehicles: vec![report("V1"), report("V1")],
+    };
+    assert!(matches!(
+        e.step(&dup, &mut Unlimited),
+        Err(SnapshotError::DuplicateId { .. })
+    ));
+    // After all that the engine still works.
+    let ok = Snapshot {
+        tick: 2,
+        vehicles: vec![report("V1")],
+    };
+    assert_eq!(e.step(&ok, &mut Unlimited).unwrap().decisions.len(), 1);
+}
+
+#[test]
+fn too_many_vehicles_is_refused_and_too_many_players_are_held() {
+    let mut c = Config::default();
+    c.tick.max_vehicles = 3;
+    let mut e = Engine::new(c.clone()).unwrap();
+    let snap = Snapshot {
+        tick: 0,
+        vehicles: (0..4)
+            .map(|k| {
+                let mut r = report(&format!("V{k}"));
+                r.x_m = -20.0 - 8.0 * k as f64;
+                r
+            })
+            .collect(),
+    };
+    assert!(matches!(
+        e.step(&snap, &mut Unlimited),
+        Err(SnapshotError::TooManyVehicles { count: 4, max: 3 })
+    ));
+    c.tick.max_vehicles = 10;
+    c.game.max_players = 2;
+    let mut e = Engine::new(c).unwrap();
+    let out = e.step(&snap, &mut Unlimited).unwrap();
+    let players: Vec<_> = out.decisions.iter().filter(|d| d.player).map(|d| d.vehicle_id.as_str()).collect();
+    assert_eq!(players, vec!["V0", "V1"], "the two nearest the conflict zone play");
+    for d in out.decisions.iter().filter(|d| !d.player) {
+        assert_eq!(d.fallback, Fallback::SafeStop);
+        assert!(d.reason.as_deref().unwrap().contains("max_players"));
+    }
+}
+
+#[test]
+fn stale_vehicles_are_held_and_get_safe_commands() {
+    let mut e = engine(GameMode::Fuzzy);
+    let mut snap = case("paper-case1-b", &e);
+    snap.vehicles[1].report_age_ms = 1000.0;
+    let out = e.step(&snap, &mut Unlimited).unwrap();
+    let d = out.decisions.iter().find(|d| d.vehicle_id == "V2").unwrap();
+    assert!(d.stale && !d.player);
+    assert_eq!(d.fallback, Fallback::SafeStop);
+    assert!(d.accel_mps2 < 0.0, "a stale RV is told to brake: {d:?}");
+}
+
+fn arb_report(k: usize) -> impl Strategy<Value = (usize, f64, f64, f64, f64, f64, f64, f64, f64)> {
+    (
+        0usize..16,
+        0.0..100.0f64,
+        -0.5..0.5f64,
+        -0.1..0.1f64,
+        0.0..9.0f64,
+        -3.0..3.0f64,
+        -0.3..0.3f64,
+        -1.0..1.0f64,
+        0.0..500.0f64,
+    )
+        .prop_map(move |t| {
+            let _ = k;
+            t
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn decisions_on_random_snapshots_respect_the_limits(
+        vs in prop::collection::vec(arb_report(0), 1..14),
+        mode in prop::sample::select(GameMode::ALL.to_vec()),
+    ) {
+        let mut e = engine(mode);
+        let x = e.intersection().clone();
+        let vehicles: Vec<VehicleReport> = vs.iter().enumerate().map(|(k, &(ri, s, lat, dh, v, a, st, kappa, age))| {
+            let route = &x.routes[ri % x.routes.len()];
+            let p = route.path.point_at(s);
+            let h = route.path.heading_at(s);
+            let n = intersection_manager::engine::geometry::Vec2::from_heading(h).left();
+            VehicleReport {
+                id: format!("R{k}"),
+                route: route.id.clone(),
+                x_m: p.x + n.x * lat,
+                y_m: p.y + n.y * lat,
+                heading_rad: h + dh,
+                speed_mps: v,
+                accel_mps2: a,
+                steer_rad: st,
+                kappa,
+                length_m: None,
+                width_m: None,
+                report_age_ms: age,
+            }
+        }).collect();
+        let snap = Snapshot { tick: 0, vehicles };
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        let prev = |id: &str| snap.vehicles.iter().find(|v| v.id == id).unwrap().accel_mps2;
+        limits_hold(&e, &snap, &prev, &out);
+    }
+}
