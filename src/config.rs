@@ -318,10 +318,7 @@ impl Config {
             return Err(ConfigError::OutOfRange {
                 key: "intersection.movements",
                 value: format!("{} lists", i.movements.len()),
-                expected: format!(
-                    "one list of movements per lane ({} lanes)",
-                    i.lanes_per_arm
-                ),
+                expected: format!("one list of movements per lane ({} lanes)", i.lanes_per_arm),
             });
         }
         if i.movements.iter().all(|m| m.is_empty()) {
@@ -339,7 +336,12 @@ impl Config {
         check_f("vehicle.tyre_road_mu", v.tyre_road_mu, 0.05, 1.5)?;
         let l = &self.limits;
         check_f("limits.ttc_min_s", l.ttc_min_s, 0.1, 10.0)?;
-        check_f("limits.lateral_error_max_m", l.lateral_error_max_m, 0.01, 2.0)?;
+        check_f(
+            "limits.lateral_error_max_m",
+            l.lateral_error_max_m,
+            0.01,
+            2.0,
+        )?;
         check_f(
             "limits.heading_error_max_deg",
             l.heading_error_max_deg,
@@ -521,7 +523,8 @@ mod tests {
 
     #[test]
     fn partial_file_overrides_only_its_keys() {
-        let c = Config::from_toml_str("[game]\nmode = \"grand\"\n[tick]\nperiod_ms = 50\n").unwrap();
+        let c =
+            Config::from_toml_str("[game]\nmode = \"grand\"\n[tick]\nperiod_ms = 50\n").unwrap();
         assert_eq!(c.game.mode, GameMode::Grand);
         assert_eq!(c.tick.period_ms, 50);
         assert_eq!(c.limits.speed_max_mps, 8.0);

@@ -88,7 +88,7 @@ impl Verification {
 pub fn verify(p: &[f64], v_g: &[f64], v_s: &[f64], h: &[f64], tol: f64) -> Verification {
     let n = p.len();
     let individual_failures = (0..n)
-        .filter(|&i| !(h[i] <= v_s[i] + tol * (1.0 + v_s[i].abs())))
+        .filter(|&i| h[i].is_nan() || h[i] > v_s[i] + tol * (1.0 + v_s[i].abs()))
         .collect();
     let value = coalition_value(p, v_g, v_s);
     let sum_h: f64 = h.iter().sum();

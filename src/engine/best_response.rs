@@ -145,7 +145,6 @@ pub fn best_response(
     u0: [f64; 2],
 ) -> ([f64; 2], Violation, BestResponseStats) {
     let config = model.config;
-    let g = &config.game;
     let agent = &agents[i];
     let ev = Evaluator {
         model,
@@ -211,10 +210,7 @@ fn sqp(
     let merit = |p: &Point, u: [f64; 2]| merit_of(config, agent, p, u);
     let mut here = ev.eval(preds, u);
     stats.evaluations += 1;
-    let mut trust = [
-        (agent.accel_box.1 - agent.accel_box.0).max(1e-3),
-        0.1f64,
-    ];
+    let mut trust = [(agent.accel_box.1 - agent.accel_box.0).max(1e-3), 0.1f64];
     let t_h = config.cost.horizon_s;
     let l = &config.limits;
     for _ in 0..g.max_sqp_iterations {

@@ -147,6 +147,10 @@ pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Object
     out
 }
 
+/// A snapshot of the iterate: total safety violation, decisions, predictions, violations,
+/// residual.
+type Iterate = (f64, Vec<[f64; 2]>, Vec<Pred>, Vec<Violation>, f64);
+
 /// Solves the game from `start` (one decision per agent).
 pub fn solve_game(
     model: &CostModel,
@@ -157,7 +161,9 @@ pub fn solve_game(
 ) -> GameSolution {
     let n = agents.len();
     let g = &model.config.game;
-    let mut u: Vec<[f64; 2]> = (0..n).map(|i| agents[i].fixed.unwrap_or(start[i])).collect();
+    let mut u: Vec<[f64; 2]> = (0..n)
+        .map(|i| agents[i].fixed.unwrap_or(start[i]))
+        .collect();
     let mut preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
     let mut violations: Vec<Violation> = (0..n)
         .map(|i| current_violation(model, agents, &preds, i, u[i]))
@@ -175,7 +181,7 @@ pub fn solve_game(
         };
     }
     let total_safety = |v: &[Violation]| v.iter().map(Violation::safety).sum::<f64>();
-    let mut best: Option<(f64, Vec<[f64; 2]>, Vec<Pred>, Vec<Violation>, f64)> = None;
+    let mut best: Option<Iterate> = None;
     let mut status = SolveStatus::IterationLimit;
     let mut residual = f64::INFINITY;
     'sweeps: for _ in 0..g.max_sweeps {
@@ -200,7 +206,13 @@ pub fn solve_game(
         }
         let safety = total_safety(&violations);
         if best.as_ref().is_none_or(|b| safety <= b.0 + 1e-12) {
-            best = Some((safety, u.clone(), preds.clone(), violations.clone(), residual));
+            best = Some((
+                safety,
+                u.clone(),
+                preds.clone(),
+                violations.clone(),
+                residual,
+            ));
         }
         if residual <= g.tolerance {
             status = SolveStatus::Converged;
@@ -216,7 +228,9 @@ pub fn solve_game(
         }
     }
     let finite = u.iter().all(|x| x[0].is_finite() && x[1].is_finite())
-        && preds.iter().all(|p| p.s_m.is_finite() && p.speed_mps.is_finite());
+        && preds
+            .iter()
+            .all(|p| p.s_m.is_finite() && p.speed_mps.is_finite());
     if !finite {
         status = SolveStatus::Failed;
     }

@@ -37,7 +37,7 @@ impl RiskField {
     ) -> RiskField {
         let dir = Vec2::from_heading(state.heading_rad);
         RiskField {
-            rear_axle: state.position().sub(dir.scale(params.rear_axle_m)),
+            rear_axle: state.position().minus(dir.scale(params.rear_axle_m)),
             heading: state.heading_rad,
             curvature: steer_rad.tan() / params.wheelbase_m(),
             reach_m: state.speed_mps * cfg.prediction_time_s,
@@ -50,16 +50,16 @@ impl RiskField {
     /// Γ at point `p`.
     pub fn at(&self, p: Vec2) -> f64 {
         let dir = Vec2::from_heading(self.heading);
-        let rel = p.sub(self.rear_axle);
+        let rel = p.minus(self.rear_axle);
         let (s, dist) = if self.curvature.abs() < 1e-6 {
             (rel.dot(dir), dir.cross(rel).abs())
         } else {
             let r = 1.0 / self.curvature; // signed: positive to the left
-            let centre = self.rear_axle.add(dir.left().scale(r));
-            let radial = p.sub(centre);
+            let centre = self.rear_axle.plus(dir.left().scale(r));
+            let radial = p.minus(centre);
             let dist = (radial.norm() - r.abs()).abs();
             // Angle travelled around the centre from G_r in the direction of motion.
-            let start = self.rear_axle.sub(centre).angle();
+            let start = self.rear_axle.minus(centre).angle();
             let mut turned = self.curvature.signum() * (radial.angle() - start);
             turned = turned.rem_euclid(2.0 * std::f64::consts::PI);
             (turned * r.abs(), dist)

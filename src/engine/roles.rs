@@ -25,12 +25,7 @@ pub struct GateCounts {
 
 /// Largest value of `field` at the positions `agent` is predicted to occupy over t_p, moving
 /// along its route at its current speed.
-fn field_on_prediction(
-    config: &Config,
-    x: &Intersection,
-    field: &RiskField,
-    agent: &Agent,
-) -> f64 {
+fn field_on_prediction(config: &Config, x: &Intersection, field: &RiskField, agent: &Agent) -> f64 {
     let r = &config.risk;
     let path = &x.routes[agent.route].path;
     let n = (r.prediction_time_s / r.sample_period_s).round() as usize;
@@ -104,8 +99,8 @@ pub fn assign_roles(
         agents[j].w_log = 0.0;
         if let Some(l) = agents[j].leader {
             counts.leaders += 1;
-            let hot = !gate
-                || field_on_prediction(config, x, &fields[j], &agents[l.agent]) > gamma0;
+            let hot =
+                !gate || field_on_prediction(config, x, &fields[j], &agents[l.agent]) > gamma0;
             if hot {
                 counts.leaders_on += 1;
                 agents[j].w_log = on;

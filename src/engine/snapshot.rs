@@ -125,8 +125,22 @@ impl VehicleReport {
         check_vehicle_id(&self.id)?;
         let id = &self.id;
         let p = POSITION_ABS_MAX_M;
-        field(id, "x_m", self.x_m, -p, p, "must be finite and within 10 km")?;
-        field(id, "y_m", self.y_m, -p, p, "must be finite and within 10 km")?;
+        field(
+            id,
+            "x_m",
+            self.x_m,
+            -p,
+            p,
+            "must be finite and within 10 km",
+        )?;
+        field(
+            id,
+            "y_m",
+            self.y_m,
+            -p,
+            p,
+            "must be finite and within 10 km",
+        )?;
         let h = HEADING_ABS_MAX_RAD;
         field(id, "heading_rad", self.heading_rad, -h, h, "must be finite")?;
         field(
@@ -157,10 +171,24 @@ impl VehicleReport {
         )?;
         field(id, "kappa", self.kappa, -1.0, 1.0, "must be in [-1, 1]")?;
         if let Some(l) = self.length_m {
-            field(id, "length_m", l, LENGTH_M.0, LENGTH_M.1, "must be in [1, 30] m")?;
+            field(
+                id,
+                "length_m",
+                l,
+                LENGTH_M.0,
+                LENGTH_M.1,
+                "must be in [1, 30] m",
+            )?;
         }
         if let Some(w) = self.width_m {
-            field(id, "width_m", w, WIDTH_M.0, WIDTH_M.1, "must be in [0.5, 4] m")?;
+            field(
+                id,
+                "width_m",
+                w,
+                WIDTH_M.0,
+                WIDTH_M.1,
+                "must be in [0.5, 4] m",
+            )?;
         }
         field(
             id,

@@ -225,8 +225,8 @@ impl Engine {
         let prep = self.prepare(snapshot)?;
         let model = CostModel::new(&self.config, &self.intersection);
         let agents = &prep.agents;
-        let Some(i) = (0..agents.len())
-            .find(|&i| snapshot.vehicles[agents[i].vehicle].id == vehicle_id)
+        let Some(i) =
+            (0..agents.len()).find(|&i| snapshot.vehicles[agents[i].vehicle].id == vehicle_id)
         else {
             return Ok(None);
         };
@@ -301,9 +301,11 @@ impl Engine {
         stats.add(&nc.stats);
         let tol = config.game.feasibility_tolerance;
         let usable = |s: &GameSolution| {
-            s.status != SolveStatus::Failed && s.max_safety_violation(players.iter().copied()) <= tol
+            s.status != SolveStatus::Failed
+                && s.max_safety_violation(players.iter().copied()) <= tol
         };
-        let costs = |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
+        let costs =
+            |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
         let v_s = costs(&nc.preds);
 
         let mut p: Vec<f64> = (0..n)
@@ -364,7 +366,10 @@ impl Engine {
                 let zeroed: Vec<usize> = if all {
                     players.clone()
                 } else {
-                    ver.individual_failures.iter().map(|&k| players[k]).collect()
+                    ver.individual_failures
+                        .iter()
+                        .map(|&k| players[k])
+                        .collect()
                 };
                 let why = if !usable(&game) {
                     "the game's solution violates a safety constraint or failed"
@@ -444,7 +449,10 @@ impl Engine {
                 } else {
                     u[i][1]
                 };
-                u[i] = [safe_accel(config, x, &agents, i, &chosen.violations[i]), steer];
+                u[i] = [
+                    safe_accel(config, x, &agents, i, &chosen.violations[i]),
+                    steer,
+                ];
             }
             match fallback[i] {
                 Fallback::None => {}
@@ -516,7 +524,10 @@ impl Engine {
                 .iter()
                 .map(|&i| violations[i].safety())
                 .fold(0.0, f64::max),
-            max_tracking_violation: violations.iter().map(Violation::tracking).fold(0.0, f64::max),
+            max_tracking_violation: violations
+                .iter()
+                .map(Violation::tracking)
+                .fold(0.0, f64::max),
             fallbacks: counts,
             gates,
             verification,

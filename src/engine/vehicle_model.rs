@@ -75,7 +75,10 @@ pub fn travel(v0: f64, accel: f64, dt: f64, v_max: f64) -> (f64, f64) {
         if t_sat >= dt {
             (v0 * dt + 0.5 * accel * dt * dt, v0 + accel * dt)
         } else {
-            (v0 * t_sat + 0.5 * accel * t_sat * t_sat + v_max * (dt - t_sat), v_max)
+            (
+                v0 * t_sat + 0.5 * accel * t_sat * t_sat + v_max * (dt - t_sat),
+                v_max,
+            )
         }
     } else if accel < 0.0 {
         let t_stop = v0 / -accel;
@@ -181,7 +184,12 @@ mod tests {
         for (a, d) in [(0.5, 0.2), (-1.0, -0.25), (0.0, 0.0), (1.5, 0.05)] {
             let e = advance(&p, &s, a, d, 1.0, 100.0);
             let r = rk4(&p, s, a, d, 1.0, 2000);
-            assert!((e.x_m - r.x_m).abs() < 1e-8, "x {a} {d}: {} vs {}", e.x_m, r.x_m);
+            assert!(
+                (e.x_m - r.x_m).abs() < 1e-8,
+                "x {a} {d}: {} vs {}",
+                e.x_m,
+                r.x_m
+            );
             assert!((e.y_m - r.y_m).abs() < 1e-8);
             assert!((e.heading_rad - r.heading_rad).abs() < 1e-9);
             assert!((e.speed_mps - r.speed_mps).abs() < 1e-9);
@@ -190,7 +198,10 @@ mod tests {
 
     #[test]
     fn speed_is_clipped() {
-        assert_eq!(travel(7.5, 2.0, 1.0, 8.0), (7.5 * 0.25 + 0.0625 + 8.0 * 0.75, 8.0));
+        assert_eq!(
+            travel(7.5, 2.0, 1.0, 8.0),
+            (7.5 * 0.25 + 0.0625 + 8.0 * 0.75, 8.0)
+        );
         let (d, v) = travel(1.0, -4.0, 1.0, 8.0);
         assert_eq!(v, 0.0);
         assert!((d - 0.125).abs() < 1e-12);

@@ -31,11 +31,7 @@ fn drive(e: &Engine, snap: &Snapshot, out: &TickOutput) -> Snapshot {
     let mut next = snap.clone();
     next.tick += 1;
     for v in &mut next.vehicles {
-        let d = out
-            .decisions
-            .iter()
-            .find(|d| d.vehicle_id == v.id)
-            .unwrap();
+        let d = out.decisions.iter().find(|d| d.vehicle_id == v.id).unwrap();
         let s = State {
             x_m: v.x_m,
             y_m: v.y_m,
@@ -83,9 +79,13 @@ fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, ou
     assert_eq!(out.decisions.len(), snap.vehicles.len());
     for d in &out.decisions {
         assert!(d.accel_mps2.is_finite() && d.steer_rad.is_finite(), "{d:?}");
-        assert!(d.accel_mps2.abs() <= c.limits.accel_max_mps2 + 1e-12, "{d:?}");
+        assert!(
+            d.accel_mps2.abs() <= c.limits.accel_max_mps2 + 1e-12,
+            "{d:?}"
+        );
         assert!(d.steer_rad.abs() <= steer_lim + 1e-12, "{d:?}");
-        let a_prev = prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
+        let a_prev =
+            prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
         assert!(
             (d.accel_mps2 - a_prev).abs() <= jerk_step + 1e-9,
             "jerk: {} after {a_prev}",
@@ -119,7 +119,10 @@ fn every_paper_case_runs_in_every_mode_within_the_limits() {
                     }
                 };
                 limits_hold(&traj[0].0, snap, &prev, out);
-                assert_ne!(out.report.status, intersection_manager::engine::SolveStatus::Failed);
+                assert_ne!(
+                    out.report.status,
+                    intersection_manager::engine::SolveStatus::Failed
+                );
             }
         }
     }
@@ -203,7 +206,10 @@ fn fuzzy_allocation_passes_verification_on_the_paper_cases() {
         assert!(v.passed(), "{name}: {v:?}");
         for d in out.decisions.iter().filter(|d| d.player) {
             let h = d.allocated_cost.unwrap();
-            assert!(h <= d.standalone_cost.unwrap() * (1.0 + 1e-6) + 1e-6, "{d:?}");
+            assert!(
+                h <= d.standalone_cost.unwrap() * (1.0 + 1e-6) + 1e-6,
+                "{d:?}"
+            );
         }
     }
 }
@@ -329,8 +335,17 @@ fn too_many_vehicles_is_refused_and_too_many_players_are_held() {
     c.game.max_players = 2;
     let mut e = Engine::new(c).unwrap();
     let out = e.step(&snap, &mut Unlimited).unwrap();
-    let players: Vec<_> = out.decisions.iter().filter(|d| d.player).map(|d| d.vehicle_id.as_str()).collect();
-    assert_eq!(players, vec!["V0", "V1"], "the two nearest the conflict zone play");
+    let players: Vec<_> = out
+        .decisions
+        .iter()
+        .filter(|d| d.player)
+        .map(|d| d.vehicle_id.as_str())
+        .collect();
+    assert_eq!(
+        players,
+        vec!["V0", "V1"],
+        "the two nearest the conflict zone play"
+    );
     for d in out.decisions.iter().filter(|d| !d.player) {
         assert_eq!(d.fallback, Fallback::SafeStop);
         assert!(d.reason.as_deref().unwrap().contains("max_players"));

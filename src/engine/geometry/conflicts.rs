@@ -99,8 +99,8 @@ fn segment_intersections(a: &Segment, b: &Segment) -> Vec<(f64, f64)> {
             let (da, db) = (Vec2::from_heading(*ha), Vec2::from_heading(*hb));
             let den = da.cross(db);
             if den.abs() > EPS {
-                let t = q.sub(*p).cross(db) / den;
-                let u = q.sub(*p).cross(da) / den;
+                let t = q.minus(*p).cross(db) / den;
+                let u = q.minus(*p).cross(da) / den;
                 if (-EPS..=la + EPS).contains(&t) && (-EPS..=lb + EPS).contains(&u) {
                     out.push((t, u));
                 }
@@ -124,15 +124,15 @@ fn segment_intersections(a: &Segment, b: &Segment) -> Vec<(f64, f64)> {
                 ..
             },
         ) => {
-            let d = c2.sub(*c1);
+            let d = c2.minus(*c1);
             let dn = d.norm();
             if dn > EPS && dn < r1 + r2 - EPS && dn > (r1 - r2).abs() + EPS {
                 let x = (dn * dn + r1 * r1 - r2 * r2) / (2.0 * dn);
                 let h = (r1 * r1 - x * x).max(0.0).sqrt();
-                let base = c1.add(d.scale(x / dn));
+                let base = c1.plus(d.scale(x / dn));
                 let perp = d.scale(1.0 / dn).left();
                 for sgn in [1.0, -1.0] {
-                    let p = base.add(perp.scale(sgn * h));
+                    let p = base.plus(perp.scale(sgn * h));
                     if let (Some(t), Some(u)) = (arc_param(a, p), arc_param(b, p)) {
                         out.push((t, u));
                     }
@@ -146,18 +146,21 @@ fn segment_intersections(a: &Segment, b: &Segment) -> Vec<(f64, f64)> {
 /// Intersections of arc `arc` with line `line`: (parameter on arc, parameter on line).
 fn line_arc(arc: &Segment, line: &Segment) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
-    let (Segment::Arc {
-        centre, radius_m, ..
-    }, Segment::Line {
-        start,
-        heading_rad,
-        length_m,
-    }) = (arc, line)
+    let (
+        Segment::Arc {
+            centre, radius_m, ..
+        },
+        Segment::Line {
+            start,
+            heading_rad,
+            length_m,
+        },
+    ) = (arc, line)
     else {
         return out;
     };
     let d = Vec2::from_heading(*heading_rad);
-    let m = start.sub(*centre);
+    let m = start.minus(*centre);
     let b = m.dot(d);
     let c = m.dot(m) - radius_m * radius_m;
     let disc = b * b - c;
@@ -166,7 +169,7 @@ fn line_arc(arc: &Segment, line: &Segment) -> Vec<(f64, f64)> {
     }
     for t in [-b - disc.sqrt(), -b + disc.sqrt()] {
         if (-EPS..=length_m + EPS).contains(&t) {
-            let p = start.add(d.scale(t));
+            let p = start.plus(d.scale(t));
             if let Some(u) = arc_param(arc, p) {
                 out.push((u, t));
             }
@@ -186,7 +189,7 @@ fn arc_param(arc: &Segment, p: Vec2) -> Option<f64> {
     else {
         return None;
     };
-    let travelled = wrap_angle(sweep_rad.signum() * (p.sub(centre).angle() - start_angle_rad));
+    let travelled = wrap_angle(sweep_rad.signum() * (p.minus(centre).angle() - start_angle_rad));
     let t = travelled * radius_m;
     (-1e-7..=arc.length_m() + 1e-7)
         .contains(&t)
@@ -241,10 +244,10 @@ fn path_overlaps(a: &Path, b: &Path) -> Vec<(f64, f64, f64)> {
             if da.cross(db).abs() > 1e-9 || da.dot(db) < 0.0 {
                 continue;
             }
-            if da.cross(q.sub(*p)).abs() > 1e-6 {
+            if da.cross(q.minus(*p)).abs() > 1e-6 {
                 continue; // parallel but not on the same line
             }
-            let u0 = q.sub(*p).dot(da);
+            let u0 = q.minus(*p).dot(da);
             let from = u0.max(0.0);
             let to = (u0 + lb).min(*la);
             if to - from > 1e-6 {

@@ -140,12 +140,8 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
                 let d_out = Vec2::from_heading(h_out);
                 // Lines p = o + t·d cross the zone circle at t = ±sqrt(zone² − offset²).
                 let t_edge = (zone * zone - offset * offset).sqrt();
-                let start = o_in.sub(d_in.scale(t_edge));
-                let name = format!(
-                    "M{arm}-{}-{}",
-                    lane_name(lane, lanes),
-                    movement.as_str()
-                );
+                let start = o_in.minus(d_in.scale(t_edge));
+                let name = format!("M{arm}-{}-{}", lane_name(lane, lanes), movement.as_str());
                 let (segments, turn_radius_m) = if movement == Movement::Straight {
                     (
                         vec![Segment::Line {
@@ -157,8 +153,8 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
                     )
                 } else {
                     // Corner Q where the incoming and outgoing centrelines meet.
-                    let t_q = o_out.sub(o_in).cross(d_out) / d_in.cross(d_out);
-                    let q = o_in.add(d_in.scale(t_q));
+                    let t_q = o_out.minus(o_in).cross(d_out) / d_in.cross(d_out);
+                    let q = o_in.plus(d_in.scale(t_q));
                     // Natural radius: tangent points on the conflict-zone edge. For a right
                     // angle the tangent length equals the radius.
                     let t_cz = -(half); // incoming line enters the CZ square at t = −half
@@ -168,10 +164,10 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
                     } else {
                         r_min + ic.turn_radius_margin_m
                     };
-                    let t_in = q.sub(d_in.scale(radius));
-                    let t_out = q.add(d_out.scale(radius));
-                    let len_in = t_in.sub(start).dot(d_in);
-                    let len_out = t_edge - t_out.sub(o_out).dot(d_out);
+                    let t_in = q.minus(d_in.scale(radius));
+                    let t_out = q.plus(d_out.scale(radius));
+                    let len_in = t_in.minus(start).dot(d_in);
+                    let len_out = t_edge - t_out.minus(o_out).dot(d_out);
                     if len_in <= 0.0 || len_out <= 0.0 {
                         return Err(ConfigError::Geometry(format!(
                             "route {name}: a turn of radius {radius:.2} m does not fit inside \
@@ -179,9 +175,13 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
                         )));
                     }
                     let left = movement == Movement::Left;
-                    let normal = if left { d_in.left() } else { d_in.left().scale(-1.0) };
-                    let centre = t_in.add(normal.scale(radius));
-                    let start_angle = t_in.sub(centre).angle();
+                    let normal = if left {
+                        d_in.left()
+                    } else {
+                        d_in.left().scale(-1.0)
+                    };
+                    let centre = t_in.plus(normal.scale(radius));
+                    let start_angle = t_in.minus(centre).angle();
                     let sweep = if left { PI / 2.0 } else { -PI / 2.0 };
                     (
                         vec![

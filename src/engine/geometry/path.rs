@@ -22,10 +22,10 @@ impl Vec2 {
         let (s, c) = h.sin_cos();
         Vec2 { x: c, y: s }
     }
-    pub fn add(self, o: Vec2) -> Vec2 {
+    pub fn plus(self, o: Vec2) -> Vec2 {
         Vec2::new(self.x + o.x, self.y + o.y)
     }
-    pub fn sub(self, o: Vec2) -> Vec2 {
+    pub fn minus(self, o: Vec2) -> Vec2 {
         Vec2::new(self.x - o.x, self.y - o.y)
     }
     pub fn scale(self, k: f64) -> Vec2 {
@@ -42,7 +42,7 @@ impl Vec2 {
         self.x.hypot(self.y)
     }
     pub fn dist(self, o: Vec2) -> f64 {
-        self.sub(o).norm()
+        self.minus(o).norm()
     }
     /// Rotated a quarter turn counter-clockwise (the left normal of a direction).
     pub fn left(self) -> Vec2 {
@@ -102,7 +102,9 @@ impl Segment {
         match *self {
             Segment::Line { length_m, .. } => length_m,
             Segment::Arc {
-                radius_m, sweep_rad, ..
+                radius_m,
+                sweep_rad,
+                ..
             } => radius_m * sweep_rad.abs(),
         }
     }
@@ -112,7 +114,9 @@ impl Segment {
         match *self {
             Segment::Line { .. } => 0.0,
             Segment::Arc {
-                radius_m, sweep_rad, ..
+                radius_m,
+                sweep_rad,
+                ..
             } => sweep_rad.signum() / radius_m,
         }
     }
@@ -122,7 +126,7 @@ impl Segment {
         match *self {
             Segment::Line {
                 start, heading_rad, ..
-            } => start.add(Vec2::from_heading(heading_rad).scale(t)),
+            } => start.plus(Vec2::from_heading(heading_rad).scale(t)),
             Segment::Arc {
                 centre,
                 radius_m,
@@ -130,7 +134,7 @@ impl Segment {
                 sweep_rad,
             } => {
                 let a = start_angle_rad + sweep_rad.signum() * t / radius_m;
-                centre.add(Vec2::from_heading(a).scale(radius_m))
+                centre.plus(Vec2::from_heading(a).scale(radius_m))
             }
         }
     }
@@ -159,10 +163,10 @@ impl Segment {
                 start, heading_rad, ..
             } => {
                 let dir = Vec2::from_heading(heading_rad);
-                let d = p.sub(start);
+                let d = p.minus(start);
                 let t = d.dot(dir).clamp(t_min, t_max);
-                let foot = start.add(dir.scale(t));
-                let lateral = dir.cross(p.sub(foot));
+                let foot = start.plus(dir.scale(t));
+                let lateral = dir.cross(p.minus(foot));
                 (t, lateral, p.dist(foot))
             }
             Segment::Arc {
@@ -172,7 +176,7 @@ impl Segment {
                 sweep_rad,
             } => {
                 let sign = sweep_rad.signum();
-                let rel = p.sub(centre);
+                let rel = p.minus(centre);
                 let r = rel.norm();
                 // Angle travelled from the start, measured in the direction of travel.
                 let travelled = wrap_angle(sign * (rel.angle() - start_angle_rad));
@@ -190,7 +194,7 @@ impl Segment {
                     sign * (radius_m - r)
                 } else {
                     let dir = Vec2::from_heading(self.heading_at(t));
-                    dir.cross(p.sub(foot))
+                    dir.cross(p.minus(foot))
                 };
                 (t, lateral, p.dist(foot))
             }
@@ -334,10 +338,14 @@ mod tests {
         for i in 0..60 {
             let s = i as f64 * p.length_m / 59.0;
             let h = p.heading_at(s);
-            let q = p.point_at(s).add(Vec2::from_heading(h).left().scale(0.3));
+            let q = p.point_at(s).plus(Vec2::from_heading(h).left().scale(0.3));
             let pr = p.project(q);
             assert!((pr.s_m - s).abs() < 1e-9, "s {s} got {}", pr.s_m);
-            assert!((pr.lateral_m - 0.3).abs() < 1e-9, "lateral at {s}: {}", pr.lateral_m);
+            assert!(
+                (pr.lateral_m - 0.3).abs() < 1e-9,
+                "lateral at {s}: {}",
+                pr.lateral_m
+            );
         }
     }
 

@@ -59,7 +59,11 @@ fn case1_conflict_points() {
     assert!(close(a[0].point, -2.0, 0.0), "{:?}", a[0].point);
     let b = cps(&x, "M1-inside-left", "M3-outside-straight");
     assert_eq!(b.len(), 1);
-    assert!(close(b[0].point, -8.0 + 96f64.sqrt(), 6.0), "{:?}", b[0].point);
+    assert!(
+        close(b[0].point, -8.0 + 96f64.sqrt(), 6.0),
+        "{:?}",
+        b[0].point
+    );
     assert!(cps(&x, "M2-inside-left", "M3-outside-straight").is_empty());
 }
 
@@ -71,7 +75,11 @@ fn case2_conflict_points() {
     assert!(close(a[0].point, -6.0, -6.0), "{:?}", a[0].point);
     let b = cps(&x, "M1-outside-straight", "M3-inside-left");
     assert_eq!(b.len(), 1);
-    assert!(close(b[0].point, 8.0 - 96f64.sqrt(), -6.0), "{:?}", b[0].point);
+    assert!(
+        close(b[0].point, 8.0 - 96f64.sqrt(), -6.0),
+        "{:?}",
+        b[0].point
+    );
     let c = cps(&x, "M1-outside-straight", "M2-outside-right");
     assert_eq!(c.len(), 1);
     assert_eq!(c[0].kind, ConflictKind::Confluence);
@@ -80,7 +88,11 @@ fn case2_conflict_points() {
     let radius = x.routes[x.route_index("M2-outside-right").unwrap()]
         .turn_radius_m
         .unwrap();
-    assert!((c[0].point.x - (6.0 + radius)).abs() < 1e-9, "{:?}", c[0].point);
+    assert!(
+        (c[0].point.x - (6.0 + radius)).abs() < 1e-9,
+        "{:?}",
+        c[0].point
+    );
 }
 
 /// The paper says Case 3 has ten conflicts among eight vehicles. We count the pairs of the
@@ -152,5 +164,8 @@ fn classification_by_footprint() {
     assert_eq!(at(-10.1), VehicleClass::PV);
     let out = Vec2::new(2.0, 20.0);
     let s = x.routes[r].path.project(out).s_m;
-    assert_eq!(x.classify(r, s, out, std::f64::consts::FRAC_PI_2, l, w), VehicleClass::OV);
+    assert_eq!(
+        x.classify(r, s, out, std::f64::consts::FRAC_PI_2, l, w),
+        VehicleClass::OV
+    );
 }

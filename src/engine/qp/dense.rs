@@ -6,6 +6,9 @@
 //! problems of a handful of variables this is one to two orders of magnitude faster than an
 //! interior-point solver's set-up and iterations; `tests.rs` checks it against Clarabel.
 
+// Index loops over the small fixed arrays read more plainly than iterator chains here.
+#![allow(clippy::needless_range_loop)]
+
 use super::{Qp, QpSolution, QpStatus, MAX_ROWS, MAX_VARS};
 
 const KKT: usize = MAX_VARS + MAX_VARS;
