@@ -58,6 +58,8 @@ pub struct BestResponseStats {
     pub sqp_iterations: u32,
     pub qp_solves: u32,
     pub qp_failures: u32,
+    /// QPs the dense method handed to Clarabel.
+    pub qp_reference_solves: u32,
     pub evaluations: u32,
 }
 
@@ -143,6 +145,7 @@ pub fn best_response(
     objective: &Objective,
     i: usize,
     u0: [f64; 2],
+    probe: bool,
 ) -> ([f64; 2], Violation, BestResponseStats) {
     let config = model.config;
     let agent = &agents[i];
@@ -158,16 +161,17 @@ pub fn best_response(
     let mut stats = BestResponseStats::default();
     let (mut u, here) = sqp(&ev, preds, clamp(u0), &mut stats);
     // The lateral safety term is a bump, so the objective can have a second basin within the
-    // (narrow, jerk-limited) acceleration box: probe the box's ends and middle and, if one is
-    // better, run the SQP again from there.
+    // (narrow, jerk-limited) acceleration box: when asked, probe the box's ends and middle
+    // and, if one is better, run the SQP again from there.
     let m_here = merit(&here, u);
-    let probes = [
+    let corners = [
         agent.accel_box.0,
         0.5 * (agent.accel_box.0 + agent.accel_box.1),
         agent.accel_box.1,
     ];
+    let probes: &[f64] = if probe { &corners } else { &[] };
     let mut best_probe: Option<([f64; 2], f64)> = None;
-    for a in probes {
+    for &a in probes {
         let cand = [a, u[1]];
         let pt = ev.eval(preds, cand);
         stats.evaluations += 1;
@@ -297,6 +301,7 @@ fn sqp(
         ];
         let sol = qp::solve(&p, &start, g.qp_backend);
         stats.qp_solves += 1;
+        stats.qp_reference_solves += u32::from(sol.used_reference);
         if sol.status == QpStatus::Failed {
             stats.qp_failures += 1;
             break;

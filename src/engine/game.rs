@@ -67,6 +67,8 @@ pub struct SolveStats {
     pub sqp_iterations: u32,
     pub qp_solves: u32,
     pub qp_failures: u32,
+    /// QPs the dense method handed to Clarabel.
+    pub qp_reference_solves: u32,
     pub evaluations: u64,
 }
 
@@ -77,6 +79,7 @@ impl SolveStats {
         self.sqp_iterations += o.sqp_iterations;
         self.qp_solves += o.qp_solves;
         self.qp_failures += o.qp_failures;
+        self.qp_reference_solves += o.qp_reference_solves;
         self.evaluations += o.evaluations;
     }
 }
@@ -169,7 +172,13 @@ pub fn solve_game(
         .map(|i| current_violation(model, agents, &preds, i, u[i]))
         .collect();
     let mut stats = SolveStats::default();
-    let optimised: Vec<usize> = (0..n).filter(|&i| agents[i].fixed.is_none()).collect();
+    // Best responses in order of progress towards and through the conflict zone (vehicles
+    // that have left it first, then the nearest to it): a follower then answers its leader's
+    // current decision, so a queue settles in one sweep instead of one per vehicle.
+    let mut optimised: Vec<usize> = (0..n).filter(|&i| agents[i].fixed.is_none()).collect();
+    let x = model.intersection;
+    let to_cz = |i: usize| x.routes[agents[i].route].cz_entry_s_m - agents[i].s_m;
+    optimised.sort_by(|&a, &b| to_cz(a).total_cmp(&to_cz(b)).then(a.cmp(&b)));
     if optimised.is_empty() {
         return GameSolution {
             u,
@@ -184,19 +193,39 @@ pub fn solve_game(
     let mut best: Option<Iterate> = None;
     let mut status = SolveStatus::IterationLimit;
     let mut residual = f64::INFINITY;
-    'sweeps: for _ in 0..g.max_sweeps {
+    // Only the first sweep searches the whole acceleration box; later sweeps refine locally,
+    // which keeps Gauss-Seidel from flipping players between basins as their neighbours move.
+    'sweeps: for sweep in 0..g.max_sweeps {
         stats.sweeps += 1;
         residual = 0.0;
-        for &i in &optimised {
+        // Symmetric Gauss-Seidel: forward and backward sweeps alternate, so influence travels
+        // both ways along a queue (in the cooperative modes a leader's objective carries its
+        // followers' costs) within two sweeps.
+        let forward = sweep % 2 == 0;
+        for k in 0..optimised.len() {
+            let i = if forward {
+                optimised[k]
+            } else {
+                optimised[optimised.len() - 1 - k]
+            };
             if budget.exhausted() {
                 status = SolveStatus::BudgetExhausted;
                 break 'sweeps;
             }
-            let (ui, _, s) = best_response(model, agents, &mut preds, &objectives[i], i, u[i]);
+            let (ui, _, s) = best_response(
+                model,
+                agents,
+                &mut preds,
+                &objectives[i],
+                i,
+                u[i],
+                sweep == 0,
+            );
             stats.best_responses += 1;
             stats.sqp_iterations += s.sqp_iterations;
             stats.qp_solves += s.qp_solves;
             stats.qp_failures += s.qp_failures;
+            stats.qp_reference_solves += s.qp_reference_solves;
             stats.evaluations += u64::from(s.evaluations);
             residual = residual.max((ui[0] - u[i][0]).abs().max((ui[1] - u[i][1]).abs()));
             u[i] = ui;
@@ -205,7 +234,12 @@ pub fn solve_game(
             violations[i] = current_violation(model, agents, &preds, i, u[i]);
         }
         let safety = total_safety(&violations);
-        if best.as_ref().is_none_or(|b| safety <= b.0 + 1e-12) {
+        // The latest iterate is kept unless it is less safe than the best so far by more than
+        // the feasibility tolerance (later iterates are the better converged ones).
+        if best
+            .as_ref()
+            .is_none_or(|b| safety <= b.0 + g.feasibility_tolerance)
+        {
             best = Some((
                 safety,
                 u.clone(),

@@ -300,10 +300,6 @@ impl Engine {
         games += 1;
         stats.add(&nc.stats);
         let tol = config.game.feasibility_tolerance;
-        let usable = |s: &GameSolution| {
-            s.status != SolveStatus::Failed
-                && s.max_safety_violation(players.iter().copied()) <= tol
-        };
         let costs =
             |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
         let v_s = costs(&nc.preds);
@@ -321,16 +317,53 @@ impl Engine {
         let mut reason: Vec<Option<String>> = vec![None; n];
         let mut verification = None;
         let mut allocated: Vec<Option<f64>> = vec![None; n];
-        let chosen: GameSolution;
+        for &i in &players {
+            allocated[i] = Some(v_s[i]);
+        }
+        let mut chosen = nc.clone();
         let mut mode_warm: Option<Vec<[f64; 2]>> = None;
         let mut status = nc.status;
         let mut residual = nc.residual;
-        if mode == GameMode::Noncooperative || players.is_empty() {
-            for &i in &players {
-                allocated[i] = Some(v_s[i]);
-            }
-            chosen = nc.clone();
-        } else {
+        if mode != GameMode::Noncooperative && !players.is_empty() {
+            // Allocation, verification and the vehicles that fail them (Algorithm 1, step 21).
+            // A vehicle fails when its allocation breaks individual rationality or when the
+            // coalition's solution leaves it less safe than the noncooperative one (a TTC
+            // violation both share is physics, not a failure of the coalition). Everyone fails
+            // when the solve failed or the coalition as a whole is not superadditive.
+            let assess = |sol: &GameSolution, p: &[f64]| {
+                let v_g = costs(&sol.preds);
+                let pp: Vec<f64> = players.iter().map(|&i| p[i]).collect();
+                let vg: Vec<f64> = players.iter().map(|&i| v_g[i]).collect();
+                let vs: Vec<f64> = players.iter().map(|&i| v_s[i]).collect();
+                let h = fuzzy_shapley(&pp, &vg, &vs);
+                let ver = verify(&pp, &vg, &vs, &h, config.game.verification_tolerance);
+                let (failing, why): (Vec<usize>, &str) = if sol.status == SolveStatus::Failed {
+                    (players.clone(), "the game's solve failed")
+                } else if !ver.superadditive || !ver.collective_ok {
+                    (players.clone(), "the coalition is not superadditive")
+                } else {
+                    let mut f: Vec<usize> = ver
+                        .individual_failures
+                        .iter()
+                        .map(|&k| players[k])
+                        .collect();
+                    let less_safe: Vec<usize> = players
+                        .iter()
+                        .copied()
+                        .filter(|&i| sol.violations[i].safety() > nc.violations[i].safety() + tol)
+                        .collect();
+                    let why = if f.is_empty() && !less_safe.is_empty() {
+                        "the coalition's solution is less safe for this vehicle"
+                    } else {
+                        "individual rationality failed"
+                    };
+                    f.extend(less_safe);
+                    f.sort_unstable();
+                    f.dedup();
+                    (f, why)
+                };
+                (h, ver, failing, why)
+            };
             let game = solve_game(
                 &model,
                 &agents,
@@ -343,101 +376,73 @@ impl Engine {
             mode_warm = Some(game.u.clone());
             status = game.status;
             residual = game.residual;
-            let check = |sol: &GameSolution, p: &[f64]| {
-                let v_g = costs(&sol.preds);
-                let pp: Vec<f64> = players.iter().map(|&i| p[i]).collect();
-                let vg: Vec<f64> = players.iter().map(|&i| v_g[i]).collect();
-                let vs: Vec<f64> = players.iter().map(|&i| v_s[i]).collect();
-                let h = fuzzy_shapley(&pp, &vg, &vs);
-                let ver = verify(&pp, &vg, &vs, &h, config.game.verification_tolerance);
-                (h, ver)
-            };
-            let (h, ver) = check(&game, &p);
-            verification = Some(ver.clone());
-            if usable(&game) && ver.passed() {
+            let (h, ver, failing, why) = assess(&game, &p);
+            verification = Some(ver);
+            if failing.is_empty() {
                 for (k, &i) in players.iter().enumerate() {
                     allocated[i] = Some(h[k]);
                 }
                 chosen = game;
             } else {
-                // Algorithm 1, step 21: failing vehicles (all of them if the solve failed or
-                // the coalition is not superadditive) get p_i = 0 and the game is solved again.
-                let all = !usable(&game) || !ver.superadditive || !ver.collective_ok;
-                let zeroed: Vec<usize> = if all {
-                    players.clone()
-                } else {
-                    ver.individual_failures
-                        .iter()
-                        .map(|&k| players[k])
-                        .collect()
-                };
-                let why = if !usable(&game) {
-                    "the game's solution violates a safety constraint or failed"
-                } else if !ver.superadditive {
-                    "the coalition is not superadditive"
-                } else {
-                    "individual rationality failed"
-                };
-                for &i in &zeroed {
-                    p[i] = 0.0;
-                }
-                let retry_ok = if zeroed.len() < players.len() {
+                // The failing vehicles get p_i = 0 and the game is solved again; if that
+                // still fails, everyone falls back to the noncooperative equilibrium.
+                let mut retried = None;
+                if failing.len() < players.len() {
+                    let mut p2 = p.clone();
+                    for &i in &failing {
+                        p2[i] = 0.0;
+                    }
                     let again = solve_game(
                         &model,
                         &agents,
-                        &objectives(&agents, &is_player, &p),
+                        &objectives(&agents, &is_player, &p2),
                         &game.u,
                         budget,
                     );
                     games += 1;
                     stats.add(&again.stats);
-                    let (h2, ver2) = check(&again, &p);
-                    if usable(&again) && ver2.passed() {
+                    let (h2, _, failing2, _) = assess(&again, &p2);
+                    if failing2.is_empty() {
+                        retried = Some((again, h2, p2));
+                    }
+                }
+                match retried {
+                    Some((again, h2, p2)) => {
                         for (k, &i) in players.iter().enumerate() {
                             allocated[i] = Some(h2[k]);
                         }
-                        for &i in &zeroed {
+                        for &i in &failing {
                             fallback[i] = Fallback::PZero;
                             reason[i] = Some(why.to_string());
                         }
                         status = again.status;
                         residual = again.residual;
-                        Some(again)
-                    } else {
-                        None
+                        p = p2;
+                        chosen = again;
                     }
-                } else {
-                    None
-                };
-                chosen = match retry_ok {
-                    Some(s) => s,
                     None => {
                         for &i in &players {
                             p[i] = 0.0;
                             fallback[i] = Fallback::Noncooperative;
                             reason[i] = Some(why.to_string());
-                            allocated[i] = Some(v_s[i]);
                         }
-                        nc.clone()
                     }
-                };
+                }
             }
         }
 
-        // Safe commands where no usable solution exists for a vehicle.
+        // The safety layer's own command where there is no solution to use: held vehicles
+        // (stale, over capacity) and every vehicle when even the noncooperative solve failed.
         let mut u = chosen.u.clone();
         let mut counts = FallbackCounts::default();
+        let failed = chosen.status == SolveStatus::Failed;
         for i in 0..n {
-            let unusable = is_player[i] && chosen.violations[i].safety() > tol;
-            let failed = chosen.status == SolveStatus::Failed;
             let why = if stale[i] {
                 Some("stale report")
             } else if over_capacity[i] {
                 Some("more players than game.max_players")
             } else if failed {
                 Some("the solver failed")
-            } else if unusable && !usable(&nc) {
-                Some("no solution satisfies the TTC constraint")
             } else {
                 None
             };

@@ -15,6 +15,7 @@ pub fn solve(qp: &Qp) -> QpSolution {
         status: QpStatus::Failed,
         z: [0.0; MAX_VARS],
         iterations: 0,
+        used_reference: false,
     };
     let n = qp.n;
     // P: upper triangle, column by column, explicit entries only.
@@ -69,5 +70,6 @@ pub fn solve(qp: &Qp) -> QpSolution {
         status,
         z,
         iterations: solver.solution.iterations,
+        used_reference: false,
     }
 }

@@ -23,6 +23,7 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
         status: QpStatus::Failed,
         z,
         iterations: 0,
+        used_reference: false,
     };
     let scale = 1.0 + qp.b[..qp.m].iter().fold(0.0f64, |m, b| m.max(b.abs()));
     if qp.max_violation(&z) > 1e-9 * scale {
@@ -57,14 +58,15 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
         let p = &x[..n];
         let p_norm = p.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         let z_norm = 1.0 + z[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        if p_norm <= 1e-12 * z_norm {
+        // With as many independent active rows as variables the step is zero by construction;
+        // what the solve returns there is rounding.
+        if w_len == n || p_norm <= 1e-11 * z_norm {
             // Stationary on the working set: check the multipliers' signs.
-            let mut worst = None;
-            let mut worst_val = -1e-12;
+            // Bland's rule against cycling on degenerate vertices: of the rows with a negative
+            // multiplier, drop the one with the smallest index.
+            let mut worst: Option<usize> = None;
             for wi in 0..w_len {
-                let lambda = x[n + wi];
-                if lambda < worst_val {
-                    worst_val = lambda;
+                if x[n + wi] < -1e-12 && worst.is_none_or(|w| working[wi] < working[w]) {
                     worst = Some(wi);
                 }
             }
@@ -74,6 +76,7 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
                         status: QpStatus::Solved,
                         z,
                         iterations: it + 1,
+                        used_reference: false,
                     }
                 }
                 Some(wi) => {
@@ -93,7 +96,8 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
                 if ap > 1e-14 {
                     let az: f64 = (0..n).map(|j| qp.a[row][j] * z[j]).sum();
                     let step = ((qp.b[row] - az) / ap).max(0.0);
-                    if step < alpha {
+                    // Ties go to the smallest index (rows are visited in order).
+                    if step < alpha - 1e-15 {
                         alpha = step;
                         blocking = Some(row);
                     }
@@ -120,6 +124,7 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
         status: QpStatus::IterationLimit,
         z,
         iterations: MAX_ITERATIONS,
+        used_reference: false,
     }
 }
 

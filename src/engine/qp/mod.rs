@@ -88,13 +88,27 @@ pub struct QpSolution {
     pub status: QpStatus,
     pub z: [f64; MAX_VARS],
     pub iterations: u32,
+    /// The dense method did not finish and Clarabel answered instead.
+    pub used_reference: bool,
 }
 
 /// Solves `qp` with the chosen backend. `start` must be feasible for the dense method (the
-/// elastic subproblems always have one); Clarabel ignores it.
+/// elastic subproblems always have one); Clarabel ignores it. Should the dense method not
+/// finish (a degenerate problem it cannot settle within its iteration cap), Clarabel solves
+/// the same problem and the solution says so.
 pub fn solve(qp: &Qp, start: &[f64], backend: QpBackend) -> QpSolution {
     match backend {
-        QpBackend::Dense => dense::solve(qp, start),
+        QpBackend::Dense => {
+            let d = dense::solve(qp, start);
+            if d.status == QpStatus::Solved {
+                d
+            } else {
+                QpSolution {
+                    used_reference: true,
+                    ..clarabel_backend::solve(qp)
+                }
+            }
+        }
         QpBackend::Clarabel => clarabel_backend::solve(qp),
     }
 }

@@ -48,7 +48,7 @@ fn elastic_qp(h: [f64; 3], g: [f64; 2], rows: &[([f64; 2], f64)], k: usize) -> (
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(300))]
+    #![proptest_config(ProptestConfig::with_cases(1000))]
     #[test]
     fn dense_matches_clarabel(
         h in prop::array::uniform3(-3.0..3.0f64),
@@ -59,8 +59,8 @@ proptest! {
         let (qp, start) = elastic_qp(h, g, &rows, k);
         let d = dense::solve(&qp, &start);
         let c = clarabel_backend::solve(&qp);
-        prop_assert_eq!(d.status, QpStatus::Solved);
-        prop_assert_eq!(c.status, QpStatus::Solved);
+        prop_assert_eq!(d.status, QpStatus::Solved, "dense");
+        prop_assert_eq!(c.status, QpStatus::Solved, "clarabel");
         let fd = qp.objective(&d.z);
         let fc = qp.objective(&c.z);
         prop_assert!(qp.max_violation(&d.z) < 1e-9, "dense infeasible");
@@ -85,4 +85,31 @@ fn infeasible_start_is_refused() {
     let (qp, _) = elastic_qp([1.0, 0.0, 1.0], [0.0, 0.0], &[([1.0, 0.0], -1.0)], 1);
     let d = dense::solve(&qp, &[0.0, 0.0, 0.0]);
     assert_eq!(d.status, QpStatus::Failed);
+}
+
+#[test]
+fn degenerate_duplicate_rows_do_not_cycle() {
+    // Found by the property test: zero rows duplicate the slacks' sign rows.
+    let rows = [
+        (
+            [-1.9363728134236138, -0.07974768109890609],
+            -0.12551379582909758,
+        ),
+        ([0.0, -1.0274437534643053], 0.0),
+        ([0.0, 0.0], 0.0),
+        ([0.0, 0.0], 0.0),
+        (
+            [0.4472984644035487, -1.122432632180068],
+            -0.49221325892761064,
+        ),
+        (
+            [-1.461926626564367, 0.6211058328988169],
+            0.21715075953528434,
+        ),
+    ];
+    let (qp, start) = elastic_qp([2.70801805277907, 0.0, 0.0], [0.0, 0.0], &rows, 2);
+    let d = dense::solve(&qp, &start);
+    let c = clarabel_backend::solve(&qp);
+    assert_eq!(d.status, QpStatus::Solved, "{d:?}");
+    assert!((qp.objective(&d.z) - qp.objective(&c.z)).abs() < 1e-6);
 }

@@ -1,0 +1,271 @@
+//! `rsu bench`: decision-engine timing on dense synthetic traffic and on the paper's cases.
+//!
+//! Traffic is closed-loop: every tick the vehicles move under the decisions they got, so the
+//! engine sees the warm starts and changing roles of real operation. In the dense traffic a
+//! vehicle that has left the conflict zone is put back at the end of its lane's queue, which
+//! keeps the number of players near the requested count. The clock is read here, around
+//! `Engine::step`, never inside the engine.
+
+use crate::config::{Config, ConfigError, GameMode};
+use crate::engine::vehicle_model::VehicleParams;
+use crate::engine::{Engine, Snapshot, Unlimited};
+use crate::scenarios::PaperCase;
+use crate::traffic::{SimVehicle, SplitMix64};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Summary of per-tick solve times in milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TimeSummary {
+    pub mean: f64,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl TimeSummary {
+    /// Summarises samples (milliseconds); all zero when there are none.
+    pub fn of(samples: &[f64]) -> TimeSummary {
+        if samples.is_empty() {
+            return TimeSummary {
+                mean: 0.0,
+                p50: 0.0,
+                p99: 0.0,
+                max: 0.0,
+            };
+        }
+        let mut v = samples.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let rank = |q: f64| v[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
+        TimeSummary {
+            mean: v.iter().sum::<f64>() / n as f64,
+            p50: rank(0.5),
+            p99: rank(0.99),
+            max: v[n - 1],
+        }
+    }
+}
+
+/// The result for one configuration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchResult {
+    /// Vehicles in the traffic (or the scenario's name for a paper case).
+    pub vehicles: usize,
+    pub scenario: String,
+    pub mode: GameMode,
+    pub ticks: usize,
+    pub gate: bool,
+    pub solve_ms: TimeSummary,
+    /// Gauss–Seidel sweeps per tick, over all games of the tick.
+    pub iterations_mean: f64,
+    pub best_responses_mean: f64,
+    pub qp_solves_mean: f64,
+    pub players_mean: f64,
+    /// Decisions that were not the mode's own solution, over all ticks.
+    pub fallbacks: u64,
+}
+
+/// Per-tick observations, folded into a [`BenchResult`].
+#[derive(Default)]
+struct Samples {
+    ms: Vec<f64>,
+    sweeps: u64,
+    best_responses: u64,
+    qp_solves: u64,
+    players: u64,
+    fallbacks: u64,
+}
+
+impl Samples {
+    fn finish(self, vehicles: usize, scenario: String, mode: GameMode, gate: bool) -> BenchResult {
+        let t = self.ms.len().max(1) as f64;
+        BenchResult {
+            vehicles,
+            scenario,
+            mode,
+            ticks: self.ms.len(),
+            gate,
+            solve_ms: TimeSummary::of(&self.ms),
+            iterations_mean: self.sweeps as f64 / t,
+            best_responses_mean: self.best_responses as f64 / t,
+            qp_solves_mean: self.qp_solves as f64 / t,
+            players_mean: self.players as f64 / t,
+            fallbacks: self.fallbacks,
+        }
+    }
+}
+
+fn params(config: &Config) -> VehicleParams {
+    VehicleParams {
+        front_axle_m: config.vehicle.front_axle_m,
+        rear_axle_m: config.vehicle.rear_axle_m,
+        length_m: config.vehicle.length_m,
+        width_m: config.vehicle.width_m,
+    }
+}
+
+/// Times `ticks` closed-loop ticks over `vehicles`, calling `respawn` after each move.
+fn run_loop(
+    config: &Config,
+    mut vehicles: Vec<SimVehicle>,
+    ticks: usize,
+    mut respawn: impl FnMut(&Engine, &mut [SimVehicle]),
+    stop_when_no_players: bool,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Samples, ConfigError> {
+    let mut engine = Engine::new(config.clone())?;
+    let dt = config.tick.period_s();
+    let v_max = config.limits.speed_max_mps;
+    let mut samples = Samples::default();
+    for tick in 0..ticks {
+        let x = engine.intersection();
+        let snapshot = Snapshot {
+            tick: tick as u64,
+            vehicles: vehicles.iter().map(|v| v.report(x, 0.0)).collect(),
+        };
+        let start = Instant::now();
+        let out = engine
+            .step(&snapshot, &mut Unlimited)
+            .expect("synthetic snapshots are valid");
+        samples.ms.push(start.elapsed().as_secs_f64() * 1e3);
+        let r = &out.report;
+        samples.sweeps += u64::from(r.stats.sweeps);
+        samples.best_responses += u64::from(r.stats.best_responses);
+        samples.qp_solves += u64::from(r.stats.qp_solves);
+        samples.players += u64::from(r.players);
+        samples.fallbacks +=
+            u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
+        for (v, d) in vehicles.iter_mut().zip(&out.decisions) {
+            debug_assert_eq!(v.id, d.vehicle_id);
+            v.apply(d);
+            v.advance(dt, v_max);
+        }
+        respawn(&engine, &mut vehicles);
+        progress(tick + 1, ticks);
+        if stop_when_no_players && r.players == 0 {
+            break;
+        }
+    }
+    Ok(samples)
+}
+
+/// Dense synthetic traffic: `n` vehicles queued on the eight incoming lanes, every route used.
+pub fn run_dense(
+    config: &Config,
+    n: usize,
+    ticks: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<BenchResult, ConfigError> {
+    let engine = Engine::new(config.clone())?;
+    let x = engine.intersection().clone();
+    let mut rng = SplitMix64::new(seed);
+    // Incoming lanes and the routes that start on each.
+    let mut lanes: Vec<Vec<usize>> = Vec::new();
+    let mut lane_of_route = vec![0usize; x.routes.len()];
+    for (ri, r) in x.routes.iter().enumerate() {
+        let key = (r.entry_arm, r.lane);
+        let idx = match x
+            .routes
+            .iter()
+            .take(ri)
+            .position(|o| (o.entry_arm, o.lane) == key)
+        {
+            Some(first) => lane_of_route[first],
+            None => {
+                lanes.push(Vec::new());
+                lanes.len() - 1
+            }
+        };
+        lanes[idx].push(ri);
+        lane_of_route[ri] = idx;
+    }
+    let p = params(config);
+    let per_lane = n.div_ceil(lanes.len()).max(1);
+    let spacing_for = |entry: f64| ((entry - 2.0) / per_lane as f64).clamp(p.length_m + 1.0, 12.0);
+    let mut vehicles = Vec::with_capacity(n);
+    // Speeds that a queue can hold: no vehicle much faster than the one ahead of it.
+    let mut lane_speed = vec![f64::INFINITY; lanes.len()];
+    for k in 0..n {
+        let lane = k % lanes.len();
+        let j = k / lanes.len();
+        let route = lanes[lane][j % lanes[lane].len()];
+        let entry = x.routes[route].cz_entry_s_m;
+        let s = (entry - 2.0 - j as f64 * spacing_for(entry)).max(0.5);
+        let speed = rng.uniform(3.0, 7.0).min(lane_speed[lane] + 0.3);
+        lane_speed[lane] = speed;
+        vehicles.push(SimVehicle::on_route(
+            format!("B{k:03}"),
+            &x,
+            route,
+            s,
+            speed,
+            rng.uniform(-1.0, 1.0),
+            p,
+        ));
+    }
+    let respawn = |engine: &Engine, vs: &mut [SimVehicle]| {
+        let x = engine.intersection();
+        for k in 0..vs.len() {
+            let route = vs[k].route;
+            let s = vs[k].route_s_m(x);
+            if s <= x.routes[route].cz_exit_s_m {
+                continue;
+            }
+            // Back of the queue on the same incoming lane.
+            let lane = lane_of_route[route];
+            let entry = x.routes[route].cz_entry_s_m;
+            let (last_s, last_v) = vs
+                .iter()
+                .enumerate()
+                .filter(|(o, v)| *o != k && lane_of_route[v.route] == lane)
+                .map(|(_, v)| (v.route_s_m(x), v.state.speed_mps))
+                .filter(|&(so, _)| so < entry)
+                .fold((entry, f64::INFINITY), |a, b| if b.0 < a.0 { b } else { a });
+            let s_new = (last_s - spacing_for(entry)).max(0.5);
+            let id = std::mem::take(&mut vs[k].id);
+            let (speed, kappa) = ((4.0 + (k % 4) as f64).min(last_v + 0.3), vs[k].kappa);
+            vs[k] = SimVehicle::on_route(id, x, route, s_new, speed, kappa, p);
+        }
+    };
+    let samples = run_loop(config, vehicles, ticks, respawn, false, progress)?;
+    Ok(samples.finish(
+        n,
+        "dense".into(),
+        config.game.mode,
+        config.risk.gate_enabled,
+    ))
+}
+
+/// A paper case from its start until no player is left (or `ticks`).
+pub fn run_case(
+    config: &Config,
+    case: &PaperCase,
+    ticks: usize,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<BenchResult, ConfigError> {
+    let engine = Engine::new(config.clone())?;
+    let x = engine.intersection().clone();
+    let p = params(config);
+    let vehicles: Vec<SimVehicle> = case
+        .vehicles
+        .iter()
+        .map(|v| {
+            let route = x.route_index(v.route).expect("paper routes exist");
+            let s = x.routes[route]
+                .path
+                .project(crate::engine::geometry::Vec2::new(v.x_m, v.y_m))
+                .s_m;
+            SimVehicle::on_route(v.id.to_string(), &x, route, s, v.speed_mps, v.kappa, p)
+        })
+        .collect();
+    let n = vehicles.len();
+    let samples = run_loop(config, vehicles, ticks, |_, _| {}, true, progress)?;
+    Ok(samples.finish(
+        n,
+        case.name.into(),
+        config.game.mode,
+        config.risk.gate_enabled,
+    ))
+}

@@ -1,0 +1,117 @@
+//! Simulated vehicles: how a vehicle moves under the decisions it receives, and the report it
+//! sends. The one copy of vehicle behaviour that the benchmark, the simulator and the load
+//! generator share.
+
+use crate::engine::geometry::Vec2;
+use crate::engine::vehicle_model::{advance, State, VehicleParams};
+use crate::engine::{Decision, Intersection, VehicleReport};
+
+/// One simulated vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimVehicle {
+    pub id: String,
+    pub route: usize,
+    pub params: VehicleParams,
+    pub state: State,
+    pub kappa: f64,
+    /// The command being applied.
+    pub accel_mps2: f64,
+    pub steer_rad: f64,
+}
+
+impl SimVehicle {
+    /// A vehicle on the centreline of `route` at arc length `s_m`, heading along the route.
+    pub fn on_route(
+        id: String,
+        x: &Intersection,
+        route: usize,
+        s_m: f64,
+        speed_mps: f64,
+        kappa: f64,
+        params: VehicleParams,
+    ) -> SimVehicle {
+        let path = &x.routes[route].path;
+        let p = path.point_at(s_m);
+        SimVehicle {
+            id,
+            route,
+            params,
+            state: State {
+                x_m: p.x,
+                y_m: p.y,
+                heading_rad: path.heading_at(s_m),
+                speed_mps,
+            },
+            kappa,
+            accel_mps2: 0.0,
+            steer_rad: 0.0,
+        }
+    }
+
+    /// Takes a new decision as the command to apply.
+    pub fn apply(&mut self, d: &Decision) {
+        self.accel_mps2 = d.accel_mps2;
+        self.steer_rad = d.steer_rad;
+    }
+
+    /// Moves the vehicle by `dt` under its current command (exact for a constant command).
+    pub fn advance(&mut self, dt_s: f64, speed_max_mps: f64) {
+        self.state = advance(
+            &self.params,
+            &self.state,
+            self.accel_mps2,
+            self.steer_rad,
+            dt_s,
+            speed_max_mps,
+        );
+    }
+
+    pub fn position(&self) -> Vec2 {
+        self.state.position()
+    }
+
+    /// Arc length along the vehicle's route.
+    pub fn route_s_m(&self, x: &Intersection) -> f64 {
+        x.routes[self.route].path.project(self.position()).s_m
+    }
+
+    /// The report the vehicle would send now.
+    pub fn report(&self, x: &Intersection, report_age_ms: f64) -> VehicleReport {
+        VehicleReport {
+            id: self.id.clone(),
+            route: x.routes[self.route].id.clone(),
+            x_m: self.state.x_m,
+            y_m: self.state.y_m,
+            heading_rad: self.state.heading_rad,
+            speed_mps: self.state.speed_mps,
+            accel_mps2: self.accel_mps2,
+            steer_rad: self.steer_rad,
+            kappa: self.kappa,
+            length_m: Some(self.params.length_m),
+            width_m: Some(self.params.width_m),
+            report_age_ms,
+        }
+    }
+}
+
+/// A small deterministic pseudo-random generator (SplitMix64) for seeded traffic.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        let unit = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        lo + (hi - lo) * unit
+    }
+}
