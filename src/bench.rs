@@ -238,7 +238,8 @@ pub fn run_dense(
     ))
 }
 
-/// A paper case from its start until no player is left (or `ticks`).
+/// A paper case, run from its start until no player is left and repeated from a fresh engine
+/// until `ticks` ticks have been timed.
 pub fn run_case(
     config: &Config,
     case: &PaperCase,
@@ -261,8 +262,26 @@ pub fn run_case(
         })
         .collect();
     let n = vehicles.len();
-    let samples = run_loop(config, vehicles, ticks, |_, _| {}, true, progress)?;
-    Ok(samples.finish(
+    let mut all = Samples::default();
+    while all.ms.len() < ticks {
+        let done = all.ms.len();
+        let mut inner = |k: usize, _: usize| progress((done + k).min(ticks), ticks);
+        let s = run_loop(
+            config,
+            vehicles.clone(),
+            ticks - done,
+            |_, _| {},
+            true,
+            &mut inner,
+        )?;
+        all.ms.extend(s.ms);
+        all.sweeps += s.sweeps;
+        all.best_responses += s.best_responses;
+        all.qp_solves += s.qp_solves;
+        all.players += s.players;
+        all.fallbacks += s.fallbacks;
+    }
+    Ok(all.finish(
         n,
         case.name.into(),
         config.game.mode,

@@ -18,8 +18,11 @@ pub struct GateCounts {
     /// Leader relations, and how many of them have ω_log switched on.
     pub leaders: u32,
     pub leaders_on: u32,
-    /// (vehicle, NV, conflict point) candidates, and how many pass the gate.
+    /// (vehicle, NV, conflict point) candidates; gate evaluations made to select among them
+    /// (largest term first, so usually far fewer than the candidates); vehicles whose lateral
+    /// term is switched on.
     pub lateral_candidates: u32,
+    pub lateral_evaluated: u32,
     pub lateral_on: u32,
 }
 
@@ -60,6 +63,7 @@ pub fn assign_roles(
         .map(|a| RiskField::new(&config.risk, &a.params, &a.state, a.steer_now_rad, a.kappa))
         .collect();
     let n = agents.len();
+    let mut candidates: Vec<(f64, LateralConflict)> = Vec::new();
     for j in 0..n {
         // Leader: the nearest vehicle ahead on a lane this route shares (itself included).
         let route = agents[j].route;
@@ -115,7 +119,9 @@ pub fn assign_roles(
         }
         let floor = config.cost.speed_floor_mps;
         let xi = config.cost.lateral_xi_s2;
-        let mut chosen: Option<(f64, LateralConflict)> = None;
+        // Candidates with their lateral term at the start of the tick; the gate is evaluated
+        // lazily, largest term first, since the first candidate it passes is the one selected.
+        candidates.clear();
         for &cp_idx in &x.conflicts_of_route[route] {
             let cp = &x.conflict_points[cp_idx];
             let s_self = cp.s_on(route);
@@ -123,39 +129,51 @@ pub fn assign_roles(
                 continue; // already passed
             }
             let other_route = cp.other(route);
+            let s_other = cp.s_on(other_route);
             for k in 0..n {
                 if k == j || !is_player[k] || agents[k].route != other_route {
                     continue;
                 }
-                let s_other = cp.s_on(other_route);
                 if agents[k].s_m >= s_other {
                     continue;
                 }
-                counts.lateral_candidates += 1;
-                let hot = !gate
-                    || field_on_prediction(config, x, &fields[j], &agents[k]) > gamma0
-                    || field_on_prediction(config, x, &fields[k], &agents[j]) > gamma0;
-                if !hot {
-                    continue;
-                }
-                counts.lateral_on += 1;
                 let t_j = (s_self - agents[j].s_m) / agents[j].state.speed_mps.max(floor);
                 let t_k = (s_other - agents[k].s_m) / agents[k].state.speed_mps.max(floor);
                 let term = 1.0 / ((t_j - t_k).powi(2) + xi);
-                if chosen.is_none_or(|(t, _)| term > t) {
-                    chosen = Some((
-                        term,
-                        LateralConflict {
-                            agent: k,
-                            point: cp_idx,
-                            s_self_m: s_self,
-                            s_other_m: s_other,
-                        },
-                    ));
-                }
+                candidates.push((
+                    term,
+                    LateralConflict {
+                        agent: k,
+                        point: cp_idx,
+                        s_self_m: s_self,
+                        s_other_m: s_other,
+                    },
+                ));
+            }
+        }
+        counts.lateral_candidates += candidates.len() as u32;
+        candidates.sort_by(|a, b| {
+            b.0.total_cmp(&a.0)
+                .then(a.1.agent.cmp(&b.1.agent))
+                .then(a.1.point.cmp(&b.1.point))
+        });
+        let mut chosen = None;
+        for (term, cf) in candidates.iter().copied() {
+            if !gate {
+                chosen = Some((term, cf));
+                break;
+            }
+            counts.lateral_evaluated += 1;
+            let k = cf.agent;
+            if field_on_prediction(config, x, &fields[j], &agents[k]) > gamma0
+                || field_on_prediction(config, x, &fields[k], &agents[j]) > gamma0
+            {
+                chosen = Some((term, cf));
+                break;
             }
         }
         if let Some((_, cf)) = chosen {
+            counts.lateral_on += 1;
             agents[j].conflict = Some(cf);
             agents[j].w_lat = on;
         }
