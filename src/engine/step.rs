@@ -289,16 +289,19 @@ impl Engine {
 
         let mut stats = SolveStats::default();
         let mut games = 0u32;
-        let zeros = vec![0.0; n];
-        let nc = solve_game(
-            &model,
-            &agents,
-            &objectives(&agents, &is_player, &zeros),
-            &start_nc,
-            budget,
-        );
-        games += 1;
-        stats.add(&nc.stats);
+        let mut solve = |p: &[f64], start: &[[f64; 2]]| {
+            let sol = solve_game(
+                &model,
+                &agents,
+                &objectives(&agents, &is_player, p),
+                start,
+                budget,
+            );
+            games += 1;
+            stats.add(&sol.stats);
+            sol
+        };
+        let nc = solve(&vec![0.0; n], &start_nc);
         let tol = config.game.feasibility_tolerance;
         let costs =
             |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
@@ -364,15 +367,7 @@ impl Engine {
                 };
                 (h, ver, failing, why)
             };
-            let game = solve_game(
-                &model,
-                &agents,
-                &objectives(&agents, &is_player, &p),
-                &start_mode,
-                budget,
-            );
-            games += 1;
-            stats.add(&game.stats);
+            let game = solve(&p, &start_mode);
             mode_warm = Some(game.u.clone());
             status = game.status;
             residual = game.residual;
@@ -392,15 +387,7 @@ impl Engine {
                     for &i in &failing {
                         p2[i] = 0.0;
                     }
-                    let again = solve_game(
-                        &model,
-                        &agents,
-                        &objectives(&agents, &is_player, &p2),
-                        &game.u,
-                        budget,
-                    );
-                    games += 1;
-                    stats.add(&again.stats);
+                    let again = solve(&p2, &game.u);
                     let (h2, _, failing2, _) = assess(&again, &p2);
                     if failing2.is_empty() {
                         retried = Some((again, h2, p2));
