@@ -237,8 +237,19 @@ pub struct GameConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
+    pub enabled: bool,
     pub brake_mps2: f64,
     pub stop_margin_m: f64,
+    pub response_time_s: f64,
+    pub gap_min_s: f64,
+    pub reorder_hysteresis_s: f64,
+    pub max_overtaken: u32,
+    pub cz_min_speed_mps: f64,
+    pub rss_accel_max_mps2: f64,
+    pub rss_brake_min_mps2: f64,
+    pub rss_brake_max_mps2: f64,
+    pub noncompliance_tolerance_mps2: f64,
+    pub noncompliance_ticks: u32,
 }
 
 /// Tick timing (model.md §7).
@@ -406,6 +417,33 @@ impl Config {
         let s = &self.safety;
         check_f("safety.brake_mps2", s.brake_mps2, 0.5, 15.0)?;
         check_f("safety.stop_margin_m", s.stop_margin_m, 0.0, 20.0)?;
+        check_f("safety.response_time_s", s.response_time_s, 0.0, 5.0)?;
+        check_f("safety.gap_min_s", s.gap_min_s, 0.0, 10.0)?;
+        check_u("safety.max_overtaken", s.max_overtaken, 0, 100)?;
+        check_f(
+            "safety.reorder_hysteresis_s",
+            s.reorder_hysteresis_s,
+            0.0,
+            10.0,
+        )?;
+        check_f("safety.cz_min_speed_mps", s.cz_min_speed_mps, 0.1, 10.0)?;
+        check_f("safety.rss_accel_max_mps2", s.rss_accel_max_mps2, 0.0, 15.0)?;
+        check_f("safety.rss_brake_min_mps2", s.rss_brake_min_mps2, 0.5, 15.0)?;
+        check_f("safety.rss_brake_max_mps2", s.rss_brake_max_mps2, 0.5, 15.0)?;
+        check_f(
+            "safety.noncompliance_tolerance_mps2",
+            s.noncompliance_tolerance_mps2,
+            0.01,
+            20.0,
+        )?;
+        check_u("safety.noncompliance_ticks", s.noncompliance_ticks, 1, 1000)?;
+        if s.rss_brake_max_mps2 < s.rss_brake_min_mps2 || s.rss_brake_max_mps2 < s.brake_mps2 {
+            return Err(ConfigError::OutOfRange {
+                key: "safety.rss_brake_max_mps2",
+                value: s.rss_brake_max_mps2.to_string(),
+                expected: "at least safety.rss_brake_min_mps2 and safety.brake_mps2".into(),
+            });
+        }
         let t = &self.tick;
         check_u("tick.max_vehicles", t.max_vehicles, 1, 100_000)?;
         check_u("tick.period_ms", t.period_ms, 10, 2000)?;

@@ -35,6 +35,47 @@ enum Gate {
 
 #[derive(Subcommand)]
 enum Command {
+    /// List the built-in scenarios.
+    Scenarios,
+    /// Closed-loop simulation with the engine in-process; prints the paper-style tables.
+    Sim {
+        /// A built-in scenario (see `rsu scenarios`).
+        #[arg(long)]
+        scenario: String,
+        #[arg(long, default_value = "fuzzy")]
+        mode: GameMode,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Demand per approach lane for the random scenarios (veh/h).
+        #[arg(long)]
+        demand_vph: Option<f64>,
+        /// Simulated time (paper cases end when every vehicle has left).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Age of each report when the engine sees it (ms).
+        #[arg(long, default_value_t = 0.0)]
+        report_latency_ms: f64,
+        /// Delay of each decision to its vehicle (ms).
+        #[arg(long, default_value_t = 0.0)]
+        decision_latency_ms: f64,
+        /// Probability a report is lost.
+        #[arg(long, default_value_t = 0.0)]
+        report_loss: f64,
+        /// Probability a decision is lost.
+        #[arg(long, default_value_t = 0.0)]
+        decision_loss: f64,
+        /// Standard deviation of position noise in reports (m).
+        #[arg(long, default_value_t = 0.0)]
+        position_noise_m: f64,
+        /// Write trajectories.csv and SVG plots here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A configuration file merged over the embedded default.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+    },
     /// Validate a configuration file and print the derived geometry (routes, conflict points).
     CheckConfig {
         /// The TOML file (merged over the embedded default).
@@ -96,6 +137,95 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Scenarios => {
+            for (name, description) in intersection_manager::sim::scenario::builtin() {
+                println!("{name:<16} {description}");
+            }
+            Ok(())
+        }
+        Command::Sim {
+            scenario,
+            mode,
+            seed,
+            demand_vph,
+            duration_s,
+            report_latency_ms,
+            decision_latency_ms,
+            report_loss,
+            decision_loss,
+            position_noise_m,
+            out,
+            config,
+            format,
+        } => {
+            let cfg = load_config(&config)?;
+            let x = Intersection::from_config(&cfg)?;
+            let sc = intersection_manager::sim::scenario::build(&scenario, &x, demand_vph, seed)
+                .with_context(|| format!("unknown scenario `{scenario}` (see `rsu scenarios`)"))?;
+            for (name, p) in [
+                ("--report-loss", report_loss),
+                ("--decision-loss", decision_loss),
+            ] {
+                if !(0.0..=1.0).contains(&p) {
+                    bail!("{name} must be in [0, 1]");
+                }
+            }
+            for (name, v) in [
+                ("--report-latency-ms", report_latency_ms),
+                ("--decision-latency-ms", decision_latency_ms),
+                ("--position-noise-m", position_noise_m),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    bail!("{name} must be a non-negative number");
+                }
+            }
+            if let Some(d) = duration_s {
+                if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+                    bail!("--duration-s must be in (0, 86400]");
+                }
+            }
+            let options = intersection_manager::sim::SimOptions {
+                mode,
+                seed,
+                duration_s,
+                report_latency_s: report_latency_ms / 1000.0,
+                decision_latency_s: decision_latency_ms / 1000.0,
+                report_loss,
+                decision_loss,
+                position_noise_m,
+                record: out.is_some(),
+                ..Default::default()
+            };
+            let tty = std::io::stderr().is_terminal();
+            let mut last_print = -10.0;
+            let mut progress = |t: f64, total: f64, n: usize| {
+                if tty && t - last_print >= 1.0 {
+                    last_print = t;
+                    eprint!("\rsim: {t:6.1}/{total:.0} s, {n} vehicles in the zone ");
+                    let _ = std::io::stderr().flush();
+                }
+            };
+            let r = intersection_manager::sim::run(&cfg, &sc, &options, &mut progress)?;
+            if tty {
+                eprintln!();
+            }
+            if let Some(dir) = &out {
+                intersection_manager::sim::output::write_outputs(dir, &r, &x)
+                    .with_context(|| format!("writing {}", dir.display()))?;
+            }
+            match format {
+                Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+                Format::Table => print!("{}", intersection_manager::sim::output::table(&r)),
+            }
+            if r.collisions > 0 || r.deadlocks > 0 {
+                bail!(
+                    "{} collision(s) and {} deadlock(s) among compliant vehicles",
+                    r.collisions,
+                    r.deadlocks
+                );
+            }
+            Ok(())
+        }
         Command::CheckConfig { file, format } => check_config(&file, format),
         Command::Bench {
             vehicles,

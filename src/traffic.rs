@@ -115,3 +115,67 @@ impl SplitMix64 {
         lo + (hi - lo) * unit
     }
 }
+
+/// A decision as a vehicle holds it: the command and until when it may be applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldDecision {
+    pub accel_mps2: f64,
+    pub steer_rad: f64,
+    /// Time (s, on the vehicle's clock) after which the decision has expired.
+    pub valid_until_s: f64,
+}
+
+/// How hard the expiry rule may brake, and the margin it stops before the conflict zone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpiryRule {
+    pub brake_max_mps2: f64,
+    pub stop_margin_m: f64,
+}
+
+impl SimVehicle {
+    /// A steering angle that follows the route (the vehicle's own lane keeping, used when it
+    /// has no valid decision): curvature feed-forward plus lateral and heading feedback.
+    pub fn lane_keeping_steer(&self, x: &Intersection) -> f64 {
+        let path = &x.routes[self.route].path;
+        let pr = path.project(self.position());
+        let ahead = pr.s_m + self.state.speed_mps * 0.3;
+        let ff = self.params.steer_for_curvature(path.curvature_at(ahead));
+        let heading_err =
+            crate::engine::geometry::wrap_angle(self.state.heading_rad - pr.heading_rad);
+        (ff - 0.15 * pr.lateral_m - 1.0 * heading_err).clamp(-0.5, 0.5)
+    }
+
+    /// The command the vehicle applies at `now_s`: its decision while valid, otherwise the rule
+    /// every client follows (interfaces.md): brake to stop before the conflict zone, or, if
+    /// already inside it (or too close to stop), keep speed and leave.
+    pub fn control(
+        &mut self,
+        now_s: f64,
+        held: Option<&HeldDecision>,
+        x: &Intersection,
+        rule: &ExpiryRule,
+    ) {
+        match held {
+            Some(d) if now_s <= d.valid_until_s => {
+                self.accel_mps2 = d.accel_mps2;
+                self.steer_rad = d.steer_rad;
+            }
+            _ => {
+                self.steer_rad = self.lane_keeping_steer(x);
+                let route = &x.routes[self.route];
+                let s = self.route_s_m(x);
+                let room = route.cz_entry_s_m - rule.stop_margin_m - s;
+                let v = self.state.speed_mps;
+                self.accel_mps2 = if room > 0.0 && v * v / (2.0 * room) <= rule.brake_max_mps2 {
+                    if v > 0.0 {
+                        -(v * v / (2.0 * room)).max(0.5)
+                    } else {
+                        0.0
+                    }
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}

@@ -4,6 +4,7 @@ use super::allocation::Verification;
 use super::game::{SolveStats, SolveStatus};
 use super::geometry::{Vec2, VehicleClass};
 use super::roles::GateCounts;
+use super::supervisor::{OverrideReason, SupervisorReport};
 use crate::config::GameMode;
 use serde::Serialize;
 
@@ -64,6 +65,19 @@ pub struct Decision {
     pub route_s_m: f64,
     pub lateral_error_m: f64,
     pub stale: bool,
+    /// Position in the supervisor's priority order (0 goes first); None with the supervisor off.
+    pub priority: Option<u32>,
+    /// The vehicle can no longer stop before the conflict zone (or is inside it).
+    pub committed: bool,
+    /// Why the supervisor changed the game's acceleration; empty when it did not.
+    pub overrides: Vec<OverrideReason>,
+}
+
+impl Decision {
+    /// Whether the supervisor overrode the game's command.
+    pub fn overridden(&self) -> bool {
+        !self.overrides.is_empty()
+    }
 }
 
 /// Counts of decisions by fallback.
@@ -94,6 +108,8 @@ pub struct TickReport {
     pub max_safety_violation: f64,
     pub max_tracking_violation: f64,
     pub fallbacks: FallbackCounts,
+    /// What the safety supervisor did.
+    pub safety: SupervisorReport,
     pub gates: GateCounts,
     /// The verification of the first allocation (None in noncooperative mode or without
     /// players).

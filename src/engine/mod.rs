@@ -19,6 +19,7 @@ pub mod roles;
 pub mod safe_command;
 pub mod snapshot;
 pub mod step;
+pub mod supervisor;
 pub mod vehicle_model;
 
 pub use decision::{Decision, Fallback, TickOutput, TickReport};

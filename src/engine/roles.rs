@@ -78,11 +78,12 @@ pub fn assign_roles(
                 .iter()
                 .map(|&s| &x.shared_segments[s])
                 .filter(|s| s.other == other)
-                .map(|s| (s.from_m, s.to_m, s.offset_m));
+                .map(|s| (s.from_m, s.separate_at_m, s.offset_m));
             for (from, to, offset) in same_route.into_iter().chain(shared) {
                 let s_on_mine = agents[k].s_m - offset;
                 let ahead = s_on_mine - agents[j].s_m;
-                // The leader must be on the shared stretch (with a body length of slack).
+                // The leader must be on the shared stretch, which lasts until the paths are a
+                // vehicle width apart (with a body length of slack).
                 let slack = agents[k].params.length_m;
                 if ahead > 0.0
                     && s_on_mine >= from - slack
@@ -205,7 +206,15 @@ pub fn make_agent(
         params.width_m,
     );
     let a_max = l.accel_max_mps2;
-    let a_prev = accel_prev_mps2.clamp(-a_max, a_max);
+    // The jerk limit is about the acceleration the vehicle actually has: a vehicle standing
+    // still under a braking command, or held at the speed limit under a driving one, has none,
+    // so it may start from zero instead of ramping through the command it cannot apply.
+    let mut a_prev = accel_prev_mps2.clamp(-a_max, a_max);
+    if state.speed_mps < 0.05 {
+        a_prev = a_prev.max(0.0);
+    } else if state.speed_mps > l.speed_max_mps - 0.05 {
+        a_prev = a_prev.min(0.0);
+    }
     let step = l.jerk_max_mps3 * config.tick.period_s();
     let d_max = config.limits.steer_limit_rad(&config.vehicle);
     Agent {

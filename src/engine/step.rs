@@ -12,6 +12,7 @@ use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent};
 use super::safe_command::{lane_keeping_steer, safe_accel};
 use super::snapshot::{Snapshot, SnapshotError};
+use super::supervisor::{supervise, SupervisorInput, SupervisorReport, SupervisorState};
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
 use std::collections::{BTreeMap, BTreeSet};
@@ -54,6 +55,7 @@ pub struct Engine {
     config: Config,
     intersection: Intersection,
     memory: BTreeMap<String, Memory>,
+    supervisor: SupervisorState,
 }
 
 impl Engine {
@@ -65,6 +67,7 @@ impl Engine {
             config,
             intersection,
             memory: BTreeMap::new(),
+            supervisor: SupervisorState::default(),
         })
     }
 
@@ -94,6 +97,7 @@ impl Engine {
     /// Forgets every vehicle (warm starts and previous commands).
     pub fn reset(&mut self) {
         self.memory.clear();
+        self.supervisor = SupervisorState::default();
     }
 
     /// Checks a snapshot without changing any state; returns the vehicles' route indices in
@@ -454,6 +458,34 @@ impl Engine {
             }
         }
 
+        // The safety supervisor disposes of what the game proposed.
+        let mut supervision = None;
+        let mut safety = SupervisorReport::default();
+        if config.safety.enabled {
+            let ids: Vec<&str> = (0..n).map(id_of).collect();
+            let ages: Vec<f64> = (0..n)
+                .map(|i| snapshot.vehicles[agents[i].vehicle].report_age_ms / 1000.0)
+                .collect();
+            let reported: Vec<f64> = (0..n)
+                .map(|i| snapshot.vehicles[agents[i].vehicle].accel_mps2)
+                .collect();
+            let accel: Vec<f64> = u.iter().map(|v| v[0]).collect();
+            let input = SupervisorInput {
+                agents: &agents,
+                ids: &ids,
+                stale: &stale,
+                report_age_s: &ages,
+                reported_accel_mps2: &reported,
+                now_s: snapshot.tick as f64 * config.tick.period_s(),
+            };
+            let (sup, rep) = supervise(config, x, &input, &accel, &mut self.supervisor);
+            for i in 0..n {
+                u[i][0] = sup[i].accel_mps2;
+            }
+            safety = rep;
+            supervision = Some(sup);
+        }
+
         // The decisions and their costs at the decisions actually sent.
         let preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
         let final_cost = costs(&preds);
@@ -483,6 +515,11 @@ impl Engine {
                     route_s_m: a.s_m,
                     lateral_error_m: a.lateral_m,
                     stale: stale[i],
+                    priority: supervision.as_ref().map(|s| s[i].priority),
+                    committed: supervision.as_ref().is_some_and(|s| s[i].committed),
+                    overrides: supervision
+                        .as_ref()
+                        .map_or_else(Vec::new, |s| s[i].reasons.clone()),
                 }
             })
             .collect();
@@ -521,6 +558,7 @@ impl Engine {
                 .map(Violation::tracking)
                 .fold(0.0, f64::max),
             fallbacks: counts,
+            safety,
             gates,
             verification,
         };

@@ -15,6 +15,15 @@ fn engine(mode: GameMode) -> Engine {
     Engine::new(c).unwrap()
 }
 
+/// The game alone: the properties of its solutions are about what it proposes, before the
+/// safety supervisor disposes.
+fn game_only(mode: GameMode) -> Engine {
+    let mut c = Config::default();
+    c.game.mode = mode;
+    c.safety.enabled = false;
+    Engine::new(c).unwrap()
+}
+
 fn case(name: &str, e: &Engine) -> Snapshot {
     paper_case(name).unwrap().snapshot(e.intersection())
 }
@@ -59,7 +68,10 @@ fn drive(e: &Engine, snap: &Snapshot, out: &TickOutput) -> Snapshot {
 /// The snapshots of a scenario over its first `ticks` ticks in `mode`, with the engine state
 /// before each.
 fn trajectory(name: &str, mode: GameMode, ticks: usize) -> Vec<(Engine, Snapshot, TickOutput)> {
-    let mut e = engine(mode);
+    trajectory_of(engine(mode), name, ticks)
+}
+
+fn trajectory_of(mut e: Engine, name: &str, ticks: usize) -> Vec<(Engine, Snapshot, TickOutput)> {
     let mut snap = case(name, &e);
     let mut out = Vec::new();
     for _ in 0..ticks {
@@ -84,13 +96,29 @@ fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, ou
             "{d:?}"
         );
         assert!(d.steer_rad.abs() <= steer_lim + 1e-12, "{d:?}");
-        let a_prev =
-            prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
-        assert!(
-            (d.accel_mps2 - a_prev).abs() <= jerk_step + 1e-9,
-            "jerk: {} after {a_prev}",
-            d.accel_mps2
-        );
+        // The game's decisions keep the jerk limit, measured from the acceleration the vehicle
+        // can actually have (none when standing still, or at the speed limit); the supervisor
+        // may brake harder (comfort yields to safety), and then says why.
+        if !d.overridden() {
+            let v = snap
+                .vehicles
+                .iter()
+                .find(|v| v.id == d.vehicle_id)
+                .unwrap()
+                .speed_mps;
+            let mut a_prev =
+                prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
+            if v < 0.05 {
+                a_prev = a_prev.max(0.0);
+            } else if v > c.limits.speed_max_mps - 0.05 {
+                a_prev = a_prev.min(0.0);
+            }
+            assert!(
+                (d.accel_mps2 - a_prev).abs() <= jerk_step + 1e-9,
+                "jerk: {} after {a_prev}",
+                d.accel_mps2
+            );
+        }
         // Side slip |β| ≤ atan(0.02·μ·g).
         let beta = (c.vehicle.rear_axle_m / (c.vehicle.front_axle_m + c.vehicle.rear_axle_m)
             * d.steer_rad.tan())
@@ -131,7 +159,7 @@ fn every_paper_case_runs_in_every_mode_within_the_limits() {
 #[test]
 fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
     for name in paper_case_names() {
-        for (_, _, out) in trajectory(&name, GameMode::Grand, 30) {
+        for (_, _, out) in trajectory_of(game_only(GameMode::Grand), &name, 30) {
             let players: Vec<_> = out.decisions.iter().filter(|d| d.player).collect();
             if players.iter().any(|d| d.fallback != Fallback::None) {
                 continue;
@@ -153,7 +181,7 @@ fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
 fn noncooperative_solution_is_an_equilibrium() {
     let penalty = Config::default().game.slack_penalty;
     for name in ["paper-case1-b", "paper-case2", "paper-case3"] {
-        for (before, snap, out) in trajectory(name, GameMode::Noncooperative, 25)
+        for (before, snap, out) in trajectory_of(game_only(GameMode::Noncooperative), name, 25)
             .into_iter()
             .step_by(4)
         {
@@ -201,7 +229,7 @@ fn noncooperative_solution_is_an_equilibrium() {
 #[test]
 fn fuzzy_allocation_passes_verification_on_the_paper_cases() {
     for name in paper_case_names() {
-        let (_, _, out) = trajectory(&name, GameMode::Fuzzy, 1).remove(0);
+        let (_, _, out) = trajectory_of(game_only(GameMode::Fuzzy), &name, 1).remove(0);
         let v = out.report.verification.expect("fuzzy mode verifies");
         assert!(v.passed(), "{name}: {v:?}");
         for d in out.decisions.iter().filter(|d| d.player) {

@@ -74,6 +74,9 @@ pub struct SharedSegment {
     pub from_m: f64,
     pub to_m: f64,
     pub offset_m: f64,
+    /// Where, past `to_m`, the two centrelines are at least a vehicle width (plus the conflict
+    /// margin) apart: until then two vehicles on them can still touch after a diverge.
+    pub separate_at_m: f64,
 }
 
 const EPS: f64 = 1e-9;
@@ -283,6 +286,7 @@ pub fn find_conflicts(
                     from_m: from,
                     to_m: to,
                     offset_m: offset,
+                    separate_at_m: separation_after(pa, pb, to, width + margin),
                 });
                 let s_b = from + offset;
                 // A shared lane that does not start at both routes' beginnings is a merge.
@@ -327,6 +331,20 @@ pub fn find_conflicts(
         }
     }
     (points, shared)
+}
+
+/// Walking on from `s_end` on `a`, the first arc length at which `a` is at least `clear_m`
+/// from `b`'s centreline (the end of `a` if it never is).
+fn separation_after(a: &Path, b: &Path, s_end: f64, clear_m: f64) -> f64 {
+    let step = 0.05;
+    let mut s = s_end;
+    while s < a.length_m {
+        if b.project(a.point_at(s)).distance_m >= clear_m {
+            return s;
+        }
+        s += step;
+    }
+    a.length_m
 }
 
 /// Walking back from `s_merge` on `a`, the first arc length at which `a` is at least `clear_m`

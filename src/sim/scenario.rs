@@ -1,0 +1,221 @@
+//! The built-in scenarios of the simulator: the paper's cases (fixed initial states) and seeded
+//! random traffic (Poisson arrivals per approach lane).
+
+use crate::config::Config;
+use crate::engine::Intersection;
+use crate::scenarios::{paper_case, paper_case_names, PaperCase};
+use crate::traffic::SplitMix64;
+
+/// How a simulated vehicle treats its decisions (the adversarial cases).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Behaviour {
+    /// Applies its decisions and the expiry rule.
+    Compliant,
+    /// Drives on at constant speed whatever it is told (reports truthfully).
+    IgnoresDecisions,
+    /// Stops reporting and receiving at this time (s) and follows the expiry rule.
+    SilentAt(f64),
+    /// Once inside the conflict zone, brakes to a stop and stays for this long (s).
+    StopsInConflictZone(f64),
+}
+
+/// A vehicle that enters the simulation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arrival {
+    pub time_s: f64,
+    pub id: String,
+    pub route: usize,
+    /// Arc length at which it appears (0 = the decision-zone edge).
+    pub s_m: f64,
+    pub speed_mps: f64,
+    pub kappa: f64,
+    pub behaviour: Behaviour,
+}
+
+/// Parameters of random traffic.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RandomTraffic {
+    /// Demand per approach lane (vehicles per hour).
+    pub demand_vph: f64,
+    pub seed: u64,
+    /// κ is drawn uniformly from [−spread, spread].
+    pub kappa_spread: f64,
+    /// Entry speed.
+    pub entry_speed_mps: f64,
+}
+
+/// A scenario: its name and the vehicles that arrive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    /// Fixed arrivals (paper cases) known up front.
+    pub arrivals: Vec<Arrival>,
+    /// Random traffic generated during the run, if any.
+    pub random: Option<RandomTraffic>,
+    /// Default duration (s); paper cases end early once every vehicle has left.
+    pub duration_s: f64,
+    /// End as soon as every vehicle has left the decision zone.
+    pub end_when_empty: bool,
+}
+
+/// Names and one-line descriptions of the built-in scenarios.
+pub fn builtin() -> Vec<(String, String)> {
+    let mut v: Vec<(String, String)> = paper_case_names()
+        .into_iter()
+        .map(|n| {
+            let d = paper_case(&n)
+                .map(|c| c.description.to_string())
+                .unwrap_or_default();
+            (n, d)
+        })
+        .collect();
+    v.push((
+        "random".into(),
+        "seeded Poisson arrivals on every approach lane at --demand-vph per lane (default 300)"
+            .into(),
+    ));
+    v.push((
+        "rush".into(),
+        "saturated arrivals (1200 veh/h per lane): queues on every approach".into(),
+    ));
+    v
+}
+
+fn paper(case: &PaperCase, x: &Intersection) -> Vec<Arrival> {
+    case.vehicles
+        .iter()
+        .map(|v| {
+            let route = x.route_index(v.route).expect("paper routes exist");
+            let s = x.routes[route]
+                .path
+                .project(crate::engine::geometry::Vec2::new(v.x_m, v.y_m))
+                .s_m;
+            Arrival {
+                time_s: 0.0,
+                id: v.id.to_string(),
+                route,
+                s_m: s,
+                speed_mps: v.speed_mps,
+                kappa: v.kappa,
+                behaviour: Behaviour::Compliant,
+            }
+        })
+        .collect()
+}
+
+/// Builds a scenario by name. `demand_vph` and `seed` apply to the random ones.
+pub fn build(name: &str, x: &Intersection, demand_vph: Option<f64>, seed: u64) -> Option<Scenario> {
+    if let Some(case) = paper_case(name) {
+        return Some(Scenario {
+            name: name.to_string(),
+            description: case.description.to_string(),
+            arrivals: paper(&case, x),
+            random: None,
+            duration_s: 30.0,
+            end_when_empty: true,
+        });
+    }
+    let (demand, description) = match name {
+        "random" => (demand_vph.unwrap_or(300.0), "random traffic"),
+        "rush" => (demand_vph.unwrap_or(1200.0), "saturated traffic"),
+        _ => return None,
+    };
+    Some(Scenario {
+        name: name.to_string(),
+        description: description.to_string(),
+        arrivals: Vec::new(),
+        random: Some(RandomTraffic {
+            demand_vph: demand,
+            seed,
+            kappa_spread: 0.8,
+            entry_speed_mps: 6.0,
+        }),
+        duration_s: 120.0,
+        end_when_empty: false,
+    })
+}
+
+/// Poisson arrival times per incoming lane and the routes the arrivals take.
+pub struct ArrivalStream {
+    rng: SplitMix64,
+    /// Per incoming lane: the routes starting on it and the next arrival time.
+    lanes: Vec<(Vec<usize>, f64)>,
+    /// Vehicles that arrived but could not enter yet (the entry was not clear), per lane.
+    pub waiting: Vec<Vec<Arrival>>,
+    traffic: RandomTraffic,
+    count: u64,
+}
+
+impl ArrivalStream {
+    pub fn new(x: &Intersection, traffic: RandomTraffic) -> ArrivalStream {
+        let mut lanes: Vec<(u8, u32, Vec<usize>)> = Vec::new();
+        for (i, r) in x.routes.iter().enumerate() {
+            match lanes
+                .iter_mut()
+                .find(|(a, l, _)| *a == r.entry_arm && *l == r.lane)
+            {
+                Some(e) => e.2.push(i),
+                None => lanes.push((r.entry_arm, r.lane, vec![i])),
+            }
+        }
+        let mut rng = SplitMix64::new(traffic.seed ^ 0x0005_EED0_FA11);
+        let mean = 3600.0 / traffic.demand_vph.max(1e-9);
+        let lanes: Vec<(Vec<usize>, f64)> = lanes
+            .into_iter()
+            .map(|(_, _, r)| {
+                let t = -mean * (1.0 - rng.uniform(0.0, 1.0)).ln();
+                (r, t)
+            })
+            .collect();
+        let n = lanes.len();
+        ArrivalStream {
+            rng,
+            lanes,
+            waiting: vec![Vec::new(); n],
+            traffic,
+            count: 0,
+        }
+    }
+
+    /// The vehicles that arrive in (.., now_s], appended to each lane's waiting list.
+    pub fn arrive(&mut self, now_s: f64) {
+        let mean = 3600.0 / self.traffic.demand_vph.max(1e-9);
+        for (lane, (routes, next)) in self.lanes.iter_mut().enumerate() {
+            while *next <= now_s {
+                let route = routes[(self.rng.next_u64() % routes.len() as u64) as usize];
+                let spread = self.traffic.kappa_spread;
+                let kappa = self.rng.uniform(-spread, spread);
+                self.count += 1;
+                self.waiting[lane].push(Arrival {
+                    time_s: *next,
+                    id: format!("R{:05}", self.count),
+                    route,
+                    s_m: 0.0,
+                    speed_mps: self.traffic.entry_speed_mps,
+                    kappa,
+                    behaviour: Behaviour::Compliant,
+                });
+                *next += -mean * (1.0 - self.rng.uniform(0.0, 1.0)).ln();
+            }
+        }
+    }
+
+    /// Incoming lane index of a route.
+    pub fn lane_of(&self, route: usize) -> usize {
+        self.lanes
+            .iter()
+            .position(|(r, _)| r.contains(&route))
+            .expect("every route starts on a lane")
+    }
+}
+
+/// Default vehicle parameters from the configuration.
+pub fn default_params(config: &Config) -> crate::engine::vehicle_model::VehicleParams {
+    crate::engine::vehicle_model::VehicleParams {
+        front_axle_m: config.vehicle.front_axle_m,
+        rear_axle_m: config.vehicle.rear_axle_m,
+        length_m: config.vehicle.length_m,
+        width_m: config.vehicle.width_m,
+    }
+}
