@@ -37,6 +37,31 @@ enum Gate {
 enum Command {
     /// List the built-in scenarios.
     Scenarios,
+    /// Many seeded simulations summarised as a safety record.
+    Campaign {
+        #[arg(long, default_value = "random")]
+        scenario: String,
+        /// Demands per approach lane (veh/h), comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
+        demands_vph: Vec<f64>,
+        /// Seeds per demand.
+        #[arg(long, default_value_t = 100)]
+        seeds: u64,
+        #[arg(long, default_value_t = 60.0)]
+        duration_s: f64,
+        /// Also run every seed over a lossy, late, noisy link.
+        #[arg(long)]
+        lossy: bool,
+        #[arg(long, default_value = "fuzzy")]
+        mode: GameMode,
+        /// Worker threads (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+    },
     /// Closed-loop simulation with the engine in-process; prints the paper-style tables.
     Sim {
         /// A built-in scenario (see `rsu scenarios`).
@@ -137,6 +162,97 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Campaign {
+            scenario,
+            demands_vph,
+            seeds,
+            duration_s,
+            lossy,
+            mode,
+            threads,
+            config,
+            format,
+        } => {
+            let cfg = load_config(&config)?;
+            let x = Intersection::from_config(&cfg)?;
+            if intersection_manager::sim::scenario::build(&scenario, &x, None, 0).is_none() {
+                bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
+            }
+            if seeds == 0 || demands_vph.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
+                bail!("--seeds must be positive and every demand a positive number");
+            }
+            if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
+                bail!("--duration-s must be in (0, 86400]");
+            }
+            let spec = intersection_manager::sim::campaign::CampaignSpec {
+                scenario,
+                demands_vph,
+                seeds,
+                duration_s,
+                lossy,
+                threads: threads
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                base: intersection_manager::sim::SimOptions {
+                    mode,
+                    ..Default::default()
+                },
+            };
+            let tty = std::io::stderr().is_terminal();
+            let progress = |done: usize, total: usize| {
+                if tty {
+                    eprint!("\rcampaign: {done}/{total} runs");
+                    let _ = std::io::stderr().flush();
+                } else if done % 50 == 0 || done == total {
+                    eprintln!("campaign: {done}/{total} runs");
+                }
+            };
+            let s = intersection_manager::sim::campaign::campaign(&cfg, &spec, &progress)?;
+            if tty {
+                eprintln!();
+            }
+            if format == Format::Json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                let q = |q: &Option<intersection_manager::sim::campaign::Quantiles>| {
+                    q.map_or("-".to_string(), |q| {
+                        format!(
+                            "min {:.2}  p1 {:.2}  p5 {:.2}  median {:.2}  (n = {})",
+                            q.min, q.p01, q.p05, q.p50, q.count
+                        )
+                    })
+                };
+                println!(
+                    "scenario {}  runs {}  simulated {:.0} s",
+                    s.scenario, s.runs, s.simulated_s
+                );
+                println!(
+                    "vehicles {}  completed {}  throughput {:.0} veh/h per run  mean delay {:.2} s",
+                    s.vehicles, s.completed, s.throughput_vph_mean, s.delay_s_mean
+                );
+                println!(
+                    "collisions among compliant vehicles {}  with adversaries {}  deadlocks {}",
+                    s.collisions, s.collisions_with_adversaries, s.deadlocks
+                );
+                println!(
+                    "emergency stops {}  comfort exceedances {}",
+                    s.emergency_stops, s.comfort_exceedances
+                );
+                println!("min TTC per pair (s): {}", q(&s.min_ttc_s));
+                println!("PET per pair (s):     {}", q(&s.pet_s));
+                println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
+                if !s.failures.is_empty() {
+                    println!("failing runs (demand, seed, lossy): {:?}", s.failures);
+                }
+            }
+            if s.collisions > 0 || s.deadlocks > 0 {
+                bail!(
+                    "{} collision(s) and {} deadlock(s) among compliant vehicles",
+                    s.collisions,
+                    s.deadlocks
+                );
+            }
+            Ok(())
+        }
         Command::Scenarios => {
             for (name, description) in intersection_manager::sim::scenario::builtin() {
                 println!("{name:<16} {description}");

@@ -4,6 +4,7 @@
 //! the same `Engine` the daemon runs; the simulator plays the daemon's part of building
 //! snapshots (dead-reckoning each report to the tick instant).
 
+pub mod campaign;
 pub mod measures;
 pub mod output;
 pub mod scenario;
