@@ -47,6 +47,9 @@ pub enum ConfigError {
     /// The geometry the configuration describes cannot be driven within the limits.
     #[error("geometry: {0}")]
     Geometry(String),
+    /// An `RSU_…` environment variable that names no key or cannot take its key's type.
+    #[error("environment variable {var}: {reason}")]
+    Env { var: String, reason: String },
 }
 
 /// The whole configuration.
@@ -61,6 +64,7 @@ pub struct Config {
     pub game: GameConfig,
     pub safety: SafetyConfig,
     pub tick: TickConfig,
+    pub server: ServerConfig,
 }
 
 /// Layout of the intersection (model.md §2).
@@ -424,6 +428,7 @@ impl Config {
                 expected: format!("at least tick.stale_after_ms ({})", t.stale_after_ms),
             });
         }
+        self.server.validate(&self.tick)?;
         Ok(())
     }
 }
@@ -491,6 +496,298 @@ fn merge(base: &mut toml::Table, user: toml::Table, prefix: &str) -> Result<(), 
         }
     }
     Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// The daemon's section, `[server]` (`rsu serve`), and environment overrides.
+
+/// A credential: serialised as its text, but never shown by `Debug` (so it cannot reach a log).
+#[derive(Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Secret(pub String);
+
+impl Secret {
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Debug for Secret {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.0.is_empty() {
+            f.write_str("Secret(<empty>)")
+        } else {
+            f.write_str("Secret(<redacted>)")
+        }
+    }
+}
+
+/// Shortest token accepted in `server.vehicle_tokens` and `server.admin_token`.
+pub const TOKEN_MIN_LEN: usize = 16;
+
+/// The roadside daemon (`rsu serve`): address, credentials and every bound of its queues.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServerConfig {
+    pub listen: String,
+    pub vehicle_tokens: Vec<Secret>,
+    pub admin_token: Secret,
+    pub max_body_bytes: u32,
+    pub max_frame_bytes: u32,
+    pub max_connections: u32,
+    pub max_monitors: u32,
+    pub max_reports_per_s: f64,
+    pub report_burst: u32,
+    pub clock_skew_tolerance_ms: u32,
+    pub max_report_age_ms: u32,
+    pub tick_budget_ms: u32,
+    pub implausible_jump_m: f64,
+    pub implausible_hold_ms: u32,
+    pub long_poll_timeout_ms: u32,
+    pub monitor_queue_frames: u32,
+    pub max_consecutive_errors: u32,
+    pub status_window_ticks: u32,
+    pub ready_late_ticks: u32,
+    pub shutdown_grace_ms: u32,
+}
+
+impl ServerConfig {
+    /// The listen address, parsed.
+    /// The engine's wall-clock budget per tick: `tick_budget_ms`, at most one tick period.
+    pub fn tick_budget_ms(&self, tick: &TickConfig) -> u32 {
+        self.tick_budget_ms.min(tick.period_ms)
+    }
+
+    pub fn listen_addr(&self) -> Result<std::net::SocketAddr, ConfigError> {
+        self.listen.parse().map_err(|_| ConfigError::OutOfRange {
+            key: "server.listen",
+            value: format!("{:?}", self.listen),
+            expected: "an IP address and port, e.g. 127.0.0.1:8080 or [::1]:8080".into(),
+        })
+    }
+
+    fn validate(&self, tick: &TickConfig) -> Result<(), ConfigError> {
+        self.listen_addr()?;
+        for t in self.vehicle_tokens.iter().chain([&self.admin_token]) {
+            if !t.is_empty() && t.0.chars().count() < TOKEN_MIN_LEN {
+                return Err(ConfigError::OutOfRange {
+                    key: if std::ptr::eq(t, &self.admin_token) {
+                        "server.admin_token"
+                    } else {
+                        "server.vehicle_tokens"
+                    },
+                    value: "<redacted>".into(),
+                    expected: format!("a token of at least {TOKEN_MIN_LEN} characters"),
+                });
+            }
+        }
+        if self.vehicle_tokens.iter().any(|t| t.is_empty()) {
+            return Err(ConfigError::OutOfRange {
+                key: "server.vehicle_tokens",
+                value: "\"\"".into(),
+                expected: "no empty token".into(),
+            });
+        }
+        if !self.admin_token.is_empty() && self.vehicle_tokens.contains(&self.admin_token) {
+            return Err(ConfigError::OutOfRange {
+                key: "server.admin_token",
+                value: "<redacted>".into(),
+                expected: "a token that is not also a vehicle token".into(),
+            });
+        }
+        check_u("server.max_body_bytes", self.max_body_bytes, 512, 1 << 24)?;
+        check_u("server.max_frame_bytes", self.max_frame_bytes, 512, 1 << 24)?;
+        check_u("server.max_connections", self.max_connections, 1, 100_000)?;
+        check_u(
+            "server.max_monitors",
+            self.max_monitors,
+            0,
+            self.max_connections,
+        )?;
+        check_f(
+            "server.max_reports_per_s",
+            self.max_reports_per_s,
+            0.1,
+            10_000.0,
+        )?;
+        check_u("server.report_burst", self.report_burst, 1, 10_000)?;
+        check_u(
+            "server.clock_skew_tolerance_ms",
+            self.clock_skew_tolerance_ms,
+            0,
+            600_000,
+        )?;
+        check_u(
+            "server.max_report_age_ms",
+            self.max_report_age_ms,
+            1,
+            tick.drop_after_ms,
+        )?;
+        check_u("server.tick_budget_ms", self.tick_budget_ms, 1, 60_000)?;
+        check_f(
+            "server.implausible_jump_m",
+            self.implausible_jump_m,
+            0.1,
+            1000.0,
+        )?;
+        check_u(
+            "server.implausible_hold_ms",
+            self.implausible_hold_ms,
+            0,
+            600_000,
+        )?;
+        check_u(
+            "server.long_poll_timeout_ms",
+            self.long_poll_timeout_ms,
+            tick.period_ms,
+            600_000,
+        )?;
+        check_u(
+            "server.monitor_queue_frames",
+            self.monitor_queue_frames,
+            1,
+            10_000,
+        )?;
+        check_u(
+            "server.max_consecutive_errors",
+            self.max_consecutive_errors,
+            1,
+            100_000,
+        )?;
+        check_u(
+            "server.status_window_ticks",
+            self.status_window_ticks,
+            1,
+            1_000_000,
+        )?;
+        check_u("server.ready_late_ticks", self.ready_late_ticks, 1, 1000)?;
+        check_u(
+            "server.shutdown_grace_ms",
+            self.shutdown_grace_ms,
+            0,
+            600_000,
+        )?;
+        Ok(())
+    }
+}
+
+/// Environment variables that are the command line's, not config keys.
+pub const ENV_RESERVED: [&str; 2] = ["RSU_CONFIG", "RSU_LOG"];
+
+impl Config {
+    /// Parses a configuration text merged over the embedded default, then applies `RSU_…`
+    /// environment overrides (`RSU_<SECTION>_<KEY>`, e.g. `RSU_TICK_PERIOD_MS=50`,
+    /// `RSU_SERVER_LISTEN=0.0.0.0:8080`), then validates. Variables other than `RSU_…` are
+    /// ignored; an `RSU_…` variable that names no key is an error (a typo must not pass
+    /// silently), except the command line's own ([`ENV_RESERVED`]).
+    pub fn from_toml_str_with_env(
+        text: &str,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Config, ConfigError> {
+        let base: toml::Table = DEFAULT_TOML
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(format!("embedded default: {e}")))?;
+        let mut user: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        let mut vars: Vec<(String, String)> = env
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("RSU_") && !ENV_RESERVED.contains(&k.as_str()))
+            .collect();
+        vars.sort();
+        for (var, raw) in vars {
+            let (section, key, value) = env_override(&base, &var, &raw)?;
+            let table = user
+                .entry(section)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            match table {
+                toml::Value::Table(t) => {
+                    t.insert(key, value);
+                }
+                _ => {
+                    return Err(ConfigError::Env {
+                        var,
+                        reason: "the file sets this section to a non-table".into(),
+                    })
+                }
+            }
+        }
+        let text = toml::to_string(&user).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        Config::from_toml_str(&text)
+    }
+
+    /// [`Config::from_toml_str_with_env`] on a file (or the embedded default alone).
+    pub fn from_file_with_env(
+        path: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Config, ConfigError> {
+        let text = match path {
+            Some(path) => std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                path: path.display().to_string(),
+                source,
+            })?,
+            None => String::new(),
+        };
+        Config::from_toml_str_with_env(&text, env)
+    }
+}
+
+/// The (section, key, typed value) an `RSU_…` variable sets.
+fn env_override(
+    base: &toml::Table,
+    var: &str,
+    raw: &str,
+) -> Result<(String, String, toml::Value), ConfigError> {
+    let err = |reason: String| ConfigError::Env {
+        var: var.to_string(),
+        reason,
+    };
+    let name = var["RSU_".len()..].to_ascii_lowercase();
+    let Some((section, key)) = base.iter().find_map(|(section, v)| {
+        let key = name.strip_prefix(section.as_str())?.strip_prefix('_')?;
+        match v {
+            toml::Value::Table(t) if t.contains_key(key) => Some((section.clone(), key)),
+            _ => None,
+        }
+    }) else {
+        return Err(err(format!(
+            "names no configuration key (expected RSU_<SECTION>_<KEY>, e.g. RSU_TICK_PERIOD_MS; \
+             reserved: {})",
+            ENV_RESERVED.join(", ")
+        )));
+    };
+    let default = &base[&section][key];
+    let bad = |expected: &str| err(format!("expected {expected} for `{section}.{key}`"));
+    let value = match default {
+        toml::Value::String(_) => toml::Value::String(raw.to_string()),
+        toml::Value::Integer(_) => {
+            toml::Value::Integer(raw.trim().parse().map_err(|_| bad("an integer"))?)
+        }
+        toml::Value::Float(_) => {
+            toml::Value::Float(raw.trim().parse().map_err(|_| bad("a number"))?)
+        }
+        toml::Value::Boolean(_) => {
+            toml::Value::Boolean(raw.trim().parse().map_err(|_| bad("true or false"))?)
+        }
+        toml::Value::Array(_) if raw.trim_start().starts_with('[') => {
+            let t: toml::Table = format!("v = {raw}")
+                .parse()
+                .map_err(|_| bad("a TOML array"))?;
+            t["v"].clone()
+        }
+        toml::Value::Array(_) => toml::Value::Array(
+            raw.split(',')
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .map(|s| toml::Value::String(s.to_string()))
+                .collect(),
+        ),
+        _ => return Err(bad("a value this variable cannot set")),
+    };
+    Ok((section, key.to_string(), value))
 }
 
 #[cfg(test)]
@@ -569,5 +866,61 @@ mod tests {
         let c = Config::default();
         let d = c.limits.steer_limit_rad(&c.vehicle).to_degrees();
         assert!((d - 18.45).abs() < 0.05, "{d}");
+    }
+
+    #[test]
+    fn server_section_defaults_to_loopback_without_tokens() {
+        let c = Config::default();
+        assert_eq!(c.server.listen, "127.0.0.1:8080");
+        assert!(c.server.vehicle_tokens.is_empty());
+        assert!(c.server.listen_addr().unwrap().ip().is_loopback());
+    }
+
+    #[test]
+    fn env_overrides_name_their_key_and_type() {
+        let env = |pairs: &[(&str, &str)]| {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect::<Vec<_>>()
+        };
+        let c = Config::from_toml_str_with_env(
+            "[tick]\nperiod_ms = 50\n",
+            env(&[
+                ("RSU_SERVER_LISTEN", "127.0.0.1:0"),
+                ("RSU_TICK_PERIOD_MS", "40"),
+                ("RSU_GAME_MODE", "grand"),
+                (
+                    "RSU_SERVER_VEHICLE_TOKENS",
+                    "aaaaaaaaaaaaaaaa,bbbbbbbbbbbbbbbb",
+                ),
+                ("RSU_CONFIG", "ignored.toml"),
+                ("HOME", "/root"),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(c.server.listen, "127.0.0.1:0");
+        assert_eq!(c.tick.period_ms, 40, "the environment wins over the file");
+        assert_eq!(c.game.mode, GameMode::Grand);
+        assert_eq!(c.server.vehicle_tokens.len(), 2);
+        let e = Config::from_toml_str_with_env("", env(&[("RSU_TICK_PERIOD", "40")])).unwrap_err();
+        assert!(e.to_string().contains("RSU_TICK_PERIOD"), "{e}");
+        let e =
+            Config::from_toml_str_with_env("", env(&[("RSU_TICK_PERIOD_MS", "fast")])).unwrap_err();
+        assert!(e.to_string().contains("tick.period_ms"), "{e}");
+    }
+
+    #[test]
+    fn server_limits_are_validated_and_tokens_never_shown() {
+        let e = Config::from_toml_str("[server]\nlisten = \"nowhere\"\n").unwrap_err();
+        assert!(e.to_string().contains("server.listen"), "{e}");
+        let e = Config::from_toml_str("[server]\ntick_budget_ms = 0\n").unwrap_err();
+        assert!(e.to_string().contains("server.tick_budget_ms"), "{e}");
+        let e = Config::from_toml_str("[server]\nadmin_token = \"short\"\n").unwrap_err();
+        assert!(e.to_string().contains("server.admin_token"), "{e}");
+        assert!(!e.to_string().contains("short"), "{e}");
+        let c =
+            Config::from_toml_str("[server]\nadmin_token = \"0123456789abcdef-secret\"\n").unwrap();
+        assert!(!format!("{c:?}").contains("secret"));
     }
 }

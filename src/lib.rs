@@ -19,4 +19,5 @@ pub mod bench;
 pub mod config;
 pub mod engine;
 pub mod scenarios;
+pub mod server;
 pub mod traffic;

@@ -35,6 +35,33 @@ enum Gate {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the roadside daemon: vehicles over WebSocket and HTTP, a fixed-tick decision loop,
+    /// REST status and Prometheus metrics. Stops cleanly on SIGINT or SIGTERM.
+    Serve {
+        /// A configuration file merged over the embedded default (RSU_… variables override it).
+        #[arg(long, env = "RSU_CONFIG")]
+        config: Option<PathBuf>,
+        /// Address to listen on (overrides server.listen), e.g. 127.0.0.1:8080; port 0 picks one.
+        #[arg(long)]
+        listen: Option<String>,
+        /// Allow a non-loopback address without vehicle and admin tokens.
+        #[arg(long)]
+        insecure: bool,
+    },
+    /// Ask a running daemon whether it is alive (/healthz) or ready (--ready, /readyz); exit 0
+    /// only on 200. For container health checks.
+    Healthcheck {
+        /// host:port of the daemon; default: server.listen of the configuration.
+        #[arg(long)]
+        addr: Option<String>,
+        #[arg(long, env = "RSU_CONFIG")]
+        config: Option<PathBuf>,
+        /// Check readiness (tick loop running and on time) instead of liveness.
+        #[arg(long)]
+        ready: bool,
+        #[arg(long, default_value_t = 2000)]
+        timeout_ms: u64,
+    },
     /// Validate a configuration file and print the derived geometry (routes, conflict points).
     CheckConfig {
         /// The TOML file (merged over the embedded default).
@@ -96,6 +123,32 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Serve {
+            config,
+            listen,
+            insecure,
+        } => serve(config, listen, insecure),
+        Command::Healthcheck {
+            addr,
+            config,
+            ready,
+            timeout_ms,
+        } => {
+            let addr = match addr {
+                Some(a) => a,
+                None => Config::from_file_with_env(config.as_deref(), std::env::vars())?
+                    .server
+                    .listen
+                    .clone(),
+            };
+            let path = if ready { "/readyz" } else { "/healthz" };
+            intersection_manager::server::healthcheck::check(
+                &addr,
+                path,
+                std::time::Duration::from_millis(timeout_ms),
+            )?;
+            Ok(())
+        }
         Command::CheckConfig { file, format } => check_config(&file, format),
         Command::Bench {
             vehicles,
@@ -160,6 +213,69 @@ fn run(cli: Cli) -> Result<()> {
             print_bench(&results, format)
         }
     }
+}
+
+fn serve(config: Option<PathBuf>, listen: Option<String>, insecure: bool) -> Result<()> {
+    use intersection_manager::server;
+    let mut cfg =
+        Config::from_file_with_env(config.as_deref(), std::env::vars()).with_context(|| {
+            match &config {
+                Some(p) => format!("config {}", p.display()),
+                None => "config".to_string(),
+            }
+        })?;
+    if let Some(l) = listen {
+        cfg.server.listen = l;
+        cfg.validate().context("--listen")?;
+    }
+    let filter = tracing_subscriber::EnvFilter::try_from_env("RSU_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("rsu-io")
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async move {
+        let listener = server::bind(&cfg, insecure).await?;
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        let signals = shutdown.clone();
+        tokio::spawn(async move {
+            wait_for_signal().await;
+            tracing::info!("signal received: shutting down");
+            signals.cancel();
+        });
+        server::serve(cfg, listener, shutdown).await?;
+        Ok(())
+    })
+}
+
+/// SIGINT (Ctrl-C) or, on Unix, SIGTERM.
+async fn wait_for_signal() {
+    let ctrl_c = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => ctrl_c.await,
+        }
+    }
+    #[cfg(not(unix))]
+    ctrl_c.await;
 }
 
 fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {

@@ -1,0 +1,319 @@
+//! The REST handlers (`api/openapi.yaml`): vehicle state reports with optional long-poll, the
+//! vehicle table, status, geometry, mode changes, metrics, liveness and readiness.
+//!
+//! Bodies are read here with the configured byte limit (413 as problem JSON, not a bare
+//! status) and parsed by [`super::wire`]; every refusal is a [`Rejection`].
+
+use super::auth;
+use super::problem::Rejection;
+use super::state::{now_ms, Owner, Shared};
+use super::tick::summary;
+use super::wire::{self, DecisionMsg};
+use axum::body::Body;
+use axum::extract::{Path, RawQuery, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+use serde_json::{json, Value};
+use std::sync::Arc;
+use std::time::Duration;
+
+pub type AppState = Arc<Shared>;
+
+/// Reads a JSON body within `max_body_bytes`.
+async fn read_json(shared: &Shared, headers: &HeaderMap, body: Body) -> Result<Value, Rejection> {
+    let ct = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let mime = ct.split(';').next().unwrap_or("").trim();
+    if !(mime.eq_ignore_ascii_case("application/json") || mime.ends_with("+json")) {
+        return Err(Rejection::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "the body must be JSON (Content-Type: application/json)",
+        ));
+    }
+    let limit = shared.config.server.max_body_bytes as usize;
+    let too_large = || {
+        Rejection::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large",
+            format!("the body is larger than {limit} bytes (server.max_body_bytes)"),
+        )
+    };
+    if let Some(len) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        if len > limit as u64 {
+            return Err(too_large());
+        }
+    }
+    let bytes = axum::body::to_bytes(body, limit)
+        .await
+        .map_err(|_| too_large())?;
+    wire::parse_json(&bytes)
+}
+
+fn wait_next(query: Option<&str>) -> Result<bool, Rejection> {
+    let mut wait = false;
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        match pair.split_once('=') {
+            Some(("wait", "next")) => wait = true,
+            Some(("wait", _)) | None if pair.starts_with("wait") => {
+                return Err(Rejection::field("wait", "the only value is `next`"))
+            }
+            _ => {
+                return Err(Rejection::field(
+                    pair.split('=').next().unwrap_or(pair),
+                    "unknown query parameter",
+                ))
+            }
+        }
+    }
+    Ok(wait)
+}
+
+/// `POST /v1/vehicles/{id}/state[?wait=next]`.
+#[derive(Serialize)]
+struct StateAnswer {
+    vehicle_id: String,
+    report_seq: u64,
+    implausible: bool,
+    decision: Option<DecisionMsg>,
+}
+
+pub async fn post_state(
+    State(shared): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, Rejection> {
+    let counted = |e: Rejection| {
+        shared.reject_counted(&e);
+        e
+    };
+    auth::vehicle(&shared.config.server, &headers)?;
+    wire::check_id(&id).map_err(counted)?;
+    let wait = wait_next(query.as_deref()).map_err(counted)?;
+    let v = read_json(&shared, &headers, body).await.map_err(counted)?;
+    let report = wire::parse_state(&v, Some(&id), &shared.intersection).map_err(counted)?;
+    let accepted = shared.accept(report, Owner::Http, now_ms())?;
+    let mut rx = accepted.decisions;
+    let decision = if wait {
+        let timeout = Duration::from_millis(u64::from(shared.config.server.long_poll_timeout_ms));
+        let seq = accepted.seq;
+        let next = async {
+            loop {
+                if rx.changed().await.is_err() {
+                    return Err(Rejection::not_found(format!(
+                        "vehicle {id} was removed while waiting"
+                    )));
+                }
+                let d = rx.borrow_and_update().as_deref().cloned();
+                if let Some(d) = d.filter(|d| d.report_seq >= seq) {
+                    return Ok(d);
+                }
+            }
+        };
+        tokio::select! {
+            r = next => Some(r?),
+            _ = tokio::time::sleep(timeout) => return Err(Rejection::new(
+                StatusCode::GATEWAY_TIMEOUT,
+                "no_decision_in_time",
+                format!("no decision from this report within {} ms", timeout.as_millis()),
+            )),
+            _ = shared.shutdown.cancelled() => return Err(shutting_down()),
+        }
+    } else {
+        rx.borrow().as_deref().cloned()
+    };
+    if decision.is_some() {
+        shared
+            .metrics
+            .count_labelled("rsu_decisions_sent_total", "transport", "http");
+    }
+    let now = now_ms();
+    let mut answer = serde_json::to_value(StateAnswer {
+        vehicle_id: id,
+        report_seq: accepted.seq,
+        implausible: accepted.implausible,
+        decision: None,
+    })
+    .unwrap_or_default();
+    if let Some(d) = decision {
+        answer["decision"] = serde_json::from_str(&d.to_json(now)).unwrap_or(Value::Null);
+    }
+    Ok(Json(answer).into_response())
+}
+
+fn shutting_down() -> Rejection {
+    Rejection::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "shutting_down",
+        "the server is shutting down",
+    )
+}
+
+/// `GET /v1/vehicles`.
+pub async fn list_vehicles(
+    State(shared): State<AppState>,
+    headers: HeaderMap,
+) -> Result<Response, Rejection> {
+    auth::vehicle(&shared.config.server, &headers)?;
+    let vehicles = shared.vehicles();
+    Ok(Json(json!({ "server_time_ms": now_ms(), "vehicles": vehicles })).into_response())
+}
+
+/// `GET /v1/vehicles/{id}`.
+pub async fn get_vehicle(
+    State(shared): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Response, Rejection> {
+    auth::vehicle(&shared.config.server, &headers)?;
+    wire::check_id(&id)?;
+    match shared.vehicle(&id) {
+        Some(v) => Ok(Json(v).into_response()),
+        None => Err(Rejection::not_found(format!("no vehicle {id}"))),
+    }
+}
+
+/// `DELETE /v1/vehicles/{id}`: the operator, or a vehicle token for a vehicle that is not bound
+/// to an open WebSocket (a vehicle on a socket leaves with `bye`).
+pub async fn delete_vehicle(
+    State(shared): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Response, Rejection> {
+    let caller = auth::caller(&shared.config.server, &headers)?;
+    wire::check_id(&id)?;
+    match shared.socket_of(&id) {
+        None => return Err(Rejection::not_found(format!("no vehicle {id}"))),
+        Some(Some(_)) if caller == auth::Caller::Vehicle => {
+            return Err(Rejection::forbidden(
+                "the vehicle is bound to an open WebSocket: it leaves with `bye`, or the operator removes it",
+            ))
+        }
+        Some(_) => {}
+    }
+    if shared.remove(&id, "deleted") {
+        tracing::info!(vehicle = %id, "vehicle removed");
+        Ok(StatusCode::NO_CONTENT.into_response())
+    } else {
+        Err(Rejection::not_found(format!("no vehicle {id}")))
+    }
+}
+
+/// `GET /v1/status`.
+pub async fn status(State(shared): State<AppState>) -> Response {
+    let s = shared.status();
+    let cfg = &shared.config;
+    let (mode, requested) = shared.mode();
+    let solve = summary(&s.solve_ms);
+    let tick = summary(&s.tick_ms);
+    Json(json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "protocol": wire::PROTOCOL,
+        "uptime_s": shared.started.elapsed().as_secs_f64(),
+        "server_time_ms": now_ms(),
+        "tick_period_ms": cfg.tick.period_ms,
+        "tick_rate_hz": 1000.0 / f64::from(cfg.tick.period_ms),
+        "ticks_run": s.ticks_run,
+        "overruns": s.overruns,
+        "ticks_skipped": s.skipped,
+        "tick_errors": s.errors,
+        "budget_exhausted": s.budget_exhausted,
+        "mode": mode,
+        "mode_requested": requested,
+        "vehicles": shared.vehicle_count(),
+        "vehicles_per_class": {"RV": s.class_counts[0], "PV": s.class_counts[1], "OV": s.class_counts[2]},
+        "vehicles_stale": s.stale,
+        "solve_ms": {"p50": solve.p50, "p99": solve.p99, "max": solve.max},
+        "tick_ms": {"p50": tick.p50, "p99": tick.p99, "max": tick.max},
+        "fallbacks": {
+            "p_zero": s.fallbacks_p_zero,
+            "noncooperative": s.fallbacks_noncooperative,
+            "safe_stop": s.fallbacks_safe_stop,
+        },
+        "ready": shared.ready().is_ok(),
+    }))
+    .into_response()
+}
+
+/// `GET /v1/intersection`.
+pub async fn intersection(State(shared): State<AppState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        shared.intersection_json.clone(),
+    )
+        .into_response()
+}
+
+/// `PUT /v1/mode`: takes effect from the next tick.
+pub async fn put_mode(
+    State(shared): State<AppState>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, Rejection> {
+    auth::admin(&shared.config.server, &headers)?;
+    let v = read_json(&shared, &headers, body).await?;
+    let mode = wire::parse_mode(&v)?;
+    let (previous, _) = shared.mode();
+    shared.request_mode(mode);
+    tracing::info!(%previous, requested = %mode, "mode change requested");
+    Ok(
+        Json(json!({ "mode": mode, "previous": previous, "effective": "next_tick" }))
+            .into_response(),
+    )
+}
+
+/// `GET /metrics`.
+pub async fn metrics(State(shared): State<AppState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+        )],
+        shared.metrics.render(),
+    )
+        .into_response()
+}
+
+/// `GET /healthz`: the process answers.
+pub async fn healthz() -> Response {
+    Json(json!({ "status": "ok" })).into_response()
+}
+
+/// `GET /readyz`: the tick loop runs and is on time.
+pub async fn readyz(State(shared): State<AppState>) -> Response {
+    match shared.ready() {
+        Ok(()) => Json(json!({ "ready": true })).into_response(),
+        Err(reason) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({ "ready": false, "reason": reason })),
+        )
+            .into_response(),
+    }
+}
+
+/// Any other path.
+pub async fn not_found() -> Rejection {
+    Rejection::not_found("no such resource")
+}
+
+/// A known path with another method.
+pub async fn method_not_allowed() -> Rejection {
+    Rejection::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        "this resource does not take that method",
+    )
+}

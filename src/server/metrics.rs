@@ -1,0 +1,148 @@
+//! Prometheus metrics of one server instance (`GET /metrics`).
+//!
+//! Each [`Metrics`] owns its own recorder (no process-global one), so several servers in one
+//! process, as in the tests, keep separate counts. Labels are small fixed sets (class, reason
+//! code, fallback kind, channel): never a vehicle id.
+
+use metrics::{counter, gauge, histogram, Recorder};
+use metrics_exporter_prometheus::{
+    Matcher, PrometheusBuilder, PrometheusHandle, PrometheusRecorder,
+};
+
+/// Bucket bounds of the tick-duration histogram, in seconds.
+const TICK_BUCKETS_S: [f64; 14] = [
+    0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0,
+];
+
+/// The metrics of one server.
+pub struct Metrics {
+    recorder: PrometheusRecorder,
+    handle: PrometheusHandle,
+}
+
+impl std::fmt::Debug for Metrics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Metrics")
+    }
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Metrics::new()
+    }
+}
+
+impl Metrics {
+    pub fn new() -> Metrics {
+        let recorder = PrometheusBuilder::new()
+            .set_buckets_for_metric(Matcher::Suffix("_duration_seconds".into()), &TICK_BUCKETS_S)
+            .expect("the bucket list is not empty")
+            .build_recorder();
+        let handle = recorder.handle();
+        let m = Metrics { recorder, handle };
+        m.with(|| {
+            use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
+            describe_histogram!(
+                "rsu_tick_duration_seconds",
+                Unit::Seconds,
+                "wall time of one tick: snapshot, engine step and publishing"
+            );
+            describe_histogram!(
+                "rsu_solve_duration_seconds",
+                Unit::Seconds,
+                "wall time of the engine's step alone"
+            );
+            describe_counter!("rsu_ticks_total", "ticks run");
+            describe_counter!(
+                "rsu_tick_overruns_total",
+                "ticks that took longer than the tick period"
+            );
+            describe_counter!(
+                "rsu_ticks_skipped_total",
+                "tick instants skipped because the loop was late"
+            );
+            describe_counter!(
+                "rsu_tick_errors_total",
+                "ticks whose snapshot the engine refused"
+            );
+            describe_gauge!(
+                "rsu_vehicles",
+                "known vehicles by class (RV, PV, OV) at the last tick"
+            );
+            describe_gauge!(
+                "rsu_vehicles_stale",
+                "stale or held vehicles at the last tick"
+            );
+            describe_counter!("rsu_reports_accepted_total", "state reports accepted");
+            describe_counter!(
+                "rsu_reports_rejected_total",
+                "state reports refused, by reason code"
+            );
+            describe_counter!(
+                "rsu_reports_implausible_total",
+                "accepted reports with a physically implausible jump"
+            );
+            describe_counter!(
+                "rsu_decisions_sent_total",
+                "decisions delivered, by transport"
+            );
+            describe_counter!("rsu_decisions_total", "decisions computed");
+            describe_counter!("rsu_solver_sweeps_total", "Gauss-Seidel sweeps");
+            describe_counter!("rsu_solver_best_responses_total", "best responses");
+            describe_counter!("rsu_solver_qp_solves_total", "QP subproblems solved");
+            describe_counter!(
+                "rsu_solver_budget_exhausted_total",
+                "ticks whose solve hit the wall-clock budget"
+            );
+            describe_counter!(
+                "rsu_fallbacks_total",
+                "decisions from the fallback chain, by kind"
+            );
+            describe_gauge!(
+                "rsu_ws_connections",
+                "open WebSockets by channel (vehicle, monitor)"
+            );
+            describe_counter!(
+                "rsu_connections_refused_total",
+                "TCP connections closed at once: max_connections reached"
+            );
+            describe_counter!(
+                "rsu_vehicles_removed_total",
+                "vehicles removed, by reason (expired, bye, deleted)"
+            );
+            describe_counter!(
+                "rsu_monitor_frames_skipped_total",
+                "monitor frames a slow monitor socket skipped"
+            );
+        });
+        m
+    }
+
+    /// Runs `f` with this server's recorder as the recorder of the `metrics` macros. `f` must
+    /// not await (the recorder is bound to the current thread for the duration of the call).
+    pub fn with<T>(&self, f: impl FnOnce() -> T) -> T {
+        metrics::with_local_recorder(&self.recorder as &dyn Recorder, f)
+    }
+
+    /// The Prometheus text exposition.
+    pub fn render(&self) -> String {
+        self.handle.run_upkeep();
+        self.handle.render()
+    }
+
+    pub fn count(&self, name: &'static str, n: u64) {
+        self.with(|| counter!(name).increment(n));
+    }
+
+    pub fn count_labelled(&self, name: &'static str, label: &'static str, value: &'static str) {
+        self.with(|| counter!(name, label => value).increment(1));
+    }
+
+    pub fn gauge_add(&self, name: &'static str, label: &'static str, value: &'static str, d: f64) {
+        self.with(|| gauge!(name, label => value).increment(d));
+    }
+
+    pub fn seconds(&self, name: &'static str, s: f64) {
+        self.with(|| histogram!(name).record(s));
+    }
+}

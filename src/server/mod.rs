@@ -1,0 +1,116 @@
+//! The roadside daemon, `rsu serve`: the engine behind a fixed-tick loop, the vehicle protocol
+//! over WebSocket and HTTP, REST status, Prometheus metrics, and graceful shutdown.
+//!
+//! A thin layer: [`state`] keeps the latest accepted report of each vehicle, [`tick`] turns them
+//! into a snapshot every period and runs the engine on its own thread, [`ws`] and [`http`] move
+//! messages, [`wire`] is the only place that knows JSON, [`problem`] renders refusals. The
+//! engine itself (`crate::engine`) stays pure: the clock is read here and passed to it as a
+//! [`tick::DeadlineBudget`].
+//!
+//! [`serve`] takes an already-bound listener and a shutdown token, so the binary and the tests
+//! start it the same way.
+
+pub mod app;
+pub mod auth;
+pub mod healthcheck;
+pub mod http;
+pub mod metrics;
+pub mod problem;
+pub mod state;
+pub mod tick;
+pub mod wire;
+pub mod ws;
+
+use crate::config::{Config, ConfigError};
+use crate::engine::Engine;
+use state::Shared;
+use std::time::Duration;
+use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
+use tracing::{info, warn};
+
+/// Why the server could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Exposure(String),
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("server: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Binds the configured address (`server.listen`), refusing a non-loopback one without tokens
+/// unless `insecure`.
+pub async fn bind(config: &Config, insecure: bool) -> Result<TcpListener, ServerError> {
+    auth::check_exposure(&config.server, insecure).map_err(ServerError::Exposure)?;
+    let addr = config.server.listen_addr()?;
+    TcpListener::bind(addr)
+        .await
+        .map_err(|source| ServerError::Bind {
+            addr: addr.to_string(),
+            source,
+        })
+}
+
+/// Runs the daemon on `listener` until `shutdown` is cancelled, then: stops accepting, closes
+/// every WebSocket with code 1001, finishes and publishes the tick in progress, and waits up to
+/// `server.shutdown_grace_ms` for open requests.
+pub async fn serve(
+    config: Config,
+    listener: TcpListener,
+    shutdown: CancellationToken,
+) -> Result<(), ServerError> {
+    let engine = Engine::new(config.clone())?;
+    let intersection = engine.intersection().clone();
+    let grace = Duration::from_millis(u64::from(config.server.shutdown_grace_ms));
+    let max_connections = config.server.max_connections as usize;
+    let shared = Shared::new(config, intersection, shutdown.clone());
+    let addr = listener.local_addr()?;
+    if shared.config.server.vehicle_tokens.is_empty() {
+        warn!("no server.vehicle_tokens: anyone who can reach {addr} may report as any vehicle");
+    }
+    info!(
+        %addr,
+        tick_period_ms = shared.config.tick.period_ms,
+        mode = %shared.config.game.mode,
+        "listening"
+    );
+    let ticks = tokio::spawn(tick::run(shared.clone(), engine));
+    let app = app::router(shared.clone());
+    let listener = app::LimitedListener::new(listener, max_connections, shared.clone());
+    let server =
+        axum::serve(listener, app).with_graceful_shutdown(shutdown.clone().cancelled_owned());
+    let deadline = async {
+        shutdown.cancelled().await;
+        tokio::time::sleep(grace).await;
+    };
+    tokio::select! {
+        r = server => r?,
+        _ = deadline => warn!(grace_ms = grace.as_millis() as u64, "connections still open after the shutdown grace; closing"),
+    }
+    // The tick loop saw the cancellation too; it returns once the tick in progress is out.
+    if tokio::time::timeout(grace.max(Duration::from_secs(1)), ticks)
+        .await
+        .is_err()
+    {
+        warn!("the tick loop did not finish within the shutdown grace");
+    }
+    // Upgraded WebSockets are not tracked by the HTTP server; they are by `shared.sockets`,
+    // and each sends its close frame as soon as it sees the cancellation.
+    shared.sockets.close();
+    if tokio::time::timeout(grace, shared.sockets.wait())
+        .await
+        .is_err()
+    {
+        warn!("WebSockets still open after the shutdown grace");
+    }
+    info!("shut down");
+    Ok(())
+}

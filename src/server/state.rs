@@ -1,0 +1,571 @@
+//! The server's shared state: the vehicle table (latest accepted report per vehicle, its
+//! decision channel, its rate limiter and plausibility flag), tick status and the mode request.
+//!
+//! Every check that decides whether a report is accepted lives in [`Shared::accept`], the one
+//! place both transports call. The table is behind one `std::sync::Mutex` held only for short,
+//! non-async sections; decisions reach readers through one `tokio::sync::watch` per vehicle, so
+//! a slow reader only ever misses older decisions (newest wins) and never holds up the tick.
+
+use super::metrics::Metrics;
+use super::problem::Rejection;
+use super::wire::{DecisionMsg, ReportRef, StateReport};
+use crate::config::{Config, GameMode};
+use crate::engine::snapshot::ranges;
+use crate::engine::vehicle_model::{advance, State, VehicleParams};
+use crate::engine::{Decision, Intersection, Snapshot, VehicleReport};
+use axum::extract::ws::Utf8Bytes;
+use axum::http::StatusCode;
+use serde::Serialize;
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use tokio::sync::{broadcast, watch, Semaphore};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// The server clock: Unix time in milliseconds.
+pub fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// Who sent a report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Owner {
+    Http,
+    /// A vehicle WebSocket, by connection number.
+    Ws(u64),
+}
+
+/// The decisions of one vehicle, newest only.
+pub type DecisionRx = watch::Receiver<Option<Arc<DecisionMsg>>>;
+
+struct Entry {
+    latest: StateReport,
+    received_at_ms: u64,
+    reports_accepted: u64,
+    /// Token bucket of the report rate limit.
+    tokens: f64,
+    tokens_at_ms: u64,
+    implausible_until_ms: u64,
+    /// The vehicle WebSocket this vehicle is bound to, while it is open.
+    socket: Option<u64>,
+    decisions: watch::Sender<Option<Arc<DecisionMsg>>>,
+    decision_seq: u64,
+}
+
+/// A report that was accepted.
+#[derive(Debug)]
+pub struct Accepted {
+    pub seq: u64,
+    pub implausible: bool,
+    pub decisions: DecisionRx,
+}
+
+/// Tick counters and recent timings, for `/v1/status` and `/readyz`.
+#[derive(Debug, Clone, Default)]
+pub struct TickStatus {
+    pub ticks_run: u64,
+    pub overruns: u64,
+    pub skipped: u64,
+    pub errors: u64,
+    pub budget_exhausted: u64,
+    pub last_tick_done: Option<Instant>,
+    pub solve_ms: VecDeque<f64>,
+    pub tick_ms: VecDeque<f64>,
+    pub fallbacks_p_zero: u64,
+    pub fallbacks_noncooperative: u64,
+    pub fallbacks_safe_stop: u64,
+    pub class_counts: [u32; 3],
+    pub stale: u32,
+}
+
+/// A vehicle as `GET /v1/vehicles` shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleView {
+    pub vehicle_id: String,
+    pub route: String,
+    /// From the vehicle's latest decision (none before its first tick).
+    pub class: Option<&'static str>,
+    pub connected: bool,
+    pub stale: bool,
+    pub implausible: bool,
+    pub report_seq: u64,
+    pub report_sent_at_ms: u64,
+    pub report_age_ms: u64,
+    pub reports_accepted: u64,
+    pub state: ReportedState,
+    pub decision: Option<DecisionMsg>,
+}
+
+/// The reported state, as sent.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportedState {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+    pub speed_mps: f64,
+    pub accel_mps2: f64,
+    pub steer_rad: f64,
+    pub kappa: f64,
+    pub length_m: Option<f64>,
+    pub width_m: Option<f64>,
+}
+
+/// Everything the handlers and the tick loop share.
+pub struct Shared {
+    pub config: Arc<Config>,
+    pub intersection: Arc<Intersection>,
+    /// `GET /v1/intersection`, serialised once.
+    pub intersection_json: String,
+    pub metrics: Metrics,
+    pub started: Instant,
+    pub shutdown: CancellationToken,
+    pub monitor_tx: broadcast::Sender<Utf8Bytes>,
+    pub monitors: Arc<Semaphore>,
+    /// Every open WebSocket's task, so shutdown can wait for their close frames.
+    pub sockets: TaskTracker,
+    table: Mutex<BTreeMap<String, Entry>>,
+    status: Mutex<TickStatus>,
+    mode: Mutex<(GameMode, Option<GameMode>)>,
+    next_conn: AtomicU64,
+}
+
+/// Locks a mutex; a poisoned one (a panic elsewhere while holding it) is still usable, as every
+/// critical section leaves the data consistent before anything that could panic.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Shared {
+    pub fn new(
+        config: Config,
+        intersection: Intersection,
+        shutdown: CancellationToken,
+    ) -> Arc<Shared> {
+        let intersection_json = serde_json::to_string(&intersection).unwrap_or_default();
+        let (monitor_tx, _) =
+            broadcast::channel(config.server.monitor_queue_frames.max(1) as usize);
+        let monitors = Arc::new(Semaphore::new(config.server.max_monitors as usize));
+        let mode = config.game.mode;
+        Arc::new(Shared {
+            config: Arc::new(config),
+            intersection: Arc::new(intersection),
+            intersection_json,
+            metrics: Metrics::new(),
+            started: Instant::now(),
+            shutdown,
+            monitor_tx,
+            monitors,
+            sockets: TaskTracker::new(),
+            table: Mutex::new(BTreeMap::new()),
+            status: Mutex::new(TickStatus::default()),
+            mode: Mutex::new((mode, None)),
+            next_conn: AtomicU64::new(1),
+        })
+    }
+
+    pub fn next_conn_id(&self) -> u64 {
+        self.next_conn.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Checks a parsed report against time, sequence, rate, capacity and ownership, and stores
+    /// it. On refusal nothing changes (and the refusal is counted by its code).
+    pub fn accept(&self, r: StateReport, owner: Owner, now_ms: u64) -> Result<Accepted, Rejection> {
+        let out = self.accept_inner(r, owner, now_ms);
+        match &out {
+            Ok(a) => {
+                self.metrics.count("rsu_reports_accepted_total", 1);
+                if a.implausible {
+                    self.metrics.count("rsu_reports_implausible_total", 1);
+                }
+            }
+            Err(e) => self.reject_counted(e),
+        }
+        out
+    }
+
+    /// Counts a refused report by its code.
+    pub fn reject_counted(&self, e: &Rejection) {
+        self.metrics
+            .count_labelled("rsu_reports_rejected_total", "reason", e.code);
+    }
+
+    fn accept_inner(
+        &self,
+        r: StateReport,
+        owner: Owner,
+        now_ms: u64,
+    ) -> Result<Accepted, Rejection> {
+        let s = &self.config.server;
+        if r.sent_at_ms > now_ms + u64::from(s.clock_skew_tolerance_ms) {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "from_future",
+                format!(
+                    "sent_at_ms is {} ms ahead of the server clock (tolerance {} ms)",
+                    r.sent_at_ms - now_ms,
+                    s.clock_skew_tolerance_ms
+                ),
+            )
+            .with_field("sent_at_ms"));
+        }
+        let age_ms = now_ms.saturating_sub(r.sent_at_ms);
+        if age_ms > u64::from(s.max_report_age_ms) {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "too_old",
+                format!(
+                    "the report is {age_ms} ms old (at most {} ms)",
+                    s.max_report_age_ms
+                ),
+            )
+            .with_field("sent_at_ms"));
+        }
+        let mut table = lock(&self.table);
+        let max_vehicles = self.config.tick.max_vehicles as usize;
+        if !table.contains_key(&r.vehicle_id) && table.len() >= max_vehicles {
+            return Err(Rejection::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_vehicles",
+                format!("the server already tracks {max_vehicles} vehicles (tick.max_vehicles)"),
+            ));
+        }
+        let burst = f64::from(s.report_burst);
+        let entry = table.entry(r.vehicle_id.clone());
+        let e = match entry {
+            std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
+            std::collections::btree_map::Entry::Vacant(v) => {
+                // A new vehicle: nothing to compare with yet.
+                let (tx, _) = watch::channel(None);
+                v.insert(Entry {
+                    latest: r.clone(),
+                    received_at_ms: now_ms,
+                    reports_accepted: 0,
+                    tokens: burst,
+                    tokens_at_ms: now_ms,
+                    implausible_until_ms: 0,
+                    socket: None,
+                    decisions: tx,
+                    decision_seq: 0,
+                })
+            }
+        };
+        let fresh = e.reports_accepted == 0;
+        match (owner, e.socket) {
+            (Owner::Ws(c), Some(b)) if c != b => return Err(taken(&r.vehicle_id)),
+            (Owner::Http, Some(_)) => return Err(taken(&r.vehicle_id)),
+            _ => {}
+        }
+        if !fresh && r.seq <= e.latest.seq {
+            return Err(Rejection::new(
+                StatusCode::CONFLICT,
+                "stale_seq",
+                format!(
+                    "seq {} is not above the last accepted seq {} (duplicate or out of order)",
+                    r.seq, e.latest.seq
+                ),
+            )
+            .with_field("seq"));
+        }
+        let elapsed_s = now_ms.saturating_sub(e.tokens_at_ms) as f64 / 1000.0;
+        let tokens = (e.tokens + elapsed_s * s.max_reports_per_s).min(burst);
+        if tokens < 1.0 {
+            e.tokens = tokens;
+            e.tokens_at_ms = now_ms;
+            if fresh {
+                table.remove(&r.vehicle_id);
+            }
+            return Err(Rejection::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "rate_limited",
+                format!(
+                    "more than {} reports per second (burst {})",
+                    s.max_reports_per_s, s.report_burst
+                ),
+            ));
+        }
+        e.tokens = tokens - 1.0;
+        e.tokens_at_ms = now_ms;
+        let implausible = !fresh && self.jump(&e.latest, &r);
+        if implausible {
+            e.implausible_until_ms = now_ms + u64::from(s.implausible_hold_ms);
+        }
+        let seq = r.seq;
+        e.latest = r;
+        e.received_at_ms = now_ms;
+        e.reports_accepted += 1;
+        if let Owner::Ws(c) = owner {
+            e.socket = Some(c);
+        }
+        Ok(Accepted {
+            seq,
+            implausible,
+            decisions: e.decisions.subscribe(),
+        })
+    }
+
+    /// Whether `next` is further from where `prev` puts the vehicle at `next`'s send time than
+    /// the vehicle could have got by itself.
+    fn jump(&self, prev: &StateReport, next: &StateReport) -> bool {
+        let dt_s = next.sent_at_ms.saturating_sub(prev.sent_at_ms) as f64 / 1000.0;
+        let predicted = dead_reckon(&self.config, &prev.report, dt_s);
+        let d = ((next.report.x_m - predicted.x_m).powi(2)
+            + (next.report.y_m - predicted.y_m).powi(2))
+        .sqrt();
+        let a = self.config.limits.accel_max_mps2;
+        d > self.config.server.implausible_jump_m + 0.5 * a * dt_s * dt_s
+    }
+
+    /// Unbinds a vehicle from a closing socket (the vehicle stays until it expires).
+    pub fn release_socket(&self, id: &str, conn: u64) {
+        if let Some(e) = lock(&self.table).get_mut(id) {
+            if e.socket == Some(conn) {
+                e.socket = None;
+            }
+        }
+    }
+
+    /// The socket a vehicle is bound to: `None` if unknown, `Some(None)` if unbound.
+    pub fn socket_of(&self, id: &str) -> Option<Option<u64>> {
+        lock(&self.table).get(id).map(|e| e.socket)
+    }
+
+    /// Removes a vehicle; its decision channel closes. False if it was not known.
+    pub fn remove(&self, id: &str, reason: &'static str) -> bool {
+        let removed = lock(&self.table).remove(id).is_some();
+        if removed {
+            self.metrics
+                .count_labelled("rsu_vehicles_removed_total", "reason", reason);
+        }
+        removed
+    }
+
+    /// The latest decision channel of a known vehicle.
+    pub fn subscribe(&self, id: &str) -> Option<DecisionRx> {
+        lock(&self.table).get(id).map(|e| e.decisions.subscribe())
+    }
+
+    fn view(&self, e: &Entry, now_ms: u64) -> VehicleView {
+        let r = &e.latest.report;
+        let age = report_age_ms(e, now_ms);
+        let decision = e.decisions.borrow().as_deref().cloned();
+        VehicleView {
+            vehicle_id: e.latest.vehicle_id.clone(),
+            route: r.route.clone(),
+            class: decision.as_ref().map(|d| d.class),
+            connected: e.socket.is_some(),
+            stale: age > u64::from(self.config.tick.stale_after_ms),
+            implausible: e.implausible_until_ms > now_ms,
+            report_seq: e.latest.seq,
+            report_sent_at_ms: e.latest.sent_at_ms,
+            report_age_ms: age,
+            reports_accepted: e.reports_accepted,
+            state: ReportedState {
+                x_m: r.x_m,
+                y_m: r.y_m,
+                heading_rad: r.heading_rad,
+                speed_mps: r.speed_mps,
+                accel_mps2: r.accel_mps2,
+                steer_rad: r.steer_rad,
+                kappa: r.kappa,
+                length_m: r.length_m,
+                width_m: r.width_m,
+            },
+            decision,
+        }
+    }
+
+    pub fn vehicle(&self, id: &str) -> Option<VehicleView> {
+        let now = now_ms();
+        lock(&self.table).get(id).map(|e| self.view(e, now))
+    }
+
+    pub fn vehicles(&self) -> Vec<VehicleView> {
+        let now = now_ms();
+        lock(&self.table)
+            .values()
+            .map(|e| self.view(e, now))
+            .collect()
+    }
+
+    pub fn vehicle_count(&self) -> usize {
+        lock(&self.table).len()
+    }
+
+    /// Step 1 of a tick (model.md §7): drops vehicles silent for `tick.drop_after_ms`, then
+    /// dead-reckons every latest report to `now_ms`. A vehicle flagged implausible is passed as
+    /// stale (the engine then holds it: safe command, never a player).
+    pub fn take_snapshot(&self, tick: u64, now_ms: u64) -> (Snapshot, Vec<ReportRef>) {
+        let t = &self.config.tick;
+        let mut table = lock(&self.table);
+        let before = table.len();
+        table.retain(|_, e| now_ms.saturating_sub(e.received_at_ms) <= u64::from(t.drop_after_ms));
+        let expired = before - table.len();
+        let mut vehicles = Vec::with_capacity(table.len());
+        let mut refs = Vec::with_capacity(table.len());
+        for e in table.values() {
+            let age_ms = report_age_ms(e, now_ms);
+            let horizon_s = age_ms.min(u64::from(t.stale_after_ms)) as f64 / 1000.0;
+            let moved = dead_reckon(&self.config, &e.latest.report, horizon_s);
+            let implausible = e.implausible_until_ms > now_ms;
+            let mut v = e.latest.report.clone();
+            v.x_m = moved.x_m;
+            v.y_m = moved.y_m;
+            v.heading_rad = moved.heading_rad;
+            v.speed_mps = moved.speed_mps;
+            v.report_age_ms = if implausible {
+                (age_ms as f64).max(f64::from(t.stale_after_ms) + 1.0)
+            } else {
+                age_ms as f64
+            };
+            vehicles.push(v);
+            refs.push(ReportRef {
+                seq: e.latest.seq,
+                sent_at_ms: e.latest.sent_at_ms,
+                implausible,
+            });
+        }
+        drop(table);
+        if expired > 0 {
+            self.metrics.with(|| {
+                metrics::counter!("rsu_vehicles_removed_total", "reason" => "expired")
+                    .increment(expired as u64)
+            });
+        }
+        (Snapshot { tick, vehicles }, refs)
+    }
+
+    /// Step 5 of a tick: one decision message per vehicle still known, each with the next
+    /// per-vehicle seq, sent on its channel. Returns the messages (for the monitor stream).
+    pub fn publish(
+        &self,
+        tick: u64,
+        issued_at_ms: u64,
+        mode: GameMode,
+        decisions: &[Decision],
+        snapshot: &Snapshot,
+        refs: &[ReportRef],
+    ) -> Vec<DecisionMsg> {
+        let validity_ms = u64::from(self.config.tick.decision_validity_ticks)
+            * u64::from(self.config.tick.period_ms);
+        let from: BTreeMap<&str, ReportRef> = snapshot
+            .vehicles
+            .iter()
+            .zip(refs)
+            .map(|(v, r)| (v.id.as_str(), *r))
+            .collect();
+        let mut table = lock(&self.table);
+        let mut out = Vec::with_capacity(decisions.len());
+        for d in decisions {
+            let (Some(e), Some(r)) = (
+                table.get_mut(&d.vehicle_id),
+                from.get(d.vehicle_id.as_str()),
+            ) else {
+                continue; // removed while the engine ran
+            };
+            e.decision_seq += 1;
+            let msg = DecisionMsg::from_decision(
+                d,
+                tick,
+                e.decision_seq,
+                issued_at_ms,
+                issued_at_ms + validity_ms,
+                mode,
+                *r,
+            );
+            e.decisions.send_replace(Some(Arc::new(msg.clone())));
+            out.push(msg);
+        }
+        out
+    }
+
+    pub fn status(&self) -> TickStatus {
+        lock(&self.status).clone()
+    }
+
+    pub fn update_status(&self, f: impl FnOnce(&mut TickStatus)) {
+        f(&mut lock(&self.status));
+    }
+
+    /// The mode in force and the one requested for the next tick, if any.
+    pub fn mode(&self) -> (GameMode, Option<GameMode>) {
+        *lock(&self.mode)
+    }
+
+    /// Requests a mode from the next tick on.
+    pub fn request_mode(&self, m: GameMode) {
+        lock(&self.mode).1 = Some(m);
+    }
+
+    /// Takes the requested mode (for the tick about to run).
+    pub fn take_mode_request(&self) -> Option<GameMode> {
+        lock(&self.mode).1.take()
+    }
+
+    pub fn set_mode_in_force(&self, m: GameMode) {
+        lock(&self.mode).0 = m;
+    }
+
+    /// Ready: a tick finished within `ready_late_ticks` periods and no shutdown has begun.
+    pub fn ready(&self) -> Result<(), String> {
+        if self.shutdown.is_cancelled() {
+            return Err("shutting down".into());
+        }
+        let late = std::time::Duration::from_millis(
+            u64::from(self.config.tick.period_ms) * u64::from(self.config.server.ready_late_ticks),
+        );
+        match lock(&self.status).last_tick_done {
+            None => Err("no tick has run yet".into()),
+            Some(t) if t.elapsed() > late => Err(format!(
+                "the last tick finished {} ms ago",
+                t.elapsed().as_millis()
+            )),
+            Some(_) => Ok(()),
+        }
+    }
+}
+
+fn taken(id: &str) -> Rejection {
+    Rejection::new(
+        StatusCode::CONFLICT,
+        "vehicle_taken",
+        format!("vehicle {id} is bound to another open WebSocket"),
+    )
+    .with_field("vehicle_id")
+}
+
+/// Age of an entry's latest report: from the earlier of its send time and its arrival, so a
+/// vehicle clock ahead of the server's never makes a report look fresher than its arrival.
+fn report_age_ms(e: &Entry, now_ms: u64) -> u64 {
+    now_ms.saturating_sub(e.latest.sent_at_ms.min(e.received_at_ms))
+}
+
+/// A report moved on by `dt_s` at its reported acceleration and steering (eq. 1, exact).
+pub fn dead_reckon(config: &Config, r: &VehicleReport, dt_s: f64) -> State {
+    let params = VehicleParams {
+        front_axle_m: config.vehicle.front_axle_m,
+        rear_axle_m: config.vehicle.rear_axle_m,
+        length_m: r.length_m.unwrap_or(config.vehicle.length_m),
+        width_m: r.width_m.unwrap_or(config.vehicle.width_m),
+    };
+    let s = State {
+        x_m: r.x_m,
+        y_m: r.y_m,
+        heading_rad: r.heading_rad,
+        speed_mps: r.speed_mps,
+    };
+    if dt_s <= 0.0 {
+        return s;
+    }
+    advance(
+        &params,
+        &s,
+        r.accel_mps2,
+        r.steer_rad,
+        dt_s,
+        ranges::SPEED_MAX_MPS,
+    )
+}

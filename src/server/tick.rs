@@ -1,0 +1,309 @@
+//! The fixed-tick loop (model.md §7): every `tick.period_ms` it snapshots the latest accepted
+//! reports, runs the engine on its own thread under a wall-clock [`DeadlineBudget`], and
+//! publishes one decision per vehicle.
+//!
+//! The loop runs on `tokio::time::interval` with `MissedTickBehavior::Skip`: a late tick is
+//! counted (overrun) and the instants it missed are skipped, never run in a burst to catch up,
+//! and the schedule does not drift. The engine never runs on the async worker threads: it lives
+//! on a dedicated thread (`rsu-engine`) that owns it, one job per tick. On shutdown the tick in
+//! progress finishes and is published before the loop ends.
+
+use super::state::{now_ms, Shared};
+use super::wire::MonitorFrame;
+use crate::bench::TimeSummary;
+use crate::config::GameMode;
+use crate::engine::{Budget, Engine, Snapshot, SnapshotError, SolveStatus, TickOutput};
+use axum::extract::ws::Utf8Bytes;
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::oneshot;
+use tokio::time::MissedTickBehavior;
+use tracing::{error, warn};
+
+/// Stops the solver at a wall-clock instant. The clock is read here, in the server; the engine
+/// only asks the budget.
+#[derive(Debug, Clone, Copy)]
+pub struct DeadlineBudget {
+    pub deadline: Instant,
+}
+
+impl Budget for DeadlineBudget {
+    fn exhausted(&mut self) -> bool {
+        Instant::now() >= self.deadline
+    }
+}
+
+struct Job {
+    snapshot: Snapshot,
+    mode: Option<GameMode>,
+    budget: Duration,
+    reply: oneshot::Sender<Done>,
+}
+
+struct Done {
+    snapshot: Snapshot,
+    output: Result<TickOutput, String>,
+    mode: GameMode,
+    solve: Duration,
+}
+
+/// The engine's thread: one job at a time until the job channel closes. A panic inside a step
+/// (a bug, never expected) is caught, reported as that tick's error, and the engine is rebuilt
+/// from its configuration so the next tick starts clean.
+fn engine_thread(mut engine: Engine, jobs: mpsc::Receiver<Job>) {
+    let config = engine.config().clone();
+    while let Ok(job) = jobs.recv() {
+        if let Some(m) = job.mode {
+            engine.set_mode(m);
+        }
+        let start = Instant::now();
+        let mut budget = DeadlineBudget {
+            deadline: start + job.budget,
+        };
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            engine.step(&job.snapshot, &mut budget)
+        }));
+        let solve = start.elapsed();
+        let output = match result {
+            Ok(Ok(out)) => Ok(out),
+            Ok(Err(e)) => Err(snapshot_error(&e)),
+            Err(_) => {
+                let mode = engine.mode();
+                let mut c = config.clone();
+                c.game.mode = mode;
+                if let Ok(fresh) = Engine::new(c) {
+                    engine = fresh;
+                }
+                Err("the engine panicked; its state was reset".to_string())
+            }
+        };
+        let _ = job.reply.send(Done {
+            snapshot: job.snapshot,
+            output,
+            mode: engine.mode(),
+            solve,
+        });
+    }
+}
+
+fn snapshot_error(e: &SnapshotError) -> String {
+    format!("the engine refused the snapshot: {e}")
+}
+
+/// Runs ticks until `shared.shutdown` is cancelled; returns after the last tick is published
+/// and the engine thread has ended.
+pub async fn run(shared: Arc<Shared>, engine: Engine) {
+    let (jobs_tx, jobs_rx) = mpsc::sync_channel::<Job>(1);
+    let thread = match std::thread::Builder::new()
+        .name("rsu-engine".into())
+        .spawn(move || engine_thread(engine, jobs_rx))
+    {
+        Ok(t) => t,
+        Err(e) => {
+            error!(error = %e, "cannot start the engine thread");
+            shared.shutdown.cancel();
+            return;
+        }
+    };
+    let cfg = shared.config.clone();
+    let period = Duration::from_millis(u64::from(cfg.tick.period_ms));
+    let budget = Duration::from_millis(u64::from(cfg.server.tick_budget_ms(&cfg.tick)));
+    let window = cfg.server.status_window_ticks as usize;
+    let mut interval = tokio::time::interval(period);
+    interval.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut last_at: Option<tokio::time::Instant> = None;
+    let mut tick = 0u64;
+    loop {
+        let at = tokio::select! {
+            biased;
+            _ = shared.shutdown.cancelled() => break,
+            at = interval.tick() => at,
+        };
+        if let Some(prev) = last_at {
+            let missed = ((at - prev).as_nanos() / period.as_nanos()).saturating_sub(1) as u64;
+            if missed > 0 {
+                shared.metrics.count("rsu_ticks_skipped_total", missed);
+                shared.update_status(|s| s.skipped += missed);
+            }
+        }
+        last_at = Some(at);
+        tick += 1;
+        let started = Instant::now();
+        let (snapshot, refs) = shared.take_snapshot(tick, now_ms());
+        let (reply_tx, reply_rx) = oneshot::channel();
+        let job = Job {
+            snapshot,
+            mode: shared.take_mode_request(),
+            budget,
+            reply: reply_tx,
+        };
+        // The previous job has always been answered, so the channel has room.
+        if jobs_tx.try_send(job).is_err() {
+            error!("the engine thread is gone; stopping the tick loop");
+            shared.shutdown.cancel();
+            break;
+        }
+        // Not raced against shutdown: the tick in progress is finished and published.
+        let Ok(done) = reply_rx.await else {
+            error!("the engine thread ended during a tick; stopping the tick loop");
+            shared.shutdown.cancel();
+            break;
+        };
+        let Done {
+            snapshot,
+            output,
+            mode,
+            solve,
+        } = done;
+        shared.set_mode_in_force(mode);
+        let issued_at_ms = now_ms();
+        let output = match output {
+            Ok(out) => Some(out),
+            Err(e) => {
+                warn!(tick, error = %e, "tick without decisions");
+                shared.metrics.count("rsu_tick_errors_total", 1);
+                shared.update_status(|s| s.errors += 1);
+                shared.update_status(|s| s.last_tick_done = Some(Instant::now()));
+                broadcast_frame(
+                    &shared,
+                    tick,
+                    issued_at_ms,
+                    mode,
+                    solve,
+                    &snapshot,
+                    &[],
+                    None,
+                    Some(e),
+                );
+                continue;
+            }
+        };
+        let Some(out) = output else { continue };
+        let msgs = shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs);
+        broadcast_frame(
+            &shared,
+            tick,
+            issued_at_ms,
+            mode,
+            solve,
+            &snapshot,
+            &msgs,
+            Some(&out.report),
+            None,
+        );
+        record(
+            &shared,
+            &out,
+            &msgs,
+            solve,
+            started.elapsed(),
+            period,
+            window,
+        );
+    }
+    drop(jobs_tx);
+    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+}
+
+/// Sends the tick's frame to the monitor sockets (serialised once, only if someone listens).
+#[allow(clippy::too_many_arguments)]
+fn broadcast_frame(
+    shared: &Shared,
+    tick: u64,
+    issued_at_ms: u64,
+    mode: GameMode,
+    solve: Duration,
+    snapshot: &Snapshot,
+    decisions: &[super::wire::DecisionMsg],
+    report: Option<&crate::engine::TickReport>,
+    error: Option<String>,
+) {
+    if shared.monitor_tx.receiver_count() == 0 {
+        return;
+    }
+    let frame = MonitorFrame {
+        type_: "tick",
+        tick,
+        issued_at_ms,
+        mode,
+        solve_ms: solve.as_secs_f64() * 1e3,
+        snapshot,
+        decisions,
+        report,
+        error,
+    };
+    if let Ok(text) = serde_json::to_string(&frame) {
+        let _ = shared.monitor_tx.send(Utf8Bytes::from(text));
+    }
+}
+
+/// Status and metrics of a finished tick.
+fn record(
+    shared: &Shared,
+    out: &TickOutput,
+    msgs: &[super::wire::DecisionMsg],
+    solve: Duration,
+    took: Duration,
+    period: Duration,
+    window: usize,
+) {
+    let r = &out.report;
+    let mut classes = [0u32; 3];
+    let mut stale = 0u32;
+    for d in &out.decisions {
+        classes[d.class as usize] += 1;
+        stale += u32::from(d.stale);
+    }
+    let overrun = took > period;
+    let exhausted = r.status == SolveStatus::BudgetExhausted;
+    shared.update_status(|s| {
+        s.ticks_run += 1;
+        s.overruns += u64::from(overrun);
+        s.budget_exhausted += u64::from(exhausted);
+        s.last_tick_done = Some(Instant::now());
+        for (q, v) in [(&mut s.solve_ms, solve), (&mut s.tick_ms, took)] {
+            if q.len() >= window {
+                q.pop_front();
+            }
+            q.push_back(v.as_secs_f64() * 1e3);
+        }
+        s.fallbacks_p_zero += u64::from(r.fallbacks.p_zero);
+        s.fallbacks_noncooperative += u64::from(r.fallbacks.noncooperative);
+        s.fallbacks_safe_stop += u64::from(r.fallbacks.safe_stop);
+        s.class_counts = classes;
+        s.stale = stale;
+    });
+    shared.metrics.with(|| {
+        use metrics::{counter, gauge, histogram};
+        counter!("rsu_ticks_total").increment(1);
+        if overrun {
+            counter!("rsu_tick_overruns_total").increment(1);
+        }
+        if exhausted {
+            counter!("rsu_solver_budget_exhausted_total").increment(1);
+        }
+        histogram!("rsu_tick_duration_seconds").record(took.as_secs_f64());
+        histogram!("rsu_solve_duration_seconds").record(solve.as_secs_f64());
+        for (k, name) in ["RV", "PV", "OV"].into_iter().enumerate() {
+            gauge!("rsu_vehicles", "class" => name).set(f64::from(classes[k]));
+        }
+        gauge!("rsu_vehicles_stale").set(f64::from(stale));
+        counter!("rsu_decisions_total").increment(msgs.len() as u64);
+        counter!("rsu_solver_sweeps_total").increment(u64::from(r.stats.sweeps));
+        counter!("rsu_solver_best_responses_total").increment(u64::from(r.stats.best_responses));
+        counter!("rsu_solver_qp_solves_total").increment(u64::from(r.stats.qp_solves));
+        counter!("rsu_fallbacks_total", "kind" => "p_zero")
+            .increment(u64::from(r.fallbacks.p_zero));
+        counter!("rsu_fallbacks_total", "kind" => "noncooperative")
+            .increment(u64::from(r.fallbacks.noncooperative));
+        counter!("rsu_fallbacks_total", "kind" => "safe_stop")
+            .increment(u64::from(r.fallbacks.safe_stop));
+    });
+}
+
+/// p50/p99/max of a window of milliseconds.
+pub fn summary(samples: &std::collections::VecDeque<f64>) -> TimeSummary {
+    let v: Vec<f64> = samples.iter().copied().collect();
+    TimeSummary::of(&v)
+}
