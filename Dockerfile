@@ -1,0 +1,43 @@
+# intersection-manager roadside daemon (`rsu serve`) as a container image.
+#
+# NOT BUILT HERE: the project machines have no Docker engine, so this file has been written and
+# checked by reading only (multi-stage, non-root, HEALTHCHECK through the binary itself). Build
+# it where Docker runs:
+#   docker build -t intersection-manager .
+#   docker run -p 8080:8080 \
+#     -e RSU_SERVER_VEHICLE_TOKENS=<16+ chars> -e RSU_SERVER_ADMIN_TOKEN=<16+ chars> \
+#     intersection-manager
+# The image listens on 0.0.0.0:8080, which the daemon refuses without both tokens (or
+# `--insecure`): set them with the RSU_SERVER_* variables above or a mounted --config file.
+
+# --- build stage -------------------------------------------------------------------------
+FROM rust:1.95-bookworm AS build
+WORKDIR /src
+# Dependencies first, so they are cached while only the sources change.
+COPY Cargo.toml Cargo.lock ./
+COPY benches ./benches
+RUN mkdir src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+    && cargo build --release --locked --bin rsu || true
+COPY config ./config
+COPY src ./src
+RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin rsu \
+    && strip target/release/rsu
+
+# --- runtime stage -----------------------------------------------------------------------
+FROM debian:bookworm-slim
+RUN groupadd --system rsu && useradd --system --gid rsu --home-dir /nonexistent \
+        --shell /usr/sbin/nologin rsu
+COPY --from=build /src/target/release/rsu /usr/local/bin/rsu
+USER rsu:rsu
+ENV RSU_SERVER_LISTEN=0.0.0.0:8080 \
+    RSU_LOG=info
+EXPOSE 8080
+# Liveness through the binary itself (no curl in the image); it probes 127.0.0.1 when the
+# listen address is 0.0.0.0.
+HEALTHCHECK --interval=10s --timeout=3s --start-period=5s --retries=3 \
+    CMD ["/usr/local/bin/rsu", "healthcheck"]
+# SIGTERM (docker stop) shuts down gracefully: sockets closed with 1001, the tick in progress
+# finished.
+STOPSIGNAL SIGTERM
+ENTRYPOINT ["/usr/local/bin/rsu"]
+CMD ["serve"]
