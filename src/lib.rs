@@ -19,5 +19,6 @@ pub mod bench;
 pub mod config;
 pub mod engine;
 pub mod scenarios;
+pub mod server;
 pub mod sim;
 pub mod traffic;

@@ -73,6 +73,9 @@ pub struct CampaignSummary {
     pub failures: Vec<(f64, u64, bool)>,
 }
 
+/// One run of a campaign: (demand, seed, lossy).
+type Job = (f64, u64, bool);
+
 /// Runs a campaign; `progress(done, total)` after each run.
 pub fn campaign(
     config: &Config,
@@ -80,7 +83,7 @@ pub fn campaign(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<CampaignSummary, ConfigError> {
     let x = Intersection::from_config(config)?;
-    let mut jobs: Vec<(f64, u64, bool)> = Vec::new();
+    let mut jobs: Vec<Job> = Vec::new();
     for &d in &spec.demands_vph {
         for seed in 0..spec.seeds {
             jobs.push((d, seed, false));
@@ -91,7 +94,7 @@ pub fn campaign(
     }
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<((f64, u64, bool), SimResult)>> = Mutex::new(Vec::new());
+    let results: Mutex<Vec<(Job, SimResult)>> = Mutex::new(Vec::new());
     let error: Mutex<Option<ConfigError>> = Mutex::new(None);
     std::thread::scope(|s| {
         for _ in 0..spec.threads.max(1) {
