@@ -9,10 +9,14 @@
 //!   (cannot stop before the conflict zone any more) and will leave at least `gap_min_s` before
 //!   the follower could possibly arrive.
 //! - **Following distance** on shared lanes respects the RSS safe longitudinal distance.
-//! - **No circular waiting.** One priority order over all vehicles: obstacles (stale or
-//!   non-compliant vehicles, which could be anywhere) first, then committed vehicles, then the
-//!   rest by the arrival time predicted when they were first seen, kept monotone along each lane.
-//!   A vehicle only ever waits for vehicles before it, so the first always moves.
+//! - **No circular waiting.** One priority order over all vehicles: committed vehicles first
+//!   (in the order they had), then the rest first come, first served, where two neighbours that
+//!   can both still stop swap when the game plans the later one to arrive clearly earlier (a
+//!   bounded number of times, never within a lane). A vehicle only waits for vehicles before it,
+//!   so the first always moves. The one exception is an obstacle (a stale or non-compliant
+//!   vehicle, which could be anywhere and cannot be trusted to yield): vehicles that can still
+//!   stop yield to it wherever it stands in the order, for at most as long as the daemon keeps a
+//!   silent vehicle (`tick.drop_after_ms`) or the vehicle keeps ignoring its decisions.
 //! - **No stop inside the conflict zone** except as a counted emergency: committed vehicles are
 //!   never told to yield; when two committed vehicles meet, the later one adjusts its speed
 //!   (with a floor inside the zone) so the gap holds, and if no braking within b_max can repair
@@ -283,18 +287,10 @@ pub fn supervise(
                 || stop_distance(a.state.speed_mps, -b_max, rho, b_max) > cz_stop(i) - a.s_m
         })
         .collect();
-    let tier = |i: usize| {
-        if obstacle[i] {
-            0
-        } else if committed[i] {
-            1
-        } else {
-            2
-        }
-    };
+    let tier = |i: usize| if committed[i] { 1 } else { 2 };
     // The priority order persists between ticks. Vehicles join at its end in the order they
-    // are first seen (first come, first served, so nobody starves); obstacles, then committed
-    // vehicles, come first; and two neighbours that can both still stop swap when the game
+    // are first seen (first come, first served, so nobody starves); committed vehicles come
+    // first; and two neighbours that can both still stop swap when the game
     // plans the later one to arrive more than the hysteresis earlier (one swap per position
     // per tick), unless they share a lane (first in, first out on a lane) or the earlier one
     // has already been overtaken `max_overtaken` times.
@@ -389,8 +385,8 @@ pub fn supervise(
                     continue;
                 }
                 let ai = &agents[i];
-                let (start_i, end_i) = cp.area_on(other_route);
-                let (start_i, end_i) = (start_i - len_extra(i), end_i + len_extra(i));
+                let (_, end_i) = cp.area_on(other_route);
+                let end_i = end_i + len_extra(i);
                 // A stale vehicle may have stopped anywhere since its report.
                 let s_i_min = if input.stale[i] {
                     ai.s_m - ai.state.speed_mps * input.report_age_s[i]
@@ -400,22 +396,17 @@ pub fn supervise(
                 if s_i_min > end_i {
                     continue; // i has left it
                 }
-                // Who leads: the earlier in the order, except that between two committed
-                // vehicles the one that reaches the area first leads.
-                let i_leads = if tier(i) == 1 && tier(j) == 1 {
-                    let ti = time_to_travel(
-                        start_i - ai.s_m,
-                        ai.state.speed_mps,
-                        final_accel[i],
-                        v_max,
-                        floor_of(i),
-                    );
-                    let tj = time_to_travel(start_j - aj.s_m, vj, accel[j], v_max, floor_of(j));
-                    (ti, rank[i]) < (tj, rank[j])
-                } else {
-                    rank[i] < rank[j]
-                };
-                if !i_leads {
+                // Who leads: the earlier in the priority order. The order is total, so nobody
+                // waits in a circle; committed vehicles keep the relative order they had (by
+                // planned arrival when they joined), and the later one adjusts its speed.
+                // An obstacle (stale or non-compliant) cannot be trusted to yield: a vehicle
+                // ahead of it in the order that can still stop yields to it as well, while a
+                // committed one goes on and clears the area.
+                let i_leads = rank[i] < rank[j];
+                let can_stop_now = aj.class == VehicleClass::RV
+                    && stop_distance(vj, -b_max, rho, b_max)
+                        <= cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
+                if !i_leads && !(obstacle[i] && !obstacle[j] && can_stop_now) {
                     continue;
                 }
                 let point = [cp.point.x, cp.point.y];
@@ -434,10 +425,8 @@ pub fn supervise(
                         floor_of(i),
                     )
                 };
-                let stop_line = cz_stop(j).min(start_j - sc.stop_margin_m);
-                let room = stop_line - aj.s_m;
-                let can_stop =
-                    aj.class == VehicleClass::RV && stop_distance(vj, -b_max, rho, b_max) <= room;
+                let room = cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
+                let can_stop = can_stop_now;
                 if can_stop && committed[i] && !obstacle[i] {
                     // The leader is committed to go through: j may approach as long as it
                     // arrives no earlier than the leader's exit plus the gap.
