@@ -406,7 +406,8 @@ pub fn supervise(
                 let can_stop_now = aj.class == VehicleClass::RV
                     && stop_distance(vj, -b_max, rho, b_max)
                         <= cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
-                if !i_leads && !(obstacle[i] && !obstacle[j] && can_stop_now) {
+                let yields_to_obstacle = obstacle[i] && !obstacle[j] && can_stop_now;
+                if !(i_leads || yields_to_obstacle) {
                     continue;
                 }
                 let point = [cp.point.x, cp.point.y];
