@@ -247,6 +247,7 @@ pub struct SafetyConfig {
     pub response_time_s: f64,
     pub gap_min_s: f64,
     pub reorder_hysteresis_s: f64,
+    pub aggressiveness_priority_s: f64,
     pub max_overtaken: u32,
     pub cz_min_speed_mps: f64,
     pub rss_accel_max_mps2: f64,
@@ -424,6 +425,12 @@ impl Config {
         check_f("safety.response_time_s", s.response_time_s, 0.0, 5.0)?;
         check_f("safety.gap_min_s", s.gap_min_s, 0.0, 10.0)?;
         check_u("safety.max_overtaken", s.max_overtaken, 0, 100)?;
+        check_f(
+            "safety.aggressiveness_priority_s",
+            s.aggressiveness_priority_s,
+            0.0,
+            10.0,
+        )?;
         check_f(
             "safety.reorder_hysteresis_s",
             s.reorder_hysteresis_s,

@@ -477,6 +477,7 @@ impl Engine {
                 report_age_s: &ages,
                 reported_accel_mps2: &reported,
                 now_s: snapshot.tick as f64 * config.tick.period_s(),
+                participation: &p,
             };
             let (sup, rep) = supervise(config, x, &input, &accel, &mut self.supervisor);
             for i in 0..n {

@@ -135,6 +135,8 @@ pub struct SupervisorInput<'a> {
     pub reported_accel_mps2: &'a [f64],
     /// Seconds on the engine's tick clock (tick × period).
     pub now_s: f64,
+    /// Each vehicle's participation in the grand coalition this tick (0 for non-players).
+    pub participation: &'a [f64],
 }
 
 /// Distance to stand still from speed `v` when `a` is applied for `rho` seconds and then the
@@ -239,10 +241,15 @@ pub fn supervise(
     // proposal plans it (held constant; a vehicle the game stops first arrives never). The
     // middle rather than the entry, because the conflict points lie inside: a fast vehicle
     // further out can reach them before a slow one that enters sooner.
+    //
+    // A vehicle's own aggressiveness moves its key by up to `aggressiveness_priority_s`, in
+    // proportion to the share of itself it keeps out of the grand coalition (1 − p): selfish
+    // aggressive vehicles claim precedence, the grand coalition orders by arrival alone.
     let planned = |i: usize| {
         let a = &agents[i];
         let d = (x.routes[a.route].cz_mid_s_m() - a.s_m).max(0.0);
-        input.now_s + time_to_travel(d, a.state.speed_mps, accel[i], v_max, 0.0).min(1e6)
+        let bias = (1.0 - input.participation[i]) * a.kappa * sc.aggressiveness_priority_s;
+        input.now_s + time_to_travel(d, a.state.speed_mps, accel[i], v_max, 0.0).min(1e6) - bias
     };
     for i in 0..n {
         let e = state
