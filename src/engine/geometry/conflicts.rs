@@ -5,6 +5,7 @@
 //! to share an outgoing lane. Shared segments (the same lane before a diverge or after a merge)
 //! carry the leading-vehicle relation.
 
+use super::footprint::rects_overlap;
 use super::layout::Route;
 use super::path::{wrap_angle, Path, Segment, Vec2};
 use crate::config::Config;
@@ -315,6 +316,10 @@ pub fn find_conflicts(
             if a < b {
                 for (s_a, s_b, p, angle) in path_crossings(pa, pb) {
                     let half = length / 2.0 + width / (2.0 * angle.sin().max(0.3)) + margin;
+                    // The formula assumes straight paths through the point; where a turn curves
+                    // along the other path the footprints overlap over a longer stretch, so the
+                    // area is widened to where nominal footprints actually can touch.
+                    let (oa, ob) = footprint_overlap(pa, s_a, pb, s_b, length, width);
                     points.push(ConflictPoint {
                         kind: ConflictKind::Cross,
                         route_a: a,
@@ -323,14 +328,57 @@ pub fn find_conflicts(
                         s_a_m: s_a,
                         s_b_m: s_b,
                         angle_rad: angle,
-                        area_a_m: (s_a - half, s_a + half),
-                        area_b_m: (s_b - half, s_b + half),
+                        area_a_m: (
+                            (s_a - half).min(oa.0 - margin),
+                            (s_a + half).max(oa.1 + margin),
+                        ),
+                        area_b_m: (
+                            (s_b - half).min(ob.0 - margin),
+                            (s_b + half).max(ob.1 + margin),
+                        ),
                     });
                 }
             }
         }
     }
     (points, shared)
+}
+
+/// The arc-length intervals near a crossing at (`s_a`, `s_b`) in which a nominal footprint on
+/// one path overlaps a nominal footprint somewhere near the crossing on the other.
+fn footprint_overlap(
+    a: &Path,
+    s_a: f64,
+    b: &Path,
+    s_b: f64,
+    length: f64,
+    width: f64,
+) -> ((f64, f64), (f64, f64)) {
+    const REACH_M: f64 = 12.0;
+    const STEP_M: f64 = 0.25;
+    let n = (2.0 * REACH_M / STEP_M) as usize;
+    let rect = |p: &Path, s: f64| (p.point_at(s), p.heading_at(s), length, width);
+    let mut ia = (s_a, s_a);
+    let mut ib = (s_b, s_b);
+    for i in 0..=n {
+        let sa = s_a - REACH_M + i as f64 * STEP_M;
+        let ra = rect(a, sa);
+        for k in 0..=n {
+            let sb = s_b - REACH_M + k as f64 * STEP_M;
+            if ra.0.dist(b.point_at(sb)) > length + width {
+                continue;
+            }
+            if rects_overlap(ra, rect(b, sb)) {
+                ia = (ia.0.min(sa), ia.1.max(sa));
+                ib = (ib.0.min(sb), ib.1.max(sb));
+            }
+        }
+    }
+    // One sampling step of slack on each side.
+    (
+        (ia.0 - STEP_M, ia.1 + STEP_M),
+        (ib.0 - STEP_M, ib.1 + STEP_M),
+    )
 }
 
 /// Walking on from `s_end` on `a`, the first arc length at which `a` is at least `clear_m`

@@ -3,6 +3,7 @@
 //! behind the same interface.
 
 pub mod conflicts;
+pub mod footprint;
 pub mod layout;
 pub mod path;
 
