@@ -90,7 +90,7 @@ components:
         mode: {type: string, enum: [fuzzy, noncooperative, grand]}
         player: {type: boolean}
         participation: {type: number, minimum: 0, maximum: 1}
-        priority: {type: ["null", integer], description: "the safety supervisor's order; null until it exists"}
+        priority: {type: ["null", integer], minimum: 0, description: "place in the safety supervisor's priority order (0 goes first); null with the supervisor off"}
         fallback: {type: string, enum: [none, p_zero, noncooperative, safe_stop]}
         overridden: {type: boolean}
         reasons: {type: array, items: {type: string}}

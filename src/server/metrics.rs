@@ -91,6 +91,18 @@ impl Metrics {
             describe_counter!("rsu_solver_best_responses_total", "best responses");
             describe_counter!("rsu_solver_qp_solves_total", "QP subproblems solved");
             describe_counter!(
+                "rsu_overrides_total",
+                "safety supervisor overrides by rule (yield, gap, following, emergency)"
+            );
+            describe_counter!(
+                "rsu_overridden_decisions_total",
+                "decisions the safety supervisor changed"
+            );
+            describe_counter!(
+                "rsu_comfort_exceedances_total",
+                "overrides braking harder than the jerk limit allows"
+            );
+            describe_counter!(
                 "rsu_solver_budget_exhausted_total",
                 "ticks whose solve hit the wall-clock budget"
             );

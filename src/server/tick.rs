@@ -299,6 +299,17 @@ fn record(
             .increment(u64::from(r.fallbacks.noncooperative));
         counter!("rsu_fallbacks_total", "kind" => "safe_stop")
             .increment(u64::from(r.fallbacks.safe_stop));
+        let sup = &r.safety;
+        for (rule, n) in [
+            ("yield", sup.yields),
+            ("gap", sup.gaps),
+            ("following", sup.following),
+            ("emergency", sup.emergencies),
+        ] {
+            counter!("rsu_overrides_total", "rule" => rule).increment(u64::from(n));
+        }
+        counter!("rsu_overridden_decisions_total").increment(u64::from(sup.overrides));
+        counter!("rsu_comfort_exceedances_total").increment(u64::from(sup.comfort_exceedances));
     });
 }
 

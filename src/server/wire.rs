@@ -286,13 +286,14 @@ pub struct DecisionMsg {
     pub mode: GameMode,
     pub player: bool,
     pub participation: f64,
-    /// The vehicle's place in the safety supervisor's priority order; `null` until the
-    /// supervisor exists (issue 3).
+    /// The vehicle's place in the safety supervisor's priority order (0 goes first); `null`
+    /// when the supervisor is switched off.
     pub priority: Option<u32>,
     pub fallback: &'static str,
-    /// Whether the safety supervisor replaced the game's command (no supervisor yet: false).
+    /// Whether the safety supervisor replaced the game's command.
     pub overridden: bool,
-    /// Why the decision is not the game's own solution (fallback reason, held vehicle).
+    /// Why the decision is not the game's own solution: the fallback's reason, the held
+    /// vehicle's, and each of the supervisor's overrides.
     pub reasons: Vec<String>,
     pub stale: bool,
     pub implausible: bool,
@@ -323,6 +324,7 @@ impl DecisionMsg {
         from: ReportRef,
     ) -> DecisionMsg {
         let mut reasons: Vec<String> = d.reason.iter().cloned().collect();
+        reasons.extend(d.overrides.iter().map(|r| r.describe()));
         if from.implausible {
             reasons
                 .push("implausible jump in the vehicle's reports: held as an obstacle".to_string());
@@ -341,9 +343,9 @@ impl DecisionMsg {
             mode,
             player: d.player,
             participation: d.participation,
-            priority: None,
+            priority: d.priority,
             fallback: d.fallback.as_str(),
-            overridden: false,
+            overridden: d.overridden(),
             reasons,
             stale: d.stale && !from.implausible,
             implausible: from.implausible,
