@@ -457,6 +457,7 @@ pub fn supervise(
                     let ok = |a: f64| time_to_travel(start_j - aj.s_m, vj, a, v_max, floor) >= need;
                     caps.push(match largest(-b_max, config.limits.accel_max_mps2, ok) {
                         Some(a) => (a, OverrideReason::Gap { other, point }),
+                        None if vj < 0.05 => (0.0, OverrideReason::Gap { other, point }),
                         None => (-b_max, OverrideReason::Emergency { other }),
                     });
                 }
@@ -488,6 +489,9 @@ pub fn supervise(
             let a_hi = config.limits.accel_max_mps2.min(a_acc);
             caps.push(match largest(-b_max, a_hi, safe_after) {
                 Some(a) => (a, OverrideReason::Following { other }),
+                // Standing still too close behind a vehicle that stands too: hold, which is all
+                // braking could do; not an emergency.
+                None if vj < 0.05 => (0.0, OverrideReason::Following { other }),
                 None => (-b_max, OverrideReason::Emergency { other }),
             });
         }
