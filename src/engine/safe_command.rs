@@ -12,7 +12,7 @@ use crate::config::Config;
 
 /// A steering angle that follows the route: the curvature a short distance ahead as
 /// feed-forward, plus feedback on the lateral and heading error.
-pub fn lane_keeping_steer(config: &Config, x: &Intersection, a: &Agent) -> f64 {
+pub fn lane_keeping_steer(x: &Intersection, a: &Agent) -> f64 {
     const PREVIEW_S: f64 = 0.3;
     const LATERAL_GAIN_PER_M: f64 = 0.15;
     const HEADING_GAIN: f64 = 1.0;
@@ -20,7 +20,6 @@ pub fn lane_keeping_steer(config: &Config, x: &Intersection, a: &Agent) -> f64 {
     let ahead = a.s_m + a.state.speed_mps * PREVIEW_S;
     let ff = a.params.steer_for_curvature(path.curvature_at(ahead));
     let steer = ff - LATERAL_GAIN_PER_M * a.lateral_m - HEADING_GAIN * a.heading_err_rad;
-    let _ = config;
     steer.clamp(a.steer_box.0, a.steer_box.1)
 }
 

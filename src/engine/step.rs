@@ -272,7 +272,7 @@ impl Engine {
         let default_u = |a: &Agent| {
             [
                 a.accel_prev_mps2.clamp(a.accel_box.0, a.accel_box.1),
-                lane_keeping_steer(config, x, a),
+                lane_keeping_steer(x, a),
             ]
         };
         let id_of = |i: usize| snapshot.vehicles[agents[i].vehicle].id.as_str();
@@ -441,7 +441,7 @@ impl Engine {
                 fallback[i] = Fallback::SafeStop;
                 reason[i] = Some(why.to_string());
                 let steer = if held[i] || failed || !u[i][1].is_finite() {
-                    lane_keeping_steer(config, x, &agents[i])
+                    lane_keeping_steer(x, &agents[i])
                 } else {
                     u[i][1]
                 };

@@ -4,7 +4,8 @@
 use intersection_manager::config::{Config, GameMode};
 use intersection_manager::engine::vehicle_model::{advance, State, VehicleParams};
 use intersection_manager::engine::{
-    Engine, Fallback, Snapshot, SnapshotError, TickOutput, Unlimited, VehicleReport,
+    BestResponseBudget, Engine, Fallback, Snapshot, SnapshotError, SolveStatus, TickOutput,
+    Unlimited, VehicleReport,
 };
 use intersection_manager::scenarios::{paper_case, paper_case_names};
 use proptest::prelude::*;
@@ -147,10 +148,7 @@ fn every_paper_case_runs_in_every_mode_within_the_limits() {
                     }
                 };
                 limits_hold(&traj[0].0, snap, &prev, out);
-                assert_ne!(
-                    out.report.status,
-                    intersection_manager::engine::SolveStatus::Failed
-                );
+                assert_ne!(out.report.status, SolveStatus::Failed);
             }
         }
     }
@@ -444,4 +442,27 @@ proptest! {
         let prev = |id: &str| snap.vehicles.iter().find(|v| v.id == id).unwrap().accel_mps2;
         limits_hold(&e, &snap, &prev, &out);
     }
+}
+
+/// A budget that runs out mid-solve still gives every vehicle a decision within its limits,
+/// and says the solve was cut short.
+#[test]
+fn an_exhausted_budget_returns_the_best_iterate_so_far() {
+    for n in [0u64, 3, 11] {
+        let mut e = engine(GameMode::Fuzzy);
+        let snap = case("paper-case3", &e);
+        let out = e.step(&snap, &mut BestResponseBudget(n)).unwrap();
+        assert_eq!(
+            out.report.status,
+            SolveStatus::BudgetExhausted,
+            "budget {n}"
+        );
+        assert_eq!(out.decisions.len(), 8);
+        limits_hold(&e, &snap, &|_| 0.0, &out);
+    }
+    // With room to finish, the same tick converges.
+    let mut e = engine(GameMode::Fuzzy);
+    let snap = case("paper-case3", &e);
+    let out = e.step(&snap, &mut BestResponseBudget(10_000)).unwrap();
+    assert_ne!(out.report.status, SolveStatus::BudgetExhausted);
 }
