@@ -27,6 +27,12 @@ enum Format {
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum LoadProtocol {
+    Ws,
+    Http,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
 enum Gate {
     On,
     Off,
@@ -127,6 +133,41 @@ enum Command {
         ready: bool,
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
+    },
+    /// Scripted vehicle clients against a running daemon, closed loop: each client is a
+    /// simulated vehicle that reports, applies its decisions, leaves and is replaced.
+    Load {
+        /// The daemon, http://HOST:PORT (ws://HOST:PORT also accepted).
+        #[arg(long)]
+        url: String,
+        /// Concurrent vehicle clients.
+        #[arg(long, default_value_t = 50)]
+        vehicles: usize,
+        #[arg(long, default_value_t = 60.0)]
+        duration_s: f64,
+        #[arg(long, value_enum, default_value = "ws")]
+        protocol: LoadProtocol,
+        /// State reports per second per vehicle.
+        #[arg(long, default_value_t = 10.0)]
+        report_hz: f64,
+        /// Poisson demand per approach lane (veh/h); without it every free client takes a new
+        /// vehicle at once (saturated approaches).
+        #[arg(long)]
+        demand_vph: Option<f64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Vehicle bearer token, if the server wants one.
+        #[arg(long, env = "RSU_LOAD_TOKEN")]
+        token: Option<String>,
+        /// Exit non-zero when more errors than this occur (any collision always fails).
+        #[arg(long, default_value_t = 5)]
+        max_errors: u64,
+        /// The server's configuration, if not the embedded default (the geometry is checked
+        /// against the server's GET /v1/intersection).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
     },
     /// Validate a configuration file and print the derived geometry (routes, conflict points).
     CheckConfig {
@@ -396,6 +437,72 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::CheckConfig { file, format } => check_config(&file, format),
+        Command::Load {
+            url,
+            vehicles,
+            duration_s,
+            protocol,
+            report_hz,
+            demand_vph,
+            seed,
+            token,
+            max_errors,
+            config,
+            format,
+        } => {
+            use intersection_manager::load::{self, LoadOptions, Protocol};
+            let cfg = load_config(&config)?;
+            let opts = LoadOptions {
+                url,
+                vehicles,
+                duration_s,
+                protocol: match protocol {
+                    LoadProtocol::Ws => Protocol::Ws,
+                    LoadProtocol::Http => Protocol::Http,
+                },
+                report_hz,
+                demand_vph,
+                seed,
+                token,
+            };
+            let filter = tracing_subscriber::EnvFilter::try_from_env("RSU_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+            tracing_subscriber::fmt()
+                .with_env_filter(filter)
+                .with_writer(std::io::stderr)
+                .init();
+            let tty = std::io::stderr().is_terminal();
+            let progress = |p: &load::Progress| {
+                if tty {
+                    eprint!(
+                        "\rload: {:5.1}/{:.0} s  reports {}  decisions {}  errors {}  completed {}  collisions {} ",
+                        p.elapsed_s, p.duration_s, p.reports_sent, p.decisions_received,
+                        p.errors, p.completed, p.collisions
+                    );
+                    let _ = std::io::stderr().flush();
+                }
+            };
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .thread_name("rsu-load")
+                .build()
+                .context("cannot start the async runtime")?;
+            let s = runtime.block_on(load::run(&cfg, &opts, &progress))?;
+            if tty {
+                eprintln!();
+            }
+            match format {
+                Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+                Format::Table => print!("{}", s.table()),
+            }
+            if s.collisions > 0 {
+                bail!("{} collision(s) among the simulated vehicles", s.collisions);
+            }
+            if s.errors > max_errors {
+                bail!("{} error(s), more than --max-errors {max_errors}", s.errors);
+            }
+            Ok(())
+        }
         Command::Bench {
             vehicles,
             ticks,

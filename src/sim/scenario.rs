@@ -181,24 +181,43 @@ impl ArrivalStream {
     /// The vehicles that arrive in (.., now_s], appended to each lane's waiting list.
     pub fn arrive(&mut self, now_s: f64) {
         let mean = 3600.0 / self.traffic.demand_vph.max(1e-9);
-        for (lane, (routes, next)) in self.lanes.iter_mut().enumerate() {
-            while *next <= now_s {
-                let route = routes[(self.rng.next_u64() % routes.len() as u64) as usize];
-                let spread = self.traffic.kappa_spread;
-                let kappa = self.rng.uniform(-spread, spread);
-                self.count += 1;
-                self.waiting[lane].push(Arrival {
-                    time_s: *next,
-                    id: format!("R{:05}", self.count),
-                    route,
-                    s_m: 0.0,
-                    speed_mps: self.traffic.entry_speed_mps,
-                    kappa,
-                    behaviour: Behaviour::Compliant,
-                });
-                *next += -mean * (1.0 - self.rng.uniform(0.0, 1.0)).ln();
+        for lane in 0..self.lanes.len() {
+            while self.lanes[lane].1 <= now_s {
+                let a = self.draw(lane, self.lanes[lane].1);
+                self.waiting[lane].push(a);
+                self.lanes[lane].1 += -mean * (1.0 - self.rng.uniform(0.0, 1.0)).ln();
             }
         }
+    }
+
+    /// One vehicle arriving on `lane` at `time_s`: its route (one of the lane's, at random), κ
+    /// and entry speed. `arrive` draws every Poisson arrival with it; the load generator also
+    /// draws from it directly when it runs saturated (no `--demand-vph`).
+    pub fn draw(&mut self, lane: usize, time_s: f64) -> Arrival {
+        let routes = &self.lanes[lane].0;
+        let route = routes[(self.rng.next_u64() % routes.len() as u64) as usize];
+        let spread = self.traffic.kappa_spread;
+        let kappa = self.rng.uniform(-spread, spread);
+        self.count += 1;
+        Arrival {
+            time_s,
+            id: format!("R{:05}", self.count),
+            route,
+            s_m: 0.0,
+            speed_mps: self.traffic.entry_speed_mps,
+            kappa,
+            behaviour: Behaviour::Compliant,
+        }
+    }
+
+    /// Number of incoming lanes.
+    pub fn lanes(&self) -> usize {
+        self.lanes.len()
+    }
+
+    /// The speed at which arrivals enter.
+    pub fn entry_speed_mps(&self) -> f64 {
+        self.traffic.entry_speed_mps
     }
 
     /// Incoming lane index of a route.

@@ -1,0 +1,306 @@
+//! `rsu load`: scripted vehicle clients against a running daemon, closed loop. N clients run
+//! in one tokio process; each *is* a vehicle of a shared simulated world ([`fleet`]): it queues
+//! on its approach lane, enters the decision zone when the entry is clear, moves with the
+//! simulator's `SimVehicle` under the decisions it receives (or the expiry rule), reports at the
+//! report rate ([`client`]), leaves at the far edge and is replaced by a new vehicle with a new
+//! id. [`stats`] keeps the HDR histograms and builds the summary of interfaces.md.
+//!
+//! Geometry: the clients build the intersection from the configuration (the embedded default
+//! or `--config`) and check it against the server's `GET /v1/intersection`, which is
+//! authoritative: a difference stops the run before it starts.
+//!
+//! Bounds: at most [`MAX_VEHICLES`] clients, [`MAX_DURATION_S`] seconds, [`MAX_REPORT_HZ`]
+//! reports per second per vehicle; a client gives up after a few failed connection attempts;
+//! the run stops itself at the end of its duration and waits at most [`STOP_GRACE`] for the
+//! clients to say goodbye.
+
+pub mod client;
+pub mod fleet;
+pub mod stats;
+
+use crate::config::Config;
+use crate::engine::Intersection;
+use crate::sim::scenario::{default_params, ArrivalStream, RandomTraffic};
+use crate::traffic::{ExpiryRule, SplitMix64};
+use client::Ctx;
+use fleet::World;
+use stats::{Stats, Summary, SummaryHead, WorldCounts};
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+pub const MAX_VEHICLES: usize = 5000;
+pub const MAX_DURATION_S: f64 = 3600.0;
+pub const MAX_REPORT_HZ: f64 = 50.0;
+/// How long the clients have to leave once the duration is over.
+pub const STOP_GRACE: Duration = Duration::from_secs(3);
+/// Wall-time step of the simulated world.
+const WORLD_STEP: Duration = Duration::from_millis(10);
+
+/// Vehicle protocol of the clients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Protocol {
+    Ws,
+    Http,
+}
+
+impl Protocol {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Ws => "ws",
+            Protocol::Http => "http",
+        }
+    }
+}
+
+/// A load run.
+#[derive(Debug, Clone)]
+pub struct LoadOptions {
+    /// `http://host:port` (or `ws://host:port`) of the daemon.
+    pub url: String,
+    pub vehicles: usize,
+    pub duration_s: f64,
+    pub protocol: Protocol,
+    pub report_hz: f64,
+    /// Demand per approach lane (veh/h); `None`: every free client takes a vehicle at once.
+    pub demand_vph: Option<f64>,
+    pub seed: u64,
+    pub token: Option<String>,
+}
+
+/// Live numbers for the progress line.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    pub elapsed_s: f64,
+    pub duration_s: f64,
+    pub reports_sent: u64,
+    pub decisions_received: u64,
+    pub errors: u64,
+    pub completed: u32,
+    pub collisions: u32,
+}
+
+/// Why a load run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{0}")]
+    Options(String),
+    #[error("server {url} unreachable: {reason}")]
+    Unreachable { url: String, reason: String },
+    #[error("server {url}: {reason}")]
+    Server { url: String, reason: String },
+    #[error("the server's intersection (GET /v1/intersection) differs from the one the configuration builds; pass the server's configuration with --config")]
+    GeometryMismatch,
+    #[error("configuration: {0}")]
+    Config(#[from] crate::config::ConfigError),
+}
+
+impl LoadOptions {
+    /// Checks the bounds; returns (http base, ws url).
+    fn check(&self) -> Result<(String, String), LoadError> {
+        let bad = |m: String| Err(LoadError::Options(m));
+        if self.vehicles == 0 || self.vehicles > MAX_VEHICLES {
+            return bad(format!("--vehicles must be in [1, {MAX_VEHICLES}]"));
+        }
+        if !(self.duration_s.is_finite()
+            && self.duration_s > 0.0
+            && self.duration_s <= MAX_DURATION_S)
+        {
+            return bad(format!("--duration-s must be in (0, {MAX_DURATION_S}]"));
+        }
+        if !(self.report_hz.is_finite() && self.report_hz > 0.0 && self.report_hz <= MAX_REPORT_HZ)
+        {
+            return bad(format!("--report-hz must be in (0, {MAX_REPORT_HZ}]"));
+        }
+        if let Some(d) = self.demand_vph {
+            if !(d.is_finite() && d > 0.0 && d <= 10_000.0) {
+                return bad("--demand-vph must be in (0, 10000]".into());
+            }
+        }
+        let url = self.url.trim_end_matches('/');
+        let host = if let Some(h) = url.strip_prefix("http://") {
+            h
+        } else if let Some(h) = url.strip_prefix("ws://") {
+            h
+        } else {
+            return bad(format!(
+                "--url {url:?}: expected http://HOST:PORT or ws://HOST:PORT (no TLS)"
+            ));
+        };
+        if host.is_empty() || host.contains('/') {
+            return bad(format!("--url {url:?}: expected http://HOST:PORT, no path"));
+        }
+        Ok((format!("http://{host}"), format!("ws://{host}/v1/ws")))
+    }
+}
+
+/// Runs the load; `progress` is called about once a second.
+pub async fn run(
+    config: &Config,
+    opts: &LoadOptions,
+    progress: &(dyn Fn(&Progress) + Sync),
+) -> Result<Summary, LoadError> {
+    let (http_base, ws_url) = opts.check()?;
+    let x = Intersection::from_config(config)?;
+    let http = reqwest::Client::builder()
+        .pool_max_idle_per_host(opts.vehicles.min(1024))
+        .build()
+        .map_err(|e| LoadError::Options(format!("HTTP client: {e}")))?;
+    check_server(&http, &http_base, &x, opts.token.as_deref()).await?;
+
+    let mut rng = SplitMix64::new(opts.seed ^ 0x10AD_10AD);
+    let stream = ArrivalStream::new(
+        &x,
+        RandomTraffic {
+            demand_vph: opts.demand_vph.unwrap_or(600.0),
+            seed: opts.seed,
+            kappa_spread: 0.8,
+            entry_speed_mps: 6.0,
+        },
+    );
+    // Ids unique across runs against the same server (it remembers a vehicle's last seq for
+    // tick.drop_after_ms): a tag from the clock, then the arrival's number.
+    let tag = (client::unix_ms() as u64 / 100) % 0x10_0000;
+    let world = World::new(
+        x,
+        default_params(config),
+        config.limits.speed_max_mps,
+        ExpiryRule {
+            brake_max_mps2: config.safety.brake_mps2,
+            stop_margin_m: config.safety.stop_margin_m,
+        },
+        stream,
+        opts.demand_vph.is_none(),
+        opts.vehicles,
+        format!("L{tag:05x}-"),
+    );
+    let period = Duration::from_secs_f64(1.0 / opts.report_hz);
+    let long_poll_ms = u64::from(config.server.long_poll_timeout_ms);
+    let ctx = Arc::new(Ctx {
+        world: Mutex::new(world),
+        stats: Stats::default(),
+        stop: CancellationToken::new(),
+        http_base,
+        ws_url,
+        token: opts.token.clone(),
+        http,
+        report_period: period,
+        request_timeout: Duration::from_millis(long_poll_ms + 1000),
+    });
+
+    let start = tokio::time::Instant::now();
+    let world_task = {
+        let ctx = ctx.clone();
+        tokio::spawn(async move {
+            let mut t = tokio::time::interval(WORLD_STEP);
+            t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                tokio::select! {
+                    _ = ctx.stop.cancelled() => break,
+                    _ = t.tick() => {
+                        let t_s = start.elapsed().as_secs_f64();
+                        ctx.world().step(t_s, client::unix_ms() / 1000.0);
+                    }
+                }
+            }
+        })
+    };
+    // Step once so the first clients find vehicles waiting.
+    ctx.world().step(0.0, client::unix_ms() / 1000.0);
+    let ws = opts.protocol == Protocol::Ws;
+    let mut tasks = tokio::task::JoinSet::new();
+    for slot in 0..opts.vehicles {
+        let phase = period.mul_f64(rng.uniform(0.0, 1.0));
+        tasks.spawn(client::run_slot(ctx.clone(), slot, ws, phase));
+    }
+    let deadline = start + Duration::from_secs_f64(opts.duration_s);
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep_until(deadline) => break,
+            _ = tick.tick() => {
+                let (completed, collisions) = {
+                    let w = ctx.world();
+                    (w.completed, w.collisions)
+                };
+                progress(&Progress {
+                    elapsed_s: start.elapsed().as_secs_f64(),
+                    duration_s: opts.duration_s,
+                    reports_sent: ctx.stats.reports_sent.load(Ordering::Relaxed),
+                    decisions_received: ctx.stats.decisions_received.load(Ordering::Relaxed),
+                    errors: ctx.stats.errors_total(),
+                    completed,
+                    collisions,
+                });
+            }
+        }
+    }
+    let elapsed_s = start.elapsed().as_secs_f64();
+    ctx.stop.cancel();
+    let _ = world_task.await;
+    if tokio::time::timeout(STOP_GRACE, async {
+        while tasks.join_next().await.is_some() {}
+    })
+    .await
+    .is_err()
+    {
+        tracing::warn!("clients still running after the stop grace; aborting them");
+        tasks.abort_all();
+    }
+    let counts = {
+        let w = ctx.world();
+        WorldCounts {
+            collisions: w.collisions,
+            completed: w.completed,
+            entered: w.entered,
+            expiry_rule_applied: w.expiry_rule_applied,
+            arrivals_unserved: w.arrivals_unserved(),
+        }
+    };
+    Ok(ctx.stats.summary(
+        SummaryHead {
+            protocol: opts.protocol.as_str(),
+            vehicles: opts.vehicles,
+            duration_s: elapsed_s,
+            report_hz: opts.report_hz,
+            demand_vph: opts.demand_vph,
+            seed: opts.seed,
+        },
+        counts,
+    ))
+}
+
+/// The server answers, and its intersection is the one the clients drive.
+async fn check_server(
+    http: &reqwest::Client,
+    base: &str,
+    x: &Intersection,
+    token: Option<&str>,
+) -> Result<(), LoadError> {
+    let url = format!("{base}/v1/intersection");
+    let mut req = http.get(&url).timeout(Duration::from_secs(3));
+    if let Some(t) = token {
+        req = req.bearer_auth(t);
+    }
+    let unreachable = |e: reqwest::Error| LoadError::Unreachable {
+        url: base.to_string(),
+        reason: e.without_url().to_string(),
+    };
+    let resp = req.send().await.map_err(unreachable)?;
+    if !resp.status().is_success() {
+        return Err(LoadError::Server {
+            url: base.to_string(),
+            reason: format!("GET /v1/intersection answered {}", resp.status()),
+        });
+    }
+    let theirs: serde_json::Value = resp.json().await.map_err(|e| LoadError::Server {
+        url: base.to_string(),
+        reason: format!("GET /v1/intersection: {}", e.without_url()),
+    })?;
+    let ours = serde_json::to_value(x).unwrap_or_default();
+    if theirs != ours {
+        return Err(LoadError::GeometryMismatch);
+    }
+    Ok(())
+}
