@@ -2,5 +2,6 @@
 
 mod cli;
 mod engine;
+mod load;
 mod server;
 mod sim;
