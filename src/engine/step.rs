@@ -201,6 +201,18 @@ impl Engine {
                 // Held vehicles are predicted doing what they report; they get safe commands.
                 let r = &snapshot.vehicles[agents[i].vehicle];
                 agents[i].fixed = Some([r.accel_mps2, r.steer_rad]);
+            } else if !in_zone[i] {
+                // Outside the decision zone a vehicle is no player and has nobody to negotiate
+                // with: it cruises (towards the speed limit within the jerk limit, keeping its
+                // lane) and the supervisor keeps its following distance. Solving it in the game
+                // would cost a best response per sweep for nothing.
+                let a = &agents[i];
+                let accel = if a.state.speed_mps < config.limits.speed_max_mps - 0.05 {
+                    a.accel_box.1.min(config.safety.rss_accel_max_mps2).max(a.accel_box.0)
+                } else {
+                    0.0f64.clamp(a.accel_box.0, a.accel_box.1)
+                };
+                agents[i].fixed = Some([accel, lane_keeping_steer(x, a)]);
             }
         }
         let gates = assign_roles(config, x, &mut agents, &is_player);
