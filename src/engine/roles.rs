@@ -64,22 +64,26 @@ pub fn assign_roles(
         .collect();
     let n = agents.len();
     let mut candidates: Vec<(f64, LateralConflict)> = Vec::new();
+    let mut on_route: Vec<Vec<usize>> = vec![Vec::new(); x.routes.len()];
+    for (k, a) in agents.iter().enumerate() {
+        on_route[a.route].push(k);
+    }
     for j in 0..n {
         // Leader: the nearest vehicle ahead on a lane this route shares (itself included).
         let route = agents[j].route;
         let mut best: Option<(f64, Leader)> = None;
-        for k in 0..n {
-            if k == j {
-                continue;
-            }
-            let other = agents[k].route;
-            let same_route = (other == route).then_some((f64::NEG_INFINITY, f64::INFINITY, 0.0));
-            let shared = x.shared_of_route[route]
-                .iter()
-                .map(|&s| &x.shared_segments[s])
-                .filter(|s| s.other == other)
-                .map(|s| (s.from_m, s.separate_at_m, s.offset_m));
-            for (from, to, offset) in same_route.into_iter().chain(shared) {
+        // Candidates: vehicles on this route (the whole route shared), then on each route that
+        // shares a stretch of lane with it.
+        let same = std::iter::once((route, f64::NEG_INFINITY, f64::INFINITY, 0.0));
+        let shared = x.shared_of_route[route].iter().map(|&s| {
+            let s = &x.shared_segments[s];
+            (s.other, s.from_m, s.separate_at_m, s.offset_m)
+        });
+        for (other, from, to, offset) in same.chain(shared) {
+            for &k in &on_route[other] {
+                if k == j {
+                    continue;
+                }
                 let s_on_mine = agents[k].s_m - offset;
                 let ahead = s_on_mine - agents[j].s_m;
                 // The leader must be on the shared stretch, which lasts until the paths are a
@@ -88,7 +92,7 @@ pub fn assign_roles(
                 if ahead > 0.0
                     && s_on_mine >= from - slack
                     && s_on_mine <= to + slack
-                    && best.is_none_or(|(d, _)| ahead < d)
+                    && best.is_none_or(|(d, l)| (ahead, k) < (d, l.agent))
                 {
                     best = Some((
                         ahead,
@@ -131,8 +135,8 @@ pub fn assign_roles(
             }
             let other_route = cp.other(route);
             let s_other = cp.s_on(other_route);
-            for k in 0..n {
-                if k == j || !is_player[k] || agents[k].route != other_route {
+            for &k in &on_route[other_route] {
+                if k == j || !is_player[k] {
                     continue;
                 }
                 if agents[k].s_m >= s_other {
