@@ -208,7 +208,10 @@ impl Engine {
                 // would cost a best response per sweep for nothing.
                 let a = &agents[i];
                 let accel = if a.state.speed_mps < config.limits.speed_max_mps - 0.05 {
-                    a.accel_box.1.min(config.safety.rss_accel_max_mps2).max(a.accel_box.0)
+                    a.accel_box
+                        .1
+                        .min(config.safety.rss_accel_max_mps2)
+                        .max(a.accel_box.0)
                 } else {
                     0.0f64.clamp(a.accel_box.0, a.accel_box.1)
                 };

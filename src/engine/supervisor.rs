@@ -234,9 +234,8 @@ pub fn supervise(
     let mut report = SupervisorReport::default();
 
     // Persistent facts: planned arrival and compliance.
-    state
-        .vehicles
-        .retain(|id, _| input.ids.iter().any(|i| i == id));
+    let present: std::collections::BTreeSet<&str> = input.ids.iter().copied().collect();
+    state.vehicles.retain(|id, _| present.contains(id.as_str()));
     // Arrival at the middle of the route's stretch through the conflict zone, as the game's
     // proposal plans it (held constant; a vehicle the game stops first arrives never). The
     // middle rather than the entry, because the conflict points lie inside: a fast vehicle
@@ -313,7 +312,11 @@ pub fn supervise(
         .collect();
     let keys: Vec<f64> = (0..n).map(|i| state.vehicles[input.ids[i]].key_s).collect();
     let key = |i: usize| keys[i];
-    let mut newcomers: Vec<usize> = (0..n).filter(|i| !order.contains(i)).collect();
+    let mut listed = vec![false; n];
+    for &i in &order {
+        listed[i] = true;
+    }
+    let mut newcomers: Vec<usize> = (0..n).filter(|&i| !listed[i]).collect();
     newcomers.sort_by(|&a, &b| key(a).total_cmp(&key(b)).then(a.cmp(&b)));
     order.extend(newcomers);
     order.sort_by_key(|&i| tier(i));
@@ -378,8 +381,22 @@ pub fn supervise(
             };
             caps.push((a, OverrideReason::NonCompliant));
         }
-        // Conflict areas.
-        for &cp_idx in &x.conflicts_of_route[aj.route] {
+        // Conflict areas. A vehicle that could still stop before every one of them after a
+        // response time at full acceleration needs no check this tick: no rule below could
+        // limit it (and it is re-checked every tick as it comes closer).
+        let first_line = x.conflicts_of_route[aj.route]
+            .iter()
+            .map(|&k| x.conflict_points[k].area_on(aj.route).0 - len_extra(j))
+            .fold(cz_stop(j) + sc.stop_margin_m, f64::min)
+            - sc.stop_margin_m;
+        let far = aj.class == VehicleClass::RV
+            && stop_distance(vj, config.limits.accel_max_mps2, rho, b_safe) <= first_line - aj.s_m;
+        let conflicts: &[usize] = if far {
+            &[]
+        } else {
+            &x.conflicts_of_route[aj.route]
+        };
+        for &cp_idx in conflicts {
             let cp = &x.conflict_points[cp_idx];
             let (start_j, end_j) = cp.area_on(aj.route);
             let (start_j, end_j) = (start_j - len_extra(j), end_j + len_extra(j));
