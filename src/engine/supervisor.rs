@@ -381,15 +381,18 @@ pub fn supervise(
             };
             caps.push((a, OverrideReason::NonCompliant));
         }
-        // Conflict areas. A vehicle that could still stop before every one of them after a
-        // response time at full acceleration needs no check this tick: no rule below could
-        // limit it (and it is re-checked every tick as it comes closer).
+        // Conflict areas. A vehicle outside the decision zone that could still stop before
+        // every one of them after a response time at full acceleration needs no check this
+        // tick: it keeps the ability to stop whatever the others do, and it is checked again
+        // every tick as it comes closer. (Inside the zone the checks run, so that a follower's
+        // approach is shaped early rather than braked late.)
         let first_line = x.conflicts_of_route[aj.route]
             .iter()
             .map(|&k| x.conflict_points[k].area_on(aj.route).0 - len_extra(j))
             .fold(cz_stop(j) + sc.stop_margin_m, f64::min)
             - sc.stop_margin_m;
         let far = aj.class == VehicleClass::RV
+            && !x.in_decision_zone(aj.state.position())
             && stop_distance(vj, config.limits.accel_max_mps2, rho, b_safe) <= first_line - aj.s_m;
         let conflicts: &[usize] = if far {
             &[]
