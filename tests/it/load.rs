@@ -49,13 +49,22 @@ async fn ws_load_tens_of_vehicles_no_errors_no_collisions() {
         .expect("load runs");
     assert_eq!(r.protocol, "ws");
     check_clean(&r, 40);
-    // Every client said bye: the server forgets them at once.
-    let v = s.get("/v1/vehicles", "/v1/vehicles").await;
+    // Every client said bye: the server forgets them (the byes are asynchronous, so give a
+    // loaded machine a moment, well short of `tick.drop_after_ms`, which would forget them
+    // anyway).
+    let mut left = None;
+    for _ in 0..15 {
+        let v = s.get("/v1/vehicles", "/v1/vehicles").await;
+        left = v.body["vehicles"].as_array().map(Vec::len);
+        if left == Some(0) {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
     assert_eq!(
-        v.body["vehicles"].as_array().map(Vec::len),
+        left,
         Some(0),
-        "{}",
-        v.body
+        "vehicles still known to the server after bye"
     );
     s.stop().await;
 }
