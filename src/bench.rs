@@ -253,11 +253,7 @@ pub fn run_case(
         .vehicles
         .iter()
         .map(|v| {
-            let route = x.route_index(v.route).expect("paper routes exist");
-            let s = x.routes[route]
-                .path
-                .project(crate::engine::geometry::Vec2::new(v.x_m, v.y_m))
-                .s_m;
+            let (route, s) = v.on_route(&x);
             SimVehicle::on_route(v.id.to_string(), &x, route, s, v.speed_mps, v.kappa, p)
         })
         .collect();

@@ -105,6 +105,20 @@ pub fn paper_case(name: &str) -> Option<PaperCase> {
     }
 }
 
+impl InitialVehicle {
+    /// The vehicle's route index and arc length along it in `x`.
+    pub fn on_route(&self, x: &Intersection) -> (usize, f64) {
+        let route = x
+            .route_index(self.route)
+            .expect("paper routes exist in the default layout");
+        let s = x.routes[route]
+            .path
+            .project(crate::engine::geometry::Vec2::new(self.x_m, self.y_m))
+            .s_m;
+        (route, s)
+    }
+}
+
 impl PaperCase {
     /// The snapshot at t = 0: each vehicle on its lane centre, heading along its route,
     /// coasting with the wheels straight, reports fresh.
@@ -115,18 +129,13 @@ impl PaperCase {
                 .vehicles
                 .iter()
                 .map(|v| {
-                    let route = x
-                        .route_index(v.route)
-                        .expect("paper routes exist in the default layout");
-                    let pr = x.routes[route]
-                        .path
-                        .project(crate::engine::geometry::Vec2::new(v.x_m, v.y_m));
+                    let (route, s) = v.on_route(x);
                     VehicleReport {
                         id: v.id.to_string(),
                         route: v.route.to_string(),
                         x_m: v.x_m,
                         y_m: v.y_m,
-                        heading_rad: pr.heading_rad,
+                        heading_rad: x.routes[route].path.heading_at(s),
                         speed_mps: v.speed_mps,
                         accel_mps2: 0.0,
                         steer_rad: 0.0,

@@ -86,11 +86,7 @@ fn paper(case: &PaperCase, x: &Intersection) -> Vec<Arrival> {
     case.vehicles
         .iter()
         .map(|v| {
-            let route = x.route_index(v.route).expect("paper routes exist");
-            let s = x.routes[route]
-                .path
-                .project(crate::engine::geometry::Vec2::new(v.x_m, v.y_m))
-                .s_m;
+            let (route, s) = v.on_route(x);
             Arrival {
                 time_s: 0.0,
                 id: v.id.to_string(),
