@@ -4,6 +4,8 @@
 //! instant and says how old the underlying report is. Anything out of physical range is an
 //! error value naming the vehicle and the field, never a panic.
 
+use super::vehicle_model::{advance, State, VehicleParams};
+use crate::config::VehicleConfig;
 use serde::{Deserialize, Serialize};
 
 /// Longest vehicle id.
@@ -119,6 +121,35 @@ fn field(
 }
 
 impl VehicleReport {
+    /// The state this report describes moved on by `dt_s` at its reported acceleration and
+    /// steering (eq. 1, exact): the dead reckoning the daemon and the simulator do to bring a
+    /// report to the tick instant. Vehicles without a reported size get the default one.
+    pub fn dead_reckoned(&self, defaults: &VehicleConfig, dt_s: f64) -> State {
+        let params = VehicleParams {
+            front_axle_m: defaults.front_axle_m,
+            rear_axle_m: defaults.rear_axle_m,
+            length_m: self.length_m.unwrap_or(defaults.length_m),
+            width_m: self.width_m.unwrap_or(defaults.width_m),
+        };
+        let s = State {
+            x_m: self.x_m,
+            y_m: self.y_m,
+            heading_rad: self.heading_rad,
+            speed_mps: self.speed_mps,
+        };
+        if dt_s <= 0.0 {
+            return s;
+        }
+        advance(
+            &params,
+            &s,
+            self.accel_mps2,
+            self.steer_rad,
+            dt_s,
+            ranges::SPEED_MAX_MPS,
+        )
+    }
+
     /// Checks every field's range (the route is checked against the intersection separately).
     pub fn validate(&self) -> Result<(), SnapshotError> {
         use ranges::*;

@@ -10,9 +10,7 @@ use super::metrics::Metrics;
 use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
-use crate::engine::snapshot::ranges;
-use crate::engine::vehicle_model::{advance, State, VehicleParams};
-use crate::engine::{Decision, Intersection, Snapshot, VehicleReport};
+use crate::engine::{Decision, Intersection, Snapshot};
 use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
 use serde::Serialize;
@@ -311,7 +309,7 @@ impl Shared {
     /// the vehicle could have got by itself.
     fn jump(&self, prev: &StateReport, next: &StateReport) -> bool {
         let dt_s = next.sent_at_ms.saturating_sub(prev.sent_at_ms) as f64 / 1000.0;
-        let predicted = dead_reckon(&self.config, &prev.report, dt_s);
+        let predicted = prev.report.dead_reckoned(&self.config.vehicle, dt_s);
         let d = ((next.report.x_m - predicted.x_m).powi(2)
             + (next.report.y_m - predicted.y_m).powi(2))
         .sqrt();
@@ -409,7 +407,10 @@ impl Shared {
         for e in table.values() {
             let age_ms = report_age_ms(e, now_ms);
             let horizon_s = age_ms.min(u64::from(t.stale_after_ms)) as f64 / 1000.0;
-            let moved = dead_reckon(&self.config, &e.latest.report, horizon_s);
+            let moved = e
+                .latest
+                .report
+                .dead_reckoned(&self.config.vehicle, horizon_s);
             let implausible = e.implausible_until_ms > now_ms;
             let mut v = e.latest.report.clone();
             v.x_m = moved.x_m;
@@ -541,31 +542,4 @@ fn taken(id: &str) -> Rejection {
 /// vehicle clock ahead of the server's never makes a report look fresher than its arrival.
 fn report_age_ms(e: &Entry, now_ms: u64) -> u64 {
     now_ms.saturating_sub(e.latest.sent_at_ms.min(e.received_at_ms))
-}
-
-/// A report moved on by `dt_s` at its reported acceleration and steering (eq. 1, exact).
-pub fn dead_reckon(config: &Config, r: &VehicleReport, dt_s: f64) -> State {
-    let params = VehicleParams {
-        front_axle_m: config.vehicle.front_axle_m,
-        rear_axle_m: config.vehicle.rear_axle_m,
-        length_m: r.length_m.unwrap_or(config.vehicle.length_m),
-        width_m: r.width_m.unwrap_or(config.vehicle.width_m),
-    };
-    let s = State {
-        x_m: r.x_m,
-        y_m: r.y_m,
-        heading_rad: r.heading_rad,
-        speed_mps: r.speed_mps,
-    };
-    if dt_s <= 0.0 {
-        return s;
-    }
-    advance(
-        &params,
-        &s,
-        r.accel_mps2,
-        r.steer_rad,
-        dt_s,
-        ranges::SPEED_MAX_MPS,
-    )
 }

@@ -12,7 +12,7 @@ pub mod scenario;
 use crate::bench::TimeSummary;
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::rect_overlaps_square;
-use crate::engine::vehicle_model::{advance, State};
+use crate::engine::vehicle_model::State;
 use crate::engine::{Decision, Engine, Fallback, Snapshot, Unlimited, VehicleReport};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
@@ -300,13 +300,7 @@ pub fn run(
                     if age * 1000.0 > f64::from(cfg.tick.drop_after_ms) {
                         return None;
                     }
-                    let s0 = State {
-                        x_m: r.x_m,
-                        y_m: r.y_m,
-                        heading_rad: r.heading_rad,
-                        speed_mps: r.speed_mps,
-                    };
-                    let s = advance(&params, &s0, r.accel_mps2, r.steer_rad, age, v_max);
+                    let s = r.dead_reckoned(&cfg.vehicle, age);
                     Some(VehicleReport {
                         x_m: s.x_m,
                         y_m: s.y_m,
