@@ -123,8 +123,10 @@ fn field(
 impl VehicleReport {
     /// The state this report describes moved on by `dt_s` at its reported acceleration and
     /// steering (eq. 1, exact): the dead reckoning the daemon and the simulator do to bring a
-    /// report to the tick instant. Vehicles without a reported size get the default one.
-    pub fn dead_reckoned(&self, defaults: &VehicleConfig, dt_s: f64) -> State {
+    /// report to the tick instant. Vehicles without a reported size get the default one; the
+    /// speed is clipped to `speed_max_mps` (the daemon allows any physical speed, the
+    /// simulator its vehicles' limit).
+    pub fn dead_reckoned(&self, defaults: &VehicleConfig, dt_s: f64, speed_max_mps: f64) -> State {
         let params = VehicleParams {
             front_axle_m: defaults.front_axle_m,
             rear_axle_m: defaults.rear_axle_m,
@@ -146,7 +148,7 @@ impl VehicleReport {
             self.accel_mps2,
             self.steer_rad,
             dt_s,
-            ranges::SPEED_MAX_MPS,
+            speed_max_mps,
         )
     }
 

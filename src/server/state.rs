@@ -10,6 +10,7 @@ use super::metrics::Metrics;
 use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
+use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
 use crate::engine::{Decision, Intersection, Snapshot};
 use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
@@ -309,7 +310,9 @@ impl Shared {
     /// the vehicle could have got by itself.
     fn jump(&self, prev: &StateReport, next: &StateReport) -> bool {
         let dt_s = next.sent_at_ms.saturating_sub(prev.sent_at_ms) as f64 / 1000.0;
-        let predicted = prev.report.dead_reckoned(&self.config.vehicle, dt_s);
+        let predicted = prev
+            .report
+            .dead_reckoned(&self.config.vehicle, dt_s, SPEED_MAX_MPS);
         let d = ((next.report.x_m - predicted.x_m).powi(2)
             + (next.report.y_m - predicted.y_m).powi(2))
         .sqrt();
@@ -407,10 +410,10 @@ impl Shared {
         for e in table.values() {
             let age_ms = report_age_ms(e, now_ms);
             let horizon_s = age_ms.min(u64::from(t.stale_after_ms)) as f64 / 1000.0;
-            let moved = e
-                .latest
-                .report
-                .dead_reckoned(&self.config.vehicle, horizon_s);
+            let moved =
+                e.latest
+                    .report
+                    .dead_reckoned(&self.config.vehicle, horizon_s, SPEED_MAX_MPS);
             let implausible = e.implausible_until_ms > now_ms;
             let mut v = e.latest.report.clone();
             v.x_m = moved.x_m;

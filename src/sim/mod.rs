@@ -300,7 +300,7 @@ pub fn run(
                     if age * 1000.0 > f64::from(cfg.tick.drop_after_ms) {
                         return None;
                     }
-                    let s = r.dead_reckoned(&cfg.vehicle, age);
+                    let s = r.dead_reckoned(&cfg.vehicle, age, v_max);
                     Some(VehicleReport {
                         x_m: s.x_m,
                         y_m: s.y_m,
