@@ -283,9 +283,10 @@ pub fn supervise(
     // Status this tick.
     let len_extra = |i: usize| 0.5 * (agents[i].params.length_m - nominal_len).max(0.0);
     let cz_stop = |i: usize| x.routes[agents[i].route].cz_entry_s_m - sc.stop_margin_m;
-    let obstacle: Vec<bool> = (0..n)
-        .map(|i| input.stale[i] || state.vehicles[input.ids[i]].noncompliant)
+    let noncompliant: Vec<bool> = (0..n)
+        .map(|i| state.vehicles[input.ids[i]].noncompliant)
         .collect();
+    let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
     let committed: Vec<bool> = (0..n)
         .map(|i| {
             let a = &agents[i];
@@ -371,8 +372,7 @@ pub fn supervise(
         let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
         // A non-compliant vehicle before the conflict zone is told to stop before it; one
         // inside or past it is told nothing new (it is never told to stop there).
-        if obstacle[j] && state.vehicles[input.ids[j]].noncompliant && aj.class == VehicleClass::RV
-        {
+        if noncompliant[j] && aj.class == VehicleClass::RV {
             let room = cz_stop(j) - aj.s_m;
             let a = if room > 0.0 {
                 -(vj * vj / (2.0 * room)).clamp(0.5, b_max)
@@ -406,6 +406,10 @@ pub fn supervise(
             if aj.s_m > end_j {
                 continue; // j has left this area
             }
+            // j's stop line for this area, and whether it can still stop before it.
+            let room = cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
+            let can_stop =
+                aj.class == VehicleClass::RV && stop_distance(vj, -b_max, rho, b_max) <= room;
             let other_route = cp.other(aj.route);
             for &i in &on_route[other_route] {
                 if i == j {
@@ -430,10 +434,7 @@ pub fn supervise(
                 // ahead of it in the order that can still stop yields to it as well, while a
                 // committed one goes on and clears the area.
                 let i_leads = rank[i] < rank[j];
-                let can_stop_now = aj.class == VehicleClass::RV
-                    && stop_distance(vj, -b_max, rho, b_max)
-                        <= cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
-                let yields_to_obstacle = obstacle[i] && !obstacle[j] && can_stop_now;
+                let yields_to_obstacle = obstacle[i] && !obstacle[j] && can_stop;
                 if !(i_leads || yields_to_obstacle) {
                     continue;
                 }
@@ -453,8 +454,6 @@ pub fn supervise(
                         floor_of(i),
                     )
                 };
-                let room = cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
-                let can_stop = can_stop_now;
                 if can_stop && committed[i] && !obstacle[i] {
                     // The leader is committed to go through: j may approach as long as it
                     // arrives no earlier than the leader's exit plus the gap.
@@ -555,7 +554,7 @@ pub fn supervise(
         if obstacle[i] {
             report.obstacles += 1;
         }
-        if state.vehicles[input.ids[i]].noncompliant {
+        if noncompliant[i] {
             report.noncompliant += 1;
         }
         let e = state.vehicles.get_mut(input.ids[i]).expect("entered above");
