@@ -163,6 +163,7 @@ pub struct CostConfig {
     pub lateral_scale: f64,
     pub lane_keeping_scale: f64,
     pub efficiency_scale: f64,
+    pub effort_weight: f64,
     pub speed_floor_mps: f64,
 }
 
@@ -400,6 +401,7 @@ impl Config {
         check_f("cost.lateral_scale", c.lateral_scale, 0.0, 1e4)?;
         check_f("cost.lane_keeping_scale", c.lane_keeping_scale, 0.0, 1e4)?;
         check_f("cost.efficiency_scale", c.efficiency_scale, 0.0, 1e4)?;
+        check_f("cost.effort_weight", c.effort_weight, 0.0, 1e4)?;
         check_f("cost.speed_floor_mps", c.speed_floor_mps, 1e-3, 2.0)?;
         let g = &self.game;
         check_u("game.max_players", g.max_players, 1, 256)?;

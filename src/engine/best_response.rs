@@ -66,6 +66,8 @@ pub struct BestResponseStats {
 const STEP_A: f64 = 1e-3;
 const STEP_D: f64 = 1e-4;
 const SLACK_EPS: f64 = 1.0;
+/// Total violation (in the constraints' units) below which an iterate counts as feasible.
+const FEASIBLE_TOL: f64 = 1e-9;
 
 /// Evaluates objective and constraint values at `u` for agent `i`, leaving `preds[i]` set to
 /// the prediction for `u`.
@@ -308,7 +310,13 @@ fn sqp(
         }
         let d = [sol.z[0], sol.z[1]];
         let step_size = d[0].abs().max(d[1].abs());
-        if step_size < g.tolerance * 0.1 {
+        // A tiny step ends the iterations, unless the iterate violates a constraint that the
+        // QP's step would repair (its slack is zero): the penalty makes even a small violation
+        // worth more than the objective's change, so the SQP takes that step. A violation the
+        // linearisation cannot repair (slack left) ends it as before.
+        let slack_left: f64 = sol.z[2..6].iter().sum();
+        let settled = here_viol.sum() <= FEASIBLE_TOL || slack_left > FEASIBLE_TOL;
+        if step_size < g.tolerance * 0.1 && settled {
             break;
         }
         // Predicted decrease of the merit from the QP model.
@@ -337,7 +345,10 @@ fn sqp(
             if trust[0] < 1e-6 && trust[1] < 1e-7 {
                 break;
             }
-        } else if alpha * step_size < g.tolerance * 0.1 {
+        } else if alpha * step_size < g.tolerance * 0.1
+            && (violation(config, agent, u, here.c).sum() <= FEASIBLE_TOL
+                || slack_left > FEASIBLE_TOL)
+        {
             break;
         }
     }

@@ -1,10 +1,20 @@
 //! One vehicle's cost V^i and constraints Π^i (paper eqs. 13–25), evaluated on the state
 //! predicted at the end of the horizon T_h for a decision u = [a, δ] held constant.
 //!
-//! V^i = k_s·V_s + k_e·V_e; V_s = ω_log·V_log + ω_lat·V_lat + V_lk;
+//! V^i = k_s·V_s + k_e·V_e; V_s = ω_log·V_log + ω_lat·V_lat + V_lk + w_a·a²;
 //! V_log = (max(0, v_i − v_LV)/gap)², V_lat = [(TTC_i − TTC_NV)² + ξ]⁻¹ at the selected conflict
 //! point, V_lk = k_y·Δy² + k_φ·Δφ², V_e = (gap_LV / v_i)² with a virtual leader at v_max·t_p
 //! when there is none. Each term has a configurable scale (the calibration knob).
+//!
+//! The effort term w_a·a² (`cost.effort_weight`) is our addition to the paper's V_s. Without it
+//! a vehicle with no active conflict term minimises k_e·V_e alone, whose minimiser does not
+//! depend on k_e: every free vehicle accelerates at the jerk limit to v_max whatever its κ, and
+//! the personalisation the paper reports (Case 1: V1 faster as κ1 rises, scenario E slowest)
+//! cannot appear. With it, the free acceleration balances k_e·∂V_e against k_s·w_a·a, so it
+//! scales with k_e/k_s = e^{4κ}: a conservative vehicle (κ = −0.8) keeps its speed, as the
+//! paper's scenario E does (a_rms 0.02 m/s²), and an aggressive one (κ = 1) accelerates hard,
+//! as its scenarios C, D and F do. The weight is calibrated on the paper's cases
+//! (docs/RESULTS.md).
 
 use super::geometry::{wrap_angle, Intersection, VehicleClass};
 use super::vehicle_model::{advance, State, VehicleParams};
@@ -76,6 +86,7 @@ pub struct CostTerms {
     pub lateral: f64,
     pub lane_keeping: f64,
     pub efficiency: f64,
+    pub effort: f64,
     pub total: f64,
 }
 
@@ -201,15 +212,20 @@ impl<'a> CostModel<'a> {
         let lane_keeping = c.cost.lane_keeping_lateral_weight * me.lateral_m.powi(2)
             + c.cost.lane_keeping_heading_weight * me.heading_err_rad.powi(2);
         let efficiency = (gap_eff / v).powi(2);
+        // The acceleration held over the horizon (the prediction is exact kinematics).
+        let accel = (me.speed_mps - a.state.speed_mps) / c.cost.horizon_s;
+        let effort = accel * accel;
         let safety = a.w_log * c.cost.longitudinal_scale * longitudinal
             + a.w_lat * c.cost.lateral_scale * lateral
-            + c.cost.lane_keeping_scale * lane_keeping;
+            + c.cost.lane_keeping_scale * lane_keeping
+            + c.cost.effort_weight * effort;
         let total = a.k_s * safety + a.k_e * c.cost.efficiency_scale * efficiency;
         CostTerms {
             longitudinal,
             lateral,
             lane_keeping,
             efficiency,
+            effort,
             total,
         }
     }

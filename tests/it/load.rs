@@ -43,17 +43,17 @@ fn check_clean(r: &Summary, vehicles: usize) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ws_load_tens_of_vehicles_no_errors_no_collisions() {
-    let s = TestServer::start("").await;
+    // Silent vehicles are kept for a minute, so only the byes can empty the server below.
+    let s = TestServer::start("[tick]\ndrop_after_ms = 60000\n").await;
     let r = load::run(&s.config, &options(&s, Protocol::Ws, 40, 3.0), &|_| {})
         .await
         .expect("load runs");
     assert_eq!(r.protocol, "ws");
     check_clean(&r, 40);
     // Every client said bye: the server forgets them (the byes are asynchronous, so give a
-    // loaded machine a moment, well short of `tick.drop_after_ms`, which would forget them
-    // anyway).
+    // loaded machine a few seconds, far short of the minute `tick.drop_after_ms` is set to).
     let mut left = None;
-    for _ in 0..15 {
+    for _ in 0..80 {
         let v = s.get("/v1/vehicles", "/v1/vehicles").await;
         left = v.body["vehicles"].as_array().map(Vec::len);
         if left == Some(0) {

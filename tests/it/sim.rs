@@ -60,6 +60,82 @@ fn every_paper_case_in_every_mode_is_safe_and_completes() {
     }
 }
 
+/// The paper's Case 1 behaviour (scenarios.md), with the supervisor on: the system velocity
+/// ranks F > D > C > B > A > E, V1 gets faster as κ1 rises (A < B < C), and every system
+/// velocity lies within ±25 % of the paper's.
+#[test]
+fn case1_orders_as_the_paper_with_the_supervisor() {
+    let paper = [
+        ("a", 4.89),
+        ("b", 5.28),
+        ("c", 5.46),
+        ("d", 5.68),
+        ("e", 4.42),
+        ("f", 6.37),
+    ];
+    let runs: Vec<(&str, SimResult)> = paper
+        .iter()
+        .map(|(s, _)| {
+            let r = sim(
+                &format!("paper-case1-{s}"),
+                GameMode::Fuzzy,
+                0,
+                None,
+                None,
+                vec![],
+            );
+            (*s, r)
+        })
+        .collect();
+    let system = |s: &str| runs.iter().find(|r| r.0 == s).unwrap().1.system_v_rms_mps;
+    let v1 = |s: &str| {
+        let r = &runs.iter().find(|r| r.0 == s).unwrap().1;
+        r.vehicles.iter().find(|v| v.id == "V1").unwrap().v_rms_mps
+    };
+    let ranking = ["f", "d", "c", "b", "a", "e"];
+    for w in ranking.windows(2) {
+        assert!(
+            system(w[0]) > system(w[1]),
+            "system v_rms {} {} is not above {} {}",
+            w[0],
+            system(w[0]),
+            w[1],
+            system(w[1])
+        );
+    }
+    assert!(
+        v1("a") < v1("b") && v1("b") < v1("c"),
+        "V1 v_rms A {} B {} C {}",
+        v1("a"),
+        v1("b"),
+        v1("c")
+    );
+    for (s, p) in paper {
+        let ours = system(s);
+        assert!(
+            (ours / p - 1.0).abs() <= 0.25,
+            "case 1 {s}: system v_rms {ours} against the paper's {p}"
+        );
+    }
+}
+
+/// Cases 2 and 3 land within ±25 % of the paper's system velocity in the paper's modes.
+#[test]
+fn cases_2_and_3_speeds_are_within_a_quarter_of_the_paper() {
+    for (name, mode, paper) in [
+        ("paper-case2", GameMode::Noncooperative, 4.83),
+        ("paper-case2", GameMode::Fuzzy, 4.96),
+        ("paper-case2", GameMode::Grand, 5.23),
+        ("paper-case3", GameMode::Fuzzy, 5.77),
+    ] {
+        let ours = sim(name, mode, 0, None, None, vec![]).system_v_rms_mps;
+        assert!(
+            (ours / paper - 1.0).abs() <= 0.25,
+            "{name} {mode}: system v_rms {ours} against the paper's {paper}"
+        );
+    }
+}
+
 fn campaign(demand: f64, seeds: std::ops::Range<u64>) {
     let mut vehicles = 0;
     for seed in seeds {
