@@ -130,7 +130,7 @@ components:
                 type: array
                 items:
                   type: object
-                  required: [id, route, x_m, y_m, heading_rad, speed_mps, accel_mps2, steer_rad, kappa, length_m, width_m, report_age_ms]
+                  required: [id, route, x_m, y_m, heading_rad, speed_mps, accel_mps2, steer_rad, kappa, length_m, width_m, report_age_ms, ghost]
                   properties:
                     id: {type: string}
                     route: {type: string}
@@ -144,6 +144,7 @@ components:
                     length_m: {type: ["null", number]}
                     width_m: {type: ["null", number]}
                     report_age_ms: {type: number}
+                    ghost: {type: boolean, description: "a silent vehicle kept as a standing obstacle (tick.ghost_keep_ms); its state is where the RSU keeps it, not a report"}
                   additionalProperties: false
           decisions:
             type: array

@@ -116,7 +116,7 @@ components:
       additionalProperties: false
     Vehicle:
       type: object
-      required: [vehicle_id, route, class, connected, stale, implausible, report_seq,
+      required: [vehicle_id, route, class, connected, stale, ghost, implausible, report_seq,
                  report_sent_at_ms, report_age_ms, reports_accepted, state, decision]
       properties:
         vehicle_id: {type: string}
@@ -124,6 +124,7 @@ components:
         class: {type: ["null", string], enum: [RV, PV, OV, null]}
         connected: {type: boolean, description: bound to an open vehicle WebSocket}
         stale: {type: boolean}
+        ghost: {type: boolean, description: "silent for longer than tick.drop_after_ms and, by the expiry rule, standing still: kept as a stationary obstacle at its last reported position for up to tick.ghost_keep_ms after that report, or until it reports again or is deleted"}
         implausible: {type: boolean}
         report_seq: {type: integer}
         report_sent_at_ms: {type: integer}

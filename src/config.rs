@@ -266,6 +266,7 @@ pub struct TickConfig {
     pub period_ms: u32,
     pub stale_after_ms: u32,
     pub drop_after_ms: u32,
+    pub ghost_keep_ms: u32,
     pub decision_validity_ticks: u32,
 }
 
@@ -462,6 +463,7 @@ impl Config {
         check_u("tick.period_ms", t.period_ms, 10, 2000)?;
         check_u("tick.stale_after_ms", t.stale_after_ms, 10, 60_000)?;
         check_u("tick.drop_after_ms", t.drop_after_ms, 10, 600_000)?;
+        check_u("tick.ghost_keep_ms", t.ghost_keep_ms, 0, 86_400_000)?;
         check_u(
             "tick.decision_validity_ticks",
             t.decision_validity_ticks,

@@ -143,6 +143,7 @@ impl PaperCase {
                         length_m: None,
                         width_m: None,
                         report_age_ms: 0.0,
+                        ghost: false,
                     }
                 })
                 .collect(),

@@ -17,6 +17,9 @@ pub struct SimVehicle {
     /// The command being applied.
     pub accel_mps2: f64,
     pub steer_rad: f64,
+    /// The expiry rule's choice, made once when the decision ran out: stop before the
+    /// conflict zone (`true`) or keep the speed and leave; cleared by the next valid decision.
+    pub expiry_stops: Option<bool>,
 }
 
 impl SimVehicle {
@@ -45,6 +48,7 @@ impl SimVehicle {
             kappa,
             accel_mps2: 0.0,
             steer_rad: 0.0,
+            expiry_stops: None,
         }
     }
 
@@ -90,6 +94,7 @@ impl SimVehicle {
             length_m: Some(self.params.length_m),
             width_m: Some(self.params.width_m),
             report_age_ms,
+            ghost: false,
         }
     }
 }
@@ -147,7 +152,10 @@ impl SimVehicle {
 
     /// The command the vehicle applies at `now_s`: its decision while valid, otherwise the rule
     /// every client follows (interfaces.md): brake to stop before the conflict zone, or, if
-    /// already inside it (or too close to stop), keep speed and leave.
+    /// already inside it (or too close to stop), keep speed and leave. The choice is made once,
+    /// when the decision runs out: a vehicle that chose to stop keeps braking to its stop line
+    /// (harder than `brake_max_mps2` if rounding asks for it), rather than giving up short of
+    /// the line and rolling into the zone.
     pub fn control(
         &mut self,
         now_s: f64,
@@ -159,6 +167,7 @@ impl SimVehicle {
             Some(d) if now_s <= d.valid_until_s => {
                 self.accel_mps2 = d.accel_mps2;
                 self.steer_rad = d.steer_rad;
+                self.expiry_stops = None;
             }
             _ => {
                 self.steer_rad = self.lane_keeping_steer(x);
@@ -166,11 +175,14 @@ impl SimVehicle {
                 let s = self.route_s_m(x);
                 let room = route.cz_entry_s_m - rule.stop_margin_m - s;
                 let v = self.state.speed_mps;
-                self.accel_mps2 = if room > 0.0 && v * v / (2.0 * room) <= rule.brake_max_mps2 {
-                    if v > 0.0 {
+                let stops = *self
+                    .expiry_stops
+                    .get_or_insert(room > 0.0 && v * v / (2.0 * room) <= rule.brake_max_mps2);
+                self.accel_mps2 = if stops && v > 0.0 {
+                    if room > 0.01 {
                         -(v * v / (2.0 * room)).max(0.5)
                     } else {
-                        0.0
+                        -2.0 * rule.brake_max_mps2
                     }
                 } else {
                     0.0

@@ -25,5 +25,7 @@ pub mod vehicle_model;
 pub use decision::{Decision, Fallback, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
-pub use snapshot::{Snapshot, SnapshotError, VehicleReport};
+pub use snapshot::{
+    reckoning_horizon_s, retention, Retention, Silent, Snapshot, SnapshotError, VehicleReport,
+};
 pub use step::Engine;

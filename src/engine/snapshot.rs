@@ -4,8 +4,10 @@
 //! instant and says how old the underlying report is. Anything out of physical range is an
 //! error value naming the vehicle and the field, never a panic.
 
+use super::geometry::{Intersection, Vec2};
+use super::supervisor::stop_distance;
 use super::vehicle_model::{advance, State, VehicleParams};
-use crate::config::VehicleConfig;
+use crate::config::{Config, VehicleConfig};
 use serde::{Deserialize, Serialize};
 
 /// Longest vehicle id.
@@ -34,6 +36,85 @@ pub struct VehicleReport {
     pub width_m: Option<f64>,
     /// Age of the report the state was dead-reckoned from.
     pub report_age_ms: f64,
+    /// Set by the caller, never by a vehicle: the vehicle has been silent for longer than
+    /// `tick.drop_after_ms` and stands still where this report puts it
+    /// ([`VehicleReport::ghost`]). The supervisor treats it as a stationary obstacle.
+    #[serde(default)]
+    pub ghost: bool,
+}
+
+/// What becomes of a vehicle that has been silent for longer than `tick.drop_after_ms`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Silent {
+    /// By the protocol's expiry rule it stands still: the report to keep for it (a ghost).
+    Standing(VehicleReport),
+    /// It may be passing through the conflict zone at its speed: keep it as a stale vehicle
+    /// until it would have cleared the zone, this long after its report; then, if it was
+    /// before the zone, it either has left or stands before it, so keep `then` (a ghost).
+    Passing {
+        clear_after_s: f64,
+        then: Option<VehicleReport>,
+    },
+    /// Nothing to keep.
+    Gone,
+}
+
+/// What a caller (the daemon, the simulator) keeps of a vehicle whose last report is
+/// `age_ms` old: the one rule for forgetting silent vehicles.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Retention {
+    /// Keep it as usual: its report, dead-reckoned (stale once old enough).
+    Report,
+    /// Keep this ghost in its place (its `report_age_ms` set to the age).
+    Ghost(VehicleReport),
+    /// Forget it.
+    Remove,
+}
+
+/// Decides what to keep of a vehicle whose latest report `last` is `age_ms` old.
+pub fn retention(
+    last: &VehicleReport,
+    age_ms: f64,
+    x: &Intersection,
+    config: &Config,
+) -> Retention {
+    let t = &config.tick;
+    if age_ms <= f64::from(t.drop_after_ms) {
+        return Retention::Report;
+    }
+    if t.ghost_keep_ms == 0 || age_ms > f64::from(t.ghost_keep_ms) {
+        return Retention::Remove;
+    }
+    let ghost = |g: VehicleReport| {
+        Retention::Ghost(VehicleReport {
+            report_age_ms: age_ms,
+            ..g
+        })
+    };
+    match last.after_silence(x, config) {
+        Silent::Standing(g) => ghost(g),
+        Silent::Passing { clear_after_s, .. } if age_ms <= clear_after_s * 1000.0 => {
+            Retention::Report
+        }
+        Silent::Passing { then: Some(g), .. } => ghost(g),
+        _ => Retention::Remove,
+    }
+}
+
+/// Below this reported speed a vehicle counts as standing.
+const STANDING_MPS: f64 = 0.1;
+
+/// How far a caller dead-reckons a report `age_ms` old to the tick instant (s): all the way
+/// while it is fresh; not at all once it is stale (older than `stale_after_ms`), because then
+/// nobody knows what the vehicle did since. The engine bounds that itself from the report as
+/// sent and its age: it is at least where braking as hard as any vehicle may (b_max) from its
+/// report would have put it, and anywhere ahead of that.
+pub fn reckoning_horizon_s(age_ms: f64, stale_after_ms: u32) -> f64 {
+    if age_ms > f64::from(stale_after_ms) {
+        0.0
+    } else {
+        age_ms.max(0.0) / 1000.0
+    }
 }
 
 /// The input of one tick.
@@ -152,6 +233,80 @@ impl VehicleReport {
         )
     }
 
+    /// What the roadside unit keeps of a vehicle whose last report is this one once it has
+    /// been silent for longer than `tick.drop_after_ms` (model.md §8; our choice).
+    ///
+    /// A vehicle without a valid decision brakes to stop before the conflict zone if it can
+    /// (at most `safety.brake_mps2`, `safety.stop_margin_m` before the zone) and otherwise
+    /// keeps its speed and leaves. For a little while after its last report it may still have
+    /// applied a decision, so it surely stops only if it could stop after a response time
+    /// `safety.response_time_s` at its reported acceleration plus a jerk-limited rise. Such
+    /// a vehicle ends up standing before its stop line for as long as it stays silent, and
+    /// no nearer than braking at b_max from its report would have put it: the ghost stands
+    /// there, never ahead of the vehicle, so whoever keeps its distance to the ghost keeps it
+    /// to the vehicle (and nobody kept behind it while it was stale is ahead of it). A vehicle
+    /// that reported standing still stays where it is (even inside the zone). One that may
+    /// keep its speed is kept as it is until it would have passed the zone; if it could have
+    /// stopped before the zone, it is then either gone or standing before it.
+    pub fn after_silence(&self, x: &Intersection, config: &Config) -> Silent {
+        let Some(route) = x.route_index(&self.route) else {
+            return Silent::Gone;
+        };
+        let r = &x.routes[route];
+        let s = r
+            .path
+            .project(Vec2 {
+                x: self.x_m,
+                y: self.y_m,
+            })
+            .s_m;
+        let v = self.speed_mps.max(0.0);
+        let sc = &config.safety;
+        // It stands no nearer than braking at b_max from its report would have put it (the
+        // least the engine lets others assume while it is stale).
+        let d_least = v * v / (2.0 * sc.rss_brake_max_mps2);
+        let standing = if d_least < 1e-6 {
+            VehicleReport {
+                speed_mps: 0.0,
+                accel_mps2: 0.0,
+                ghost: true,
+                ..self.clone()
+            }
+        } else {
+            let p = r.path.point_at(s + d_least);
+            VehicleReport {
+                x_m: p.x,
+                y_m: p.y,
+                heading_rad: r.path.heading_at(s + d_least),
+                speed_mps: 0.0,
+                accel_mps2: 0.0,
+                steer_rad: 0.0,
+                ghost: true,
+                ..self.clone()
+            }
+        };
+        let rho = sc.response_time_s;
+        let a_rise = self.accel_mps2 + config.limits.jerk_max_mps3 * rho;
+        let room = r.cz_entry_s_m - sc.stop_margin_m - s;
+        if v < STANDING_MPS || stop_distance(v, a_rise, rho, sc.brake_mps2) <= room {
+            return Silent::Standing(standing);
+        }
+        let length = self.length_m.unwrap_or(config.vehicle.length_m);
+        let to_clear = r.cz_exit_s_m + 0.5 * (length - config.vehicle.length_m).max(0.0) - s;
+        if to_clear <= 0.0 {
+            return Silent::Gone;
+        }
+        // Its last decisions may have slowed it before it went on at a constant speed.
+        let v_low = v - config.safety.rss_brake_max_mps2 * rho;
+        if v_low < STANDING_MPS {
+            return Silent::Standing(standing);
+        }
+        Silent::Passing {
+            clear_after_s: to_clear / v_low,
+            then: (d_least <= room).then_some(standing),
+        }
+    }
+
     /// Checks every field's range (the route is checked against the intersection separately).
     pub fn validate(&self) -> Result<(), SnapshotError> {
         use ranges::*;
@@ -232,5 +387,113 @@ impl VehicleReport {
             "must be non-negative",
         )?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: &Intersection, route: &str, s_m: f64, speed_mps: f64) -> VehicleReport {
+        let r = &x.routes[x.route_index(route).unwrap()];
+        let p = r.path.point_at(s_m);
+        VehicleReport {
+            id: "G".into(),
+            route: route.into(),
+            x_m: p.x,
+            y_m: p.y,
+            heading_rad: r.path.heading_at(s_m),
+            speed_mps,
+            accel_mps2: 0.0,
+            steer_rad: 0.0,
+            kappa: 0.0,
+            length_m: None,
+            width_m: None,
+            report_age_ms: 0.0,
+            ghost: false,
+        }
+    }
+
+    #[test]
+    fn silent_vehicles_become_ghosts_pass_or_go() {
+        let c = Config::default();
+        let x = Intersection::from_config(&c).unwrap();
+        let route = "M1-inside-left";
+        let r = &x.routes[x.route_index(route).unwrap()];
+        let drop = f64::from(c.tick.drop_after_ms);
+        let keep = f64::from(c.tick.ghost_keep_ms);
+        // Fresh enough: kept as reported.
+        let far = at(&x, route, 10.0, 6.0);
+        assert_eq!(retention(&far, drop, &x, &c), Retention::Report);
+        // Far from the zone: a ghost until ghost_keep_ms, standing where braking at b_max
+        // from its report would have put it (6²/16 m on).
+        match retention(&far, drop + 1.0, &x, &c) {
+            Retention::Ghost(g) => {
+                assert!(g.ghost && g.speed_mps == 0.0 && g.report_age_ms == drop + 1.0);
+                let expect = at(
+                    &x,
+                    route,
+                    10.0 + 36.0 / (2.0 * c.safety.rss_brake_max_mps2),
+                    0.0,
+                );
+                assert!((g.x_m - expect.x_m).abs() < 1e-9 && (g.y_m - expect.y_m).abs() < 1e-9);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(retention(&far, keep + 1.0, &x, &c), Retention::Remove);
+        // Too close to stop: it keeps its speed through the zone, kept until it has passed
+        // it (at the slowest its last decisions could leave it), then a ghost before the zone.
+        let close = at(&x, route, r.cz_entry_s_m - 3.0, 4.0);
+        let Silent::Passing {
+            clear_after_s,
+            then,
+        } = close.after_silence(&x, &c)
+        else {
+            panic!("{:?}", close.after_silence(&x, &c));
+        };
+        let v_low = 4.0 - c.safety.rss_brake_max_mps2 * c.safety.response_time_s;
+        assert!((clear_after_s - (r.cz_exit_s_m - (r.cz_entry_s_m - 3.0)) / v_low).abs() < 1e-9);
+        assert!(
+            then.is_some(),
+            "braking at b_max it could still stop before the zone"
+        );
+        let t = clear_after_s * 1000.0;
+        assert_eq!(
+            retention(&close, t.max(drop + 1.0) - 1.0, &x, &c),
+            Retention::Report
+        );
+        assert!(matches!(
+            retention(&close, t + drop + 1.0, &x, &c),
+            Retention::Ghost(_)
+        ));
+        // Closer still at speed: even braking at b_max it could not have stopped before the
+        // zone, so once it would have passed, it is forgotten.
+        let closer = at(&x, route, r.cz_entry_s_m - 3.0, 6.0);
+        assert!(matches!(
+            closer.after_silence(&x, &c),
+            Silent::Passing { then: None, .. }
+        ));
+        // Inside the zone and moving: kept until it has passed, then forgotten.
+        let inside = at(&x, route, r.cz_entry_s_m + 2.0, 6.0);
+        assert!(matches!(
+            inside.after_silence(&x, &c),
+            Silent::Passing { then: None, .. }
+        ));
+        // Standing inside the zone: a ghost where it stands.
+        let stuck = at(&x, route, r.cz_entry_s_m + 2.0, 0.0);
+        assert!(matches!(stuck.after_silence(&x, &c), Silent::Standing(_)));
+        // Past the zone: nothing to keep.
+        let gone = at(&x, route, r.cz_exit_s_m + 1.0, 6.0);
+        assert_eq!(gone.after_silence(&x, &c), Silent::Gone);
+        // ghost_keep_ms = 0 turns ghosts off.
+        let mut off = c.clone();
+        off.tick.ghost_keep_ms = 0;
+        assert_eq!(retention(&far, drop + 1.0, &x, &off), Retention::Remove);
+    }
+
+    #[test]
+    fn stale_reports_are_not_dead_reckoned() {
+        assert_eq!(reckoning_horizon_s(250.0, 300), 0.25);
+        assert_eq!(reckoning_horizon_s(301.0, 300), 0.0);
     }
 }

@@ -12,7 +12,9 @@ use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent};
 use super::safe_command::{lane_keeping_steer, safe_accel};
 use super::snapshot::{Snapshot, SnapshotError};
-use super::supervisor::{supervise, SupervisorInput, SupervisorReport, SupervisorState};
+use super::supervisor::{
+    distance_during, supervise, SupervisorInput, SupervisorReport, SupervisorState,
+};
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
 use std::collections::{BTreeMap, BTreeSet};
@@ -34,6 +36,9 @@ struct Prepared {
     is_player: Vec<bool>,
     players: Vec<usize>,
     stale: Vec<bool>,
+    /// The least arc length each vehicle can be at (stale ones: braking at b_max since
+    /// their report; the others: where they are).
+    s_least: Vec<f64>,
     over_capacity: Vec<bool>,
     gates: super::roles::GateCounts,
 }
@@ -139,6 +144,7 @@ impl Engine {
         order.sort_by(|&a, &b| snapshot.vehicles[a].id.cmp(&snapshot.vehicles[b].id));
         let mut agents: Vec<Agent> = Vec::with_capacity(order.len());
         let mut stale = Vec::with_capacity(order.len());
+        let mut s_least: Vec<f64> = Vec::with_capacity(order.len());
         let mut in_zone = Vec::with_capacity(order.len());
         for &vi in &order {
             let r = &snapshot.vehicles[vi];
@@ -148,11 +154,27 @@ impl Engine {
                 length_m: r.length_m.unwrap_or(config.vehicle.length_m),
                 width_m: r.width_m.unwrap_or(config.vehicle.width_m),
             };
-            let state = State {
+            let reported = State {
                 x_m: r.x_m,
                 y_m: r.y_m,
                 heading_rad: r.heading_rad,
                 speed_mps: r.speed_mps.min(config.limits.speed_max_mps),
+            };
+            let is_stale = r.report_age_ms > f64::from(config.tick.stale_after_ms);
+            // A stale vehicle comes as it was reported (`reckoning_horizon_s`): that state is
+            // what its own (safe) command is computed from; the least it can have travelled,
+            // for everyone else's safety, is where braking at b_max since the report would
+            // have put it.
+            let state = reported;
+            let s_low = if is_stale {
+                x.routes[routes[vi]].path.project(reported.position()).s_m
+                    + distance_during(
+                        reported.speed_mps,
+                        -config.safety.rss_brake_max_mps2,
+                        r.report_age_ms / 1000.0,
+                    )
+            } else {
+                f64::NAN
             };
             let a_prev = self
                 .memory
@@ -169,7 +191,8 @@ impl Engine {
                 r.kappa,
                 a_prev,
             );
-            stale.push(r.report_age_ms > f64::from(config.tick.stale_after_ms));
+            stale.push(is_stale);
+            s_least.push(s_low);
             in_zone.push(x.in_decision_zone(state.position()));
             agents.push(agent);
         }
@@ -220,11 +243,17 @@ impl Engine {
         }
         let gates = assign_roles(config, x, &mut agents, &is_player);
         let players = (0..n).filter(|&i| is_player[i]).collect();
+        for (i, a) in agents.iter().enumerate() {
+            if !stale[i] {
+                s_least[i] = a.s_m;
+            }
+        }
         Ok(Prepared {
             agents,
             is_player,
             players,
             stale,
+            s_least,
             over_capacity,
             gates,
         })
@@ -273,6 +302,7 @@ impl Engine {
             is_player,
             players,
             stale,
+            s_least,
             over_capacity,
             gates,
         } = self.prepare(snapshot)?;
@@ -485,10 +515,15 @@ impl Engine {
                 .map(|i| snapshot.vehicles[agents[i].vehicle].accel_mps2)
                 .collect();
             let accel: Vec<f64> = u.iter().map(|v| v[0]).collect();
+            let ghost: Vec<bool> = (0..n)
+                .map(|i| snapshot.vehicles[agents[i].vehicle].ghost)
+                .collect();
             let input = SupervisorInput {
                 agents: &agents,
                 ids: &ids,
                 stale: &stale,
+                s_least_m: &s_least,
+                ghost: &ghost,
                 report_age_s: &ages,
                 reported_accel_mps2: &reported,
                 now_s: snapshot.tick as f64 * config.tick.period_s(),

@@ -89,6 +89,16 @@ impl OverrideReason {
             OverrideReason::Emergency { other } => format!("emergency braking for {other}"),
         }
     }
+    /// The vehicle the rule is about, if any.
+    pub fn other(&self) -> Option<&str> {
+        match self {
+            OverrideReason::Yield { other, .. }
+            | OverrideReason::Gap { other, .. }
+            | OverrideReason::Following { other }
+            | OverrideReason::Emergency { other } => Some(other),
+            OverrideReason::NonCompliant => None,
+        }
+    }
     /// The rule's name, for metrics.
     pub fn rule(&self) -> &'static str {
         match self {
@@ -131,6 +141,11 @@ pub struct SupervisorInput<'a> {
     pub agents: &'a [Agent],
     pub ids: &'a [&'a str],
     pub stale: &'a [bool],
+    /// The least arc length each vehicle can be at: for a stale one, where braking at b_max
+    /// since its report would have put it (its state is only a best estimate).
+    pub s_least_m: &'a [f64],
+    /// Ghosts: silent vehicles known to stand still where they are (`VehicleReport::ghost`).
+    pub ghost: &'a [bool],
     pub report_age_s: &'a [f64],
     pub reported_accel_mps2: &'a [f64],
     /// Seconds on the engine's tick clock (tick × period).
@@ -418,14 +433,14 @@ pub fn supervise(
                 let ai = &agents[i];
                 let (_, end_i) = cp.area_on(other_route);
                 let end_i = end_i + len_extra(i);
-                // A stale vehicle may have stopped anywhere since its report.
-                let s_i_min = if input.stale[i] {
-                    ai.s_m - ai.state.speed_mps * input.report_age_s[i]
-                } else {
-                    ai.s_m
-                };
+                // A stale vehicle may be anywhere from the least it can have travelled on.
+                let s_i_min = input.s_least_m[i];
                 if s_i_min > end_i {
                     continue; // i has left it
+                }
+                let (start_i, _) = cp.area_on(other_route);
+                if input.ghost[i] && s_i_min <= cz_stop(i) && cz_stop(i) < start_i - len_extra(i) {
+                    continue; // i stands still before its stop line
                 }
                 // Who leads: the earlier in the priority order. The order is total, so nobody
                 // waits in a circle; committed vehicles keep the relative order they had (by
@@ -485,9 +500,14 @@ pub fn supervise(
         // Following distance (RSS) to the vehicle ahead on the lane.
         if let Some(l) = aj.leader {
             let al = &agents[l.agent];
-            let vf = al.state.speed_mps;
-            let gap =
-                al.s_m - l.offset_m - aj.s_m - 0.5 * (aj.params.length_m + al.params.length_m);
+            // A stale leader may have stopped at any moment since its report: it counts as
+            // standing at the least it can have travelled.
+            let (s_l, vf) = if input.stale[l.agent] {
+                (input.s_least_m[l.agent], 0.0)
+            } else {
+                (al.s_m, al.state.speed_mps)
+            };
+            let gap = s_l - l.offset_m - aj.s_m - 0.5 * (aj.params.length_m + al.params.length_m);
             let a_acc = sc.rss_accel_max_mps2;
             let b_min = sc.rss_brake_min_mps2;
             let dmin = |vr: f64, vf: f64| {

@@ -11,7 +11,9 @@ use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
 use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
-use crate::engine::{Decision, Intersection, Snapshot};
+use crate::engine::{
+    reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot, VehicleReport,
+};
 use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
 use serde::Serialize;
@@ -90,6 +92,8 @@ pub struct VehicleView {
     pub class: Option<&'static str>,
     pub connected: bool,
     pub stale: bool,
+    /// Silent past `tick.drop_after_ms` and kept as a standing obstacle (`engine::retention`).
+    pub ghost: bool,
     pub implausible: bool,
     pub report_seq: u64,
     pub report_sent_at_ms: u64,
@@ -359,6 +363,15 @@ impl Shared {
             class: decision.as_ref().map(|d| d.class),
             connected: e.socket.is_some(),
             stale: age > u64::from(self.config.tick.stale_after_ms),
+            ghost: matches!(
+                retention(
+                    r,
+                    now_ms.saturating_sub(e.received_at_ms) as f64,
+                    &self.intersection,
+                    &self.config
+                ),
+                Retention::Ghost(_)
+            ),
             implausible: e.implausible_until_ms > now_ms,
             report_seq: e.latest.seq,
             report_sent_at_ms: e.latest.sent_at_ms,
@@ -396,20 +409,47 @@ impl Shared {
         lock(&self.table).len()
     }
 
-    /// Step 1 of a tick (model.md §7): drops vehicles silent for `tick.drop_after_ms`, then
-    /// dead-reckons every latest report to `now_ms`. A vehicle flagged implausible is passed as
-    /// stale (the engine then holds it: safe command, never a player).
+    /// Step 1 of a tick (model.md §7): forgets vehicles silent for `tick.drop_after_ms` unless
+    /// the expiry rule leaves them standing (kept as ghosts, `tick.ghost_keep_ms`) or passing
+    /// through the zone (`engine::retention`), then dead-reckons every latest report to
+    /// `now_ms`. A vehicle flagged implausible is passed as stale (the engine then holds it:
+    /// safe command, never a player).
     pub fn take_snapshot(&self, tick: u64, now_ms: u64) -> (Snapshot, Vec<ReportRef>) {
         let t = &self.config.tick;
         let mut table = lock(&self.table);
         let before = table.len();
-        table.retain(|_, e| now_ms.saturating_sub(e.received_at_ms) <= u64::from(t.drop_after_ms));
+        let mut ghosts: BTreeMap<String, VehicleReport> = BTreeMap::new();
+        table.retain(|id, e| {
+            let silent_ms = now_ms.saturating_sub(e.received_at_ms) as f64;
+            match retention(
+                &e.latest.report,
+                silent_ms,
+                &self.intersection,
+                &self.config,
+            ) {
+                Retention::Report => true,
+                Retention::Ghost(g) => {
+                    ghosts.insert(id.clone(), g);
+                    true
+                }
+                Retention::Remove => false,
+            }
+        });
         let expired = before - table.len();
         let mut vehicles = Vec::with_capacity(table.len());
         let mut refs = Vec::with_capacity(table.len());
-        for e in table.values() {
+        for (id, e) in table.iter() {
+            if let Some(g) = ghosts.remove(id) {
+                vehicles.push(g);
+                refs.push(ReportRef {
+                    seq: e.latest.seq,
+                    sent_at_ms: e.latest.sent_at_ms,
+                    implausible: false,
+                });
+                continue;
+            }
             let age_ms = report_age_ms(e, now_ms);
-            let horizon_s = age_ms.min(u64::from(t.stale_after_ms)) as f64 / 1000.0;
+            let horizon_s = reckoning_horizon_s(age_ms as f64, t.stale_after_ms);
             let moved =
                 e.latest
                     .report

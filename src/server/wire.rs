@@ -131,6 +131,7 @@ pub fn parse_state(
         length_m: opt_num(m, "length_m")?,
         width_m: opt_num(m, "width_m")?,
         report_age_ms: 0.0,
+        ghost: false,
     };
     report.validate().map_err(snapshot_rejection)?;
     Ok(StateReport {

@@ -72,6 +72,10 @@ pub struct VehicleTrack {
     last_accel: Option<f64>,
     pub stopped_since_s: Option<f64>,
     pub longest_stop_s: f64,
+    /// The same for stops spent waiting on an adversary (directly or through a chain of
+    /// waiting vehicles): not a deadlock, the vehicle is held behind an obstacle.
+    blocked_since_s: Option<f64>,
+    pub longest_blocked_stop_s: f64,
 }
 
 impl VehicleTrack {
@@ -96,11 +100,14 @@ impl VehicleTrack {
             last_accel: None,
             stopped_since_s: None,
             longest_stop_s: 0.0,
+            blocked_since_s: None,
+            longest_blocked_stop_s: 0.0,
         }
     }
 
-    /// A sample at a tick: speed and the acceleration being applied.
-    pub fn sample(&mut self, t: f64, s: f64, v: f64, a: f64, period_s: f64) {
+    /// A sample at a tick: speed, the acceleration being applied, and whether the vehicle is
+    /// waiting on an adversary.
+    pub fn sample(&mut self, t: f64, s: f64, v: f64, a: f64, period_s: f64, blocked: bool) {
         self.n += 1;
         self.s_last_m = s;
         self.v_max = self.v_max.max(v);
@@ -114,11 +121,17 @@ impl VehicleTrack {
             self.j_n += 1;
         }
         self.last_accel = Some(a);
-        if v < 0.05 {
+        if v < 0.05 && blocked {
+            self.stopped_since_s = None;
+            let since = *self.blocked_since_s.get_or_insert(t);
+            self.longest_blocked_stop_s = self.longest_blocked_stop_s.max(t - since);
+        } else if v < 0.05 {
+            self.blocked_since_s = None;
             let since = *self.stopped_since_s.get_or_insert(t);
             self.longest_stop_s = self.longest_stop_s.max(t - since);
         } else {
             self.stopped_since_s = None;
+            self.blocked_since_s = None;
         }
     }
 

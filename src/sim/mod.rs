@@ -13,7 +13,10 @@ use crate::bench::TimeSummary;
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::rect_overlaps_square;
 use crate::engine::vehicle_model::State;
-use crate::engine::{Decision, Engine, Fallback, Snapshot, Unlimited, VehicleReport};
+use crate::engine::{
+    reckoning_horizon_s, retention, Decision, Engine, Fallback, Retention, Snapshot, Unlimited,
+    VehicleReport,
+};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
     rects_overlap, relations, Collision, PairSummary, PairTrack, VehicleSummary, VehicleTrack,
@@ -101,6 +104,9 @@ pub struct SimResult {
     pub collision_list: Vec<Collision>,
     /// Compliant vehicles stopped for more than 30 s.
     pub deadlocks: u32,
+    /// Compliant vehicles stopped for longer than the deadlock threshold while waiting on an
+    /// adversary (an obstacle the supervisor keeps them behind): counted apart from deadlocks.
+    pub blocked_by_adversaries: u32,
     pub completed: u32,
     pub emergency_stops: u32,
     pub comfort_exceedances: u32,
@@ -296,11 +302,15 @@ pub fn run(
                 .filter_map(|l| {
                     let (ts, r) = l.last_report.as_ref()?;
                     let age = (t - ts).max(0.0);
-                    // Like the daemon, forget a vehicle that has been silent too long.
-                    if age * 1000.0 > f64::from(cfg.tick.drop_after_ms) {
-                        return None;
+                    // Like the daemon: a vehicle silent too long is forgotten, or kept as a
+                    // ghost where the expiry rule leaves it.
+                    match retention(r, age * 1000.0, &x, &cfg) {
+                        Retention::Report => {}
+                        Retention::Ghost(g) => return Some(g),
+                        Retention::Remove => return None,
                     }
-                    let s = r.dead_reckoned(&cfg.vehicle, age, v_max);
+                    let horizon_s = reckoning_horizon_s(age * 1000.0, cfg.tick.stale_after_ms);
+                    let s = r.dead_reckoned(&cfg.vehicle, horizon_s, v_max);
                     Some(VehicleReport {
                         x_m: s.x_m,
                         y_m: s.y_m,
@@ -452,6 +462,7 @@ pub fn run(
                     );
                 }
             }
+            let blocked = waiting_on_adversaries(&live);
             for (k, l) in live.iter().enumerate() {
                 tracks[l.track].sample(
                     t_next,
@@ -459,6 +470,7 @@ pub fn run(
                     l.sim.state.speed_mps,
                     l.sim.accel_mps2,
                     period,
+                    blocked.contains(l.sim.id.as_str()),
                 );
                 if options.record {
                     let d = l.last_decision.as_ref();
@@ -526,6 +538,10 @@ pub fn run(
         .iter()
         .filter(|t| t.compliant && t.longest_stop_s > DEADLOCK_S)
         .count() as u32;
+    let blocked_by_adversaries = tracks
+        .iter()
+        .filter(|t| t.compliant && t.longest_blocked_stop_s > DEADLOCK_S)
+        .count() as u32;
     let pair_summaries = pairs
         .values()
         .filter(|p| !p.relations.is_empty() && p.min_distance_m.is_finite())
@@ -552,6 +568,7 @@ pub fn run(
             as u32,
         collision_list: collisions,
         deadlocks,
+        blocked_by_adversaries,
         completed: done.len() as u32,
         emergency_stops: emergencies,
         comfort_exceedances: comfort,
@@ -565,4 +582,43 @@ pub fn run(
         overrides,
         trajectory,
     })
+}
+
+/// The vehicles that wait on an adversary this tick: the adversaries themselves, and every
+/// vehicle whose latest decision was overridden because of one of them or that follows one on
+/// its lane, directly or through a chain of vehicles waiting in turn.
+fn waiting_on_adversaries(live: &[Live]) -> std::collections::BTreeSet<&str> {
+    let mut set: std::collections::BTreeSet<&str> = live
+        .iter()
+        .filter(|l| l.behaviour != Behaviour::Compliant)
+        .map(|l| l.sim.id.as_str())
+        .collect();
+    if set.is_empty() {
+        return set;
+    }
+    // Whom a vehicle waits on: the vehicles its overrides name, and its leader on the lane.
+    let others = |l: &Live| -> Vec<String> {
+        l.last_decision.as_ref().map_or(Vec::new(), |d| {
+            d.overrides
+                .iter()
+                .filter_map(|r| r.other().map(str::to_string))
+                .chain(d.leader.clone())
+                .collect()
+        })
+    };
+    let waits: Vec<(&str, Vec<String>)> = live
+        .iter()
+        .map(|l| (l.sim.id.as_str(), others(l)))
+        .collect();
+    loop {
+        let before = set.len();
+        for (id, on) in &waits {
+            if !set.contains(id) && on.iter().any(|o| set.contains(o.as_str())) {
+                set.insert(id);
+            }
+        }
+        if set.len() == before {
+            return set;
+        }
+    }
 }

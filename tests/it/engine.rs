@@ -281,6 +281,7 @@ fn report(id: &str) -> VehicleReport {
         length_m: None,
         width_m: None,
         report_age_ms: 0.0,
+        ghost: false,
     }
 }
 
@@ -435,6 +436,7 @@ proptest! {
                 length_m: None,
                 width_m: None,
                 report_age_ms: age,
+                ghost: false,
             }
         }).collect();
         let snap = Snapshot { tick: 0, vehicles };

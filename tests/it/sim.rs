@@ -217,6 +217,51 @@ fn adversaries_do_not_make_compliant_vehicles_collide_or_deadlock() {
     }
 }
 
+/// A vehicle that falls silent on its approach stops before the zone by the expiry rule. The
+/// engine keeps it as a ghost where it last reported, so nobody behind it or across its path
+/// runs into it, and the vehicles held behind it count as blocked, not as deadlocked.
+#[test]
+fn a_vehicle_silent_on_its_approach_is_kept_as_a_ghost() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let id = "R00005";
+    let mut blocked = 0;
+    for seed in 0..4 {
+        let sc = build("random", &x, Some(300.0), seed).unwrap();
+        let base = SimOptions {
+            seed,
+            duration_s: Some(60.0),
+            record: true,
+            ..Default::default()
+        };
+        let plain = run(&cfg, &sc, &base, &mut |_, _, _| {}).unwrap();
+        let spawn = plain
+            .trajectory
+            .iter()
+            .find(|r| r.id == id)
+            .expect("the vehicle comes")
+            .time_s;
+        for after_s in [0.5, 3.5] {
+            let options = SimOptions {
+                seed,
+                duration_s: Some(60.0),
+                adversaries: vec![(id.to_string(), Behaviour::SilentAt(spawn + after_s))],
+                ..Default::default()
+            };
+            let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+            let what = format!("seed {seed}, silent {after_s} s after it came");
+            assert_safe(&r, &what);
+            assert_eq!(
+                r.collisions_with_adversaries, 0,
+                "{what}: {:?}",
+                r.collision_list
+            );
+            blocked += r.blocked_by_adversaries;
+        }
+    }
+    assert!(blocked > 0, "vehicles were held behind the ghost");
+}
+
 #[test]
 fn same_seed_same_run() {
     let a = sim("random", GameMode::Fuzzy, 7, None, Some(30.0), Vec::new());

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_vehicle_is_held_then_expires() {
     let s = TestServer::start(
-        "[tick]\nstale_after_ms = 100\ndrop_after_ms = 400\n[server]\nmax_report_age_ms = 300\n",
+        "[tick]\nstale_after_ms = 100\ndrop_after_ms = 400\nghost_keep_ms = 0\n[server]\nmax_report_age_ms = 300\n",
     )
     .await;
     let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
@@ -42,6 +42,39 @@ async fn a_silent_vehicle_is_held_then_expires() {
         .metrics()
         .await
         .contains("rsu_vehicles_removed_total{reason=\"expired\"} 1"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_vehicle_that_can_stop_is_kept_as_a_ghost_then_expires() {
+    let s = TestServer::start(
+        "[tick]\nstale_after_ms = 100\ndrop_after_ms = 300\nghost_keep_ms = 1500\n[server]\nmax_report_age_ms = 300\n",
+    )
+    .await;
+    // 20 m along its route at 4 m/s: far enough from the conflict zone to stop before it.
+    let mut d = Driver::new(&s, "G1", "M2-inside-left", 20.0, 4.0);
+    let r = s.post_state("G1", &d.state(), true, None).await;
+    assert_eq!(r.status, 200, "{}", r.body);
+    let start = Instant::now();
+    // Past drop_after_ms it is still known, as a ghost.
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let r = s.get("/v1/vehicles/{id}", "/v1/vehicles/G1").await;
+    assert_eq!(r.status, 200, "a ghost is kept");
+    assert_eq!(r.body["ghost"], true, "{}", r.body);
+    assert_eq!(r.body["stale"], true);
+    // After ghost_keep_ms since its report it is forgotten.
+    loop {
+        let r = s.get("/v1/vehicles/{id}", "/v1/vehicles/G1").await;
+        if r.status == 404 {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "the ghost never expires"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(start.elapsed() >= Duration::from_millis(1400));
     s.stop().await;
 }
 
