@@ -14,9 +14,11 @@
 //!   can both still stop swap when the game plans the later one to arrive clearly earlier (a
 //!   bounded number of times, never within a lane). A vehicle only waits for vehicles before it,
 //!   so the first always moves. The one exception is an obstacle (a stale or non-compliant
-//!   vehicle, which could be anywhere and cannot be trusted to yield): vehicles that can still
-//!   stop yield to it wherever it stands in the order, for at most as long as the daemon keeps a
-//!   silent vehicle (`tick.drop_after_ms`) or the vehicle keeps ignoring its decisions.
+//!   vehicle, which could be anywhere from the least it can have travelled on, and cannot be
+//!   trusted to yield): vehicles that can still stop yield to it wherever it stands in the
+//!   order, while a silent vehicle may still be passing through the zone (`engine::retention`;
+//!   a ghost standing before its stop line blocks only its own lane) or while the vehicle keeps
+//!   ignoring its decisions. A stale leader on a lane counts as standing.
 //! - **No stop inside the conflict zone** except as a counted emergency: committed vehicles are
 //!   never told to yield; when two committed vehicles meet, the later one adjusts its speed
 //!   (with a floor inside the zone) so the gap holds, and if no braking within b_max can repair

@@ -93,8 +93,13 @@ pub fn table(r: &SimResult) -> String {
     }
     let _ = writeln!(
         o,
-        "\ncollisions {} (with adversaries {})  deadlocks {}  emergency stops {}  comfort exceedances {}",
-        r.collisions, r.collisions_with_adversaries, r.deadlocks, r.emergency_stops, r.comfort_exceedances
+        "\ncollisions {} (with adversaries {})  deadlocks {} (blocked by adversaries {})  emergency stops {}  comfort exceedances {}",
+        r.collisions,
+        r.collisions_with_adversaries,
+        r.deadlocks,
+        r.blocked_by_adversaries,
+        r.emergency_stops,
+        r.comfort_exceedances
     );
     let _ = writeln!(
         o,
