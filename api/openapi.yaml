@@ -382,6 +382,15 @@ paths:
         "101": {description: switching protocols}
         "401": {$ref: "#/components/responses/Problem"}
         "503": {$ref: "#/components/responses/Problem"}
+  /:
+    get:
+      summary: "the live dashboard: one self-contained page that draws the intersection and its vehicles from /v1/intersection, /v1/vehicles (5 Hz) and /v1/status (1 Hz), sending a bearer token if one is entered"
+      responses:
+        "200":
+          description: the page
+          content:
+            text/html:
+              schema: {type: string}
   /metrics:
     get:
       summary: Prometheus text exposition (no vehicle ids as labels)

@@ -28,6 +28,7 @@ pub fn router(state: AppState) -> Router {
         .route("/v1/mode", put(http::put_mode))
         .route("/v1/ws", get(ws::vehicle_socket))
         .route("/v1/ws/monitor", get(ws::monitor_socket))
+        .route("/", get(http::dashboard))
         .route("/metrics", get(http::metrics))
         .route("/healthz", get(http::healthz))
         .route("/readyz", get(http::readyz))

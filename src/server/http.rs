@@ -287,6 +287,26 @@ pub async fn metrics(State(shared): State<AppState>) -> Response {
         .into_response()
 }
 
+/// `GET /`: the live dashboard, one self-contained page (no external resources) that draws the
+/// intersection and its vehicles from the REST API.
+pub async fn dashboard() -> Response {
+    (
+        [
+            (
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("text/html; charset=utf-8"),
+            ),
+            (header::CACHE_CONTROL, HeaderValue::from_static("no-store")),
+            (
+                header::X_CONTENT_TYPE_OPTIONS,
+                HeaderValue::from_static("nosniff"),
+            ),
+        ],
+        include_str!("dashboard.html"),
+    )
+        .into_response()
+}
+
 /// `GET /healthz`: the process answers.
 pub async fn healthz() -> Response {
     Json(json!({ "status": "ok" })).into_response()

@@ -165,3 +165,28 @@ async fn every_documented_route_exists() {
     );
     s.stop().await;
 }
+
+/// `GET /` is the dashboard: an HTML page that needs nothing from elsewhere and reads only
+/// routes the contract documents.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_is_a_self_contained_page_over_documented_routes() {
+    let s = TestServer::start("").await;
+    let r = reqwest::get(s.url("/")).await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(
+        r.headers()["content-type"].to_str().unwrap(),
+        "text/html; charset=utf-8"
+    );
+    let page = r.text().await.unwrap();
+    assert!(page.contains("<canvas"), "draws the intersection");
+    assert!(
+        !page.contains("http://") && !page.contains("https://"),
+        "loads nothing from elsewhere"
+    );
+    let paths = contract().openapi["paths"].as_object().unwrap();
+    for api in ["/v1/intersection", "/v1/vehicles", "/v1/status"] {
+        assert!(page.contains(&format!("\"{api}\"")), "reads {api}");
+        assert!(paths.contains_key(api), "{api} is documented");
+    }
+    s.stop().await;
+}
