@@ -385,6 +385,9 @@ pub fn supervise(
     for &j in &order {
         let aj = &agents[j];
         let vj = aj.state.speed_mps;
+        // "Hold" for a vehicle that is all but standing: come to a full stop within a tick (a
+        // zero acceleration would let a creep of a few cm/s go on until it touches).
+        let hold = -(vj / period).min(b_max);
         // Every rule that limits j's acceleration, with its limit.
         let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
         // A non-compliant vehicle before the conflict zone is told to stop before it; one
@@ -493,7 +496,7 @@ pub fn supervise(
                     let ok = |a: f64| time_to_travel(start_j - aj.s_m, vj, a, v_max, floor) >= need;
                     caps.push(match largest(-b_max, config.limits.accel_max_mps2, ok) {
                         Some(a) => (a, OverrideReason::Gap { other, point }),
-                        None if vj < 0.05 => (0.0, OverrideReason::Gap { other, point }),
+                        None if vj < 0.05 => (hold, OverrideReason::Gap { other, point }),
                         None => (-b_max, OverrideReason::Emergency { other }),
                     });
                 }
@@ -532,7 +535,7 @@ pub fn supervise(
                 Some(a) => (a, OverrideReason::Following { other }),
                 // Standing still too close behind a vehicle that stands too: hold, which is all
                 // braking could do; not an emergency.
-                None if vj < 0.05 => (0.0, OverrideReason::Following { other }),
+                None if vj < 0.05 => (hold, OverrideReason::Following { other }),
                 None => (-b_max, OverrideReason::Emergency { other }),
             });
         }
