@@ -15,7 +15,7 @@ use super::snapshot::{Snapshot, SnapshotError};
 use super::supervisor::{
     distance_during, supervise, SupervisorInput, SupervisorReport, SupervisorState,
 };
-use super::vehicle_model::{advance, State, VehicleParams};
+use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -161,23 +161,11 @@ impl Engine {
                 speed_mps: r.speed_mps.min(config.limits.speed_max_mps),
             };
             let is_stale = r.report_age_ms > f64::from(config.tick.stale_after_ms);
-            // A stale vehicle comes as it was reported (`reckoning_horizon_s`). Two bounds
-            // stand in for what nobody knows: for its own obligations (its following distance,
-            // whether it can still stop) it is taken as far on as it can be, the report moved
-            // on for its whole age without braking; for everyone else's, at the least it can
-            // have travelled, where braking at b_max since the report would have put it.
-            let state = if is_stale {
-                advance(
-                    &params,
-                    &reported,
-                    r.accel_mps2.max(0.0),
-                    r.steer_rad,
-                    r.report_age_ms / 1000.0,
-                    config.limits.speed_max_mps,
-                )
-            } else {
-                reported
-            };
+            // A stale vehicle comes as it was reported (`reckoning_horizon_s`), and stays
+            // there for roles and its own (safe) command. The supervisor bounds the rest: for
+            // everyone else it is at least where braking at b_max since the report would have
+            // put it (`s_least`); for its own following distance, as far on as it can be.
+            let state = reported;
             let s_low = if is_stale {
                 x.routes[routes[vi]].path.project(reported.position()).s_m
                     + distance_during(

@@ -512,7 +512,19 @@ pub fn supervise(
             } else {
                 (al.s_m, al.state.speed_mps)
             };
-            let gap = s_l - l.offset_m - aj.s_m - 0.5 * (aj.params.length_m + al.params.length_m);
+            // A stale follower is as far on as it can be: its report moved on for its whole
+            // age without braking.
+            let (s_j, vj) = if input.stale[j] {
+                let age = input.report_age_s[j];
+                let a = input.reported_accel_mps2[j].max(0.0);
+                (
+                    aj.s_m + distance_during(vj, a, age),
+                    (vj + a * age).min(v_max),
+                )
+            } else {
+                (aj.s_m, vj)
+            };
+            let gap = s_l - l.offset_m - s_j - 0.5 * (aj.params.length_m + al.params.length_m);
             let a_acc = sc.rss_accel_max_mps2;
             let b_min = sc.rss_brake_min_mps2;
             let dmin = |vr: f64, vf: f64| {

@@ -99,10 +99,8 @@ fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, ou
         assert!(d.steer_rad.abs() <= steer_lim + 1e-12, "{d:?}");
         // The game's decisions keep the jerk limit, measured from the acceleration the vehicle
         // can actually have (none when standing still, or at the speed limit); the supervisor
-        // may brake harder (comfort yields to safety), and then says why. A stale vehicle is
-        // no player: the engine moves its report on (it may reach the speed limit), so its
-        // reference is not the snapshot's.
-        if !d.overridden() && !d.stale {
+        // may brake harder (comfort yields to safety), and then says why.
+        if !d.overridden() {
             let v = snap
                 .vehicles
                 .iter()
@@ -385,9 +383,7 @@ fn too_many_vehicles_is_refused_and_too_many_players_are_held() {
 fn stale_vehicles_are_held_and_get_safe_commands() {
     let mut e = engine(GameMode::Fuzzy);
     let mut snap = case("paper-case1-b", &e);
-    // Stale, yet recent enough that even moved on for its whole age (1.6 m at 4 m/s) it can
-    // still stop before its stop line, 3.7 m ahead of its report.
-    snap.vehicles[1].report_age_ms = 400.0;
+    snap.vehicles[1].report_age_ms = 1000.0;
     let out = e.step(&snap, &mut Unlimited).unwrap();
     let d = out.decisions.iter().find(|d| d.vehicle_id == "V2").unwrap();
     assert!(d.stale && !d.player);
