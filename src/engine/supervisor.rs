@@ -144,7 +144,8 @@ pub struct SupervisorInput<'a> {
     pub ids: &'a [&'a str],
     pub stale: &'a [bool],
     /// The least arc length each vehicle can be at: for a stale one, where braking at b_max
-    /// since its report would have put it (its state is only a best estimate).
+    /// since its report would have put it (its state is its report as sent, `report_age_s`
+    /// old).
     pub s_least_m: &'a [f64],
     /// Ghosts: silent vehicles known to stand still where they are (`VehicleReport::ghost`).
     pub ghost: &'a [bool],
