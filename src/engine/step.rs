@@ -154,28 +154,17 @@ impl Engine {
                 length_m: r.length_m.unwrap_or(config.vehicle.length_m),
                 width_m: r.width_m.unwrap_or(config.vehicle.width_m),
             };
-            let reported = State {
+            // A stale vehicle comes as it was reported (`reckoning_horizon_s`), and stays
+            // there for roles and its own (safe) command. The supervisor bounds the rest: for
+            // everyone else it is at least where braking at b_max since the report would have
+            // put it (`s_least`); for its own following distance, as far on as it can be.
+            let state = State {
                 x_m: r.x_m,
                 y_m: r.y_m,
                 heading_rad: r.heading_rad,
                 speed_mps: r.speed_mps.min(config.limits.speed_max_mps),
             };
             let is_stale = r.report_age_ms > f64::from(config.tick.stale_after_ms);
-            // A stale vehicle comes as it was reported (`reckoning_horizon_s`), and stays
-            // there for roles and its own (safe) command. The supervisor bounds the rest: for
-            // everyone else it is at least where braking at b_max since the report would have
-            // put it (`s_least`); for its own following distance, as far on as it can be.
-            let state = reported;
-            let s_low = if is_stale {
-                x.routes[routes[vi]].path.project(reported.position()).s_m
-                    + distance_during(
-                        reported.speed_mps,
-                        -config.safety.rss_brake_max_mps2,
-                        r.report_age_ms / 1000.0,
-                    )
-            } else {
-                f64::NAN
-            };
             let a_prev = self
                 .memory
                 .get(&r.id)
@@ -191,8 +180,17 @@ impl Engine {
                 r.kappa,
                 a_prev,
             );
+            s_least.push(if is_stale {
+                agent.s_m
+                    + distance_during(
+                        state.speed_mps,
+                        -config.safety.rss_brake_max_mps2,
+                        r.report_age_ms / 1000.0,
+                    )
+            } else {
+                agent.s_m
+            });
             stale.push(is_stale);
-            s_least.push(s_low);
             in_zone.push(x.in_decision_zone(state.position()));
             agents.push(agent);
         }
@@ -243,11 +241,6 @@ impl Engine {
         }
         let gates = assign_roles(config, x, &mut agents, &is_player);
         let players = (0..n).filter(|&i| is_player[i]).collect();
-        for (i, a) in agents.iter().enumerate() {
-            if !stale[i] {
-                s_least[i] = a.s_m;
-            }
-        }
         Ok(Prepared {
             agents,
             is_player,

@@ -11,9 +11,7 @@ use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
 use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
-use crate::engine::{
-    reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot, VehicleReport,
-};
+use crate::engine::{reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot};
 use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
 use serde::Serialize;
@@ -418,35 +416,29 @@ impl Shared {
         let t = &self.config.tick;
         let mut table = lock(&self.table);
         let before = table.len();
-        let mut ghosts: BTreeMap<String, VehicleReport> = BTreeMap::new();
-        table.retain(|id, e| {
+        let mut vehicles = Vec::with_capacity(before);
+        let mut refs = Vec::with_capacity(before);
+        // One pass in id order: forget, keep as a ghost, or dead-reckon the latest report.
+        table.retain(|_, e| {
             let silent_ms = now_ms.saturating_sub(e.received_at_ms) as f64;
+            let report_ref = |implausible| ReportRef {
+                seq: e.latest.seq,
+                sent_at_ms: e.latest.sent_at_ms,
+                implausible,
+            };
             match retention(
                 &e.latest.report,
                 silent_ms,
                 &self.intersection,
                 &self.config,
             ) {
-                Retention::Report => true,
+                Retention::Remove => return false,
                 Retention::Ghost(g) => {
-                    ghosts.insert(id.clone(), g);
-                    true
+                    vehicles.push(g);
+                    refs.push(report_ref(false));
+                    return true;
                 }
-                Retention::Remove => false,
-            }
-        });
-        let expired = before - table.len();
-        let mut vehicles = Vec::with_capacity(table.len());
-        let mut refs = Vec::with_capacity(table.len());
-        for (id, e) in table.iter() {
-            if let Some(g) = ghosts.remove(id) {
-                vehicles.push(g);
-                refs.push(ReportRef {
-                    seq: e.latest.seq,
-                    sent_at_ms: e.latest.sent_at_ms,
-                    implausible: false,
-                });
-                continue;
+                Retention::Report => {}
             }
             let age_ms = report_age_ms(e, now_ms);
             let horizon_s = reckoning_horizon_s(age_ms as f64, t.stale_after_ms);
@@ -466,12 +458,10 @@ impl Shared {
                 age_ms as f64
             };
             vehicles.push(v);
-            refs.push(ReportRef {
-                seq: e.latest.seq,
-                sent_at_ms: e.latest.sent_at_ms,
-                implausible,
-            });
-        }
+            refs.push(report_ref(implausible));
+            true
+        });
+        let expired = before - table.len();
         drop(table);
         if expired > 0 {
             self.metrics.with(|| {
