@@ -90,7 +90,7 @@ components:
           server_time_ms: {type: integer}
           tick_period_ms: {type: integer}
           decision_validity_ticks: {type: integer}
-          mode: {type: string, enum: [fuzzy, noncooperative, grand]}
+          mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
           max_frame_bytes: {type: integer}
         additionalProperties: false
     decision:
@@ -118,7 +118,7 @@ components:
           type: {const: tick}
           tick: {type: integer}
           issued_at_ms: {type: integer}
-          mode: {type: string, enum: [fuzzy, noncooperative, grand]}
+          mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
           solve_ms: {type: number}
           snapshot:
             type: object

@@ -87,7 +87,7 @@ components:
         accel_mps2: {type: number}
         steer_rad: {type: number}
         class: {type: string, enum: [RV, PV, OV]}
-        mode: {type: string, enum: [fuzzy, noncooperative, grand]}
+        mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
         player: {type: boolean}
         participation: {type: number, minimum: 0, maximum: 1}
         priority: {type: ["null", integer], minimum: 0, description: "place in the safety supervisor's priority order (0 goes first); null with the supervisor off"}
@@ -181,8 +181,8 @@ components:
         ticks_skipped: {type: integer, description: tick instants skipped because the loop was late}
         tick_errors: {type: integer}
         budget_exhausted: {type: integer}
-        mode: {type: string, enum: [fuzzy, noncooperative, grand]}
-        mode_requested: {type: ["null", string], enum: [fuzzy, noncooperative, grand, null]}
+        mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
+        mode_requested: {type: ["null", string], enum: [fuzzy, noncooperative, grand, fcfs, signal, null]}
         vehicles: {type: integer}
         vehicles_per_class:
           type: object
@@ -225,14 +225,14 @@ components:
       type: object
       required: [mode]
       properties:
-        mode: {type: string, enum: [fuzzy, noncooperative, grand]}
+        mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
       additionalProperties: false
     ModeAnswer:
       type: object
       required: [mode, previous, effective]
       properties:
-        mode: {type: string, enum: [fuzzy, noncooperative, grand]}
-        previous: {type: string, enum: [fuzzy, noncooperative, grand]}
+        mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
+        previous: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
         effective: {const: next_tick}
       additionalProperties: false
     Health:

@@ -167,7 +167,9 @@ pub struct CostConfig {
     pub speed_floor_mps: f64,
 }
 
-/// Game mode (model.md §6).
+/// Control mode: one of the game's three modes (model.md §6), or a baseline policy that shares
+/// the vehicle model, the geometry, the protocol and the supervisor with them
+/// (docs/BASELINES.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum GameMode {
@@ -177,11 +179,31 @@ pub enum GameMode {
     Noncooperative,
     /// The grand coalition, p ≡ 1.
     Grand,
+    /// Baseline: first-come-first-served reservations of conflict-area time slots (AIM style).
+    Fcfs,
+    /// Baseline: a fixed-time traffic light (split phasing, Webster-timed, `[signal]`).
+    Signal,
 }
 
 impl GameMode {
-    /// All modes, in the order the tables list them.
+    /// The game's modes, in the order the paper's tables list them.
     pub const ALL: [GameMode; 3] = [GameMode::Noncooperative, GameMode::Fuzzy, GameMode::Grand];
+    /// Every control mode: the game's three and the two baselines (`rsu compare`).
+    pub const CONTROLS: [GameMode; 5] = [
+        GameMode::Fuzzy,
+        GameMode::Noncooperative,
+        GameMode::Grand,
+        GameMode::Fcfs,
+        GameMode::Signal,
+    ];
+
+    /// Whether the mode solves the coalitional game (the baselines do not).
+    pub fn is_game(self) -> bool {
+        matches!(
+            self,
+            GameMode::Fuzzy | GameMode::Noncooperative | GameMode::Grand
+        )
+    }
 
     /// The mode's name as written in config and on the wire.
     pub fn as_str(self) -> &'static str {
@@ -189,6 +211,8 @@ impl GameMode {
             GameMode::Fuzzy => "fuzzy",
             GameMode::Noncooperative => "noncooperative",
             GameMode::Grand => "grand",
+            GameMode::Fcfs => "fcfs",
+            GameMode::Signal => "signal",
         }
     }
 }
@@ -206,8 +230,10 @@ impl std::str::FromStr for GameMode {
             "fuzzy" => Ok(GameMode::Fuzzy),
             "noncooperative" => Ok(GameMode::Noncooperative),
             "grand" => Ok(GameMode::Grand),
+            "fcfs" => Ok(GameMode::Fcfs),
+            "signal" => Ok(GameMode::Signal),
             other => Err(format!(
-                "unknown mode `{other}` (expected fuzzy, noncooperative or grand)"
+                "unknown mode `{other}` (expected fuzzy, noncooperative, grand, fcfs or signal)"
             )),
         }
     }

@@ -8,11 +8,12 @@ pub fn participation(kappa: f64) -> f64 {
     (-std::f64::consts::PI * kappa * kappa).exp()
 }
 
-/// Participation under a game mode: fuzzy uses p(κ), noncooperative 0, grand 1.
+/// Participation under a mode: fuzzy uses p(κ), noncooperative 0, grand 1; the baselines play
+/// no game (0).
 pub fn participation_in(mode: GameMode, kappa: f64) -> f64 {
     match mode {
         GameMode::Fuzzy => participation(kappa),
-        GameMode::Noncooperative => 0.0,
+        GameMode::Noncooperative | GameMode::Fcfs | GameMode::Signal => 0.0,
         GameMode::Grand => 1.0,
     }
 }
