@@ -166,7 +166,7 @@ components:
     Status:
       type: object
       required: [version, protocol, uptime_s, server_time_ms, tick_period_ms, tick_rate_hz,
-                 ticks_run, overruns, ticks_skipped, tick_errors, budget_exhausted, mode,
+                 ticks_run, overruns, ticks_skipped, tick_errors, isolated_vehicles, budget_exhausted, mode,
                  mode_requested, vehicles, vehicles_per_class, vehicles_stale, solve_ms, tick_ms,
                  fallbacks, ready]
       properties:
@@ -179,7 +179,8 @@ components:
         ticks_run: {type: integer}
         overruns: {type: integer, description: ticks that took longer than the period}
         ticks_skipped: {type: integer, description: tick instants skipped because the loop was late}
-        tick_errors: {type: integer}
+        tick_errors: {type: integer, description: ticks the engine refused (no decisions at all)}
+        isolated_vehicles: {type: integer, description: 'vehicle-ticks left out because the engine could not use the vehicle''s data (it was told to brake; everyone else was decided)'}
         budget_exhausted: {type: integer}
         mode: {type: string, enum: [fuzzy, noncooperative, grand, fcfs, signal]}
         mode_requested: {type: ["null", string], enum: [fuzzy, noncooperative, grand, fcfs, signal, null]}

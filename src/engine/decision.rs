@@ -71,9 +71,45 @@ pub struct Decision {
     pub committed: bool,
     /// Why the supervisor changed the game's acceleration; empty when it did not.
     pub overrides: Vec<OverrideReason>,
+    /// The engine could not use this vehicle's data (`reason` says why): it is told to brake
+    /// and nobody else's decision took it into account.
+    pub isolated: bool,
+}
+
+/// A vehicle the engine left out of a tick because it could not use its data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Isolated {
+    pub vehicle_id: String,
+    pub error: super::snapshot::SnapshotError,
 }
 
 impl Decision {
+    /// The decision for an isolated vehicle: brake at `brake_mps2` (negative), wheels straight.
+    pub fn isolated(i: Isolated, brake_mps2: f64) -> Decision {
+        Decision {
+            vehicle_id: i.vehicle_id,
+            accel_mps2: brake_mps2,
+            steer_rad: 0.0,
+            class: VehicleClass::OV,
+            player: false,
+            participation: 0.0,
+            fallback: Fallback::SafeStop,
+            reason: Some(format!("unusable state, left out of the tick: {}", i.error)),
+            cost: 0.0,
+            allocated_cost: None,
+            standalone_cost: None,
+            leader: None,
+            conflict: None,
+            route_s_m: 0.0,
+            lateral_error_m: 0.0,
+            stale: false,
+            priority: None,
+            committed: false,
+            overrides: Vec::new(),
+            isolated: true,
+        }
+    }
+
     /// Whether the supervisor overrode the game's command.
     pub fn overridden(&self) -> bool {
         !self.overrides.is_empty()
@@ -108,6 +144,8 @@ pub struct TickReport {
     pub max_safety_violation: f64,
     pub max_tracking_violation: f64,
     pub fallbacks: FallbackCounts,
+    /// Vehicles left out of the tick because their data was unusable (`Decision::isolated`).
+    pub isolated: u32,
     /// What the safety supervisor did.
     pub safety: SupervisorReport,
     pub gates: GateCounts,

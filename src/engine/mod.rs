@@ -22,7 +22,7 @@ pub mod step;
 pub mod supervisor;
 pub mod vehicle_model;
 
-pub use decision::{Decision, Fallback, TickOutput, TickReport};
+pub use decision::{Decision, Fallback, Isolated, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
 pub use snapshot::{

@@ -6,17 +6,20 @@ use super::aggressiveness::participation_in;
 use super::allocation::{fuzzy_shapley, verify};
 use super::best_response::Violation;
 use super::cost::{Agent, CostModel, Pred};
-use super::decision::{ConflictRef, Decision, Fallback, FallbackCounts, TickOutput, TickReport};
+use super::decision::{
+    ConflictRef, Decision, Fallback, FallbackCounts, Isolated, TickOutput, TickReport,
+};
 use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, SolveStatus};
 use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent};
 use super::safe_command::{lane_keeping_steer, safe_accel};
-use super::snapshot::{Snapshot, SnapshotError};
+use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
 use super::supervisor::{
     distance_during, supervise, SupervisorInput, SupervisorReport, SupervisorState,
 };
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
+use std::borrow::Cow;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What the engine remembers about a vehicle between ticks.
@@ -106,8 +109,20 @@ impl Engine {
     }
 
     /// Checks a snapshot without changing any state; returns the vehicles' route indices in
-    /// snapshot order.
+    /// snapshot order. Any unusable vehicle is an error here; [`Engine::step`] instead isolates
+    /// such vehicles ([`Engine::split_unusable`]) and decides for the others.
     pub fn validate(&self, snapshot: &Snapshot) -> Result<Vec<usize>, SnapshotError> {
+        self.check_snapshot_bounds(snapshot)?;
+        snapshot
+            .vehicles
+            .iter()
+            .map(|v| self.check_vehicle(v))
+            .collect()
+    }
+
+    /// The rules about the snapshot as a whole: its size and unique ids. Breaking them is the
+    /// caller's error (the daemon's table cannot produce either), so the tick is refused.
+    fn check_snapshot_bounds(&self, snapshot: &Snapshot) -> Result<(), SnapshotError> {
         let max = self.config.tick.max_vehicles as usize;
         if snapshot.vehicles.len() > max {
             return Err(SnapshotError::TooManyVehicles {
@@ -116,22 +131,57 @@ impl Engine {
             });
         }
         let mut seen = BTreeSet::new();
-        snapshot
+        for v in &snapshot.vehicles {
+            if !seen.insert(v.id.as_str()) {
+                return Err(SnapshotError::DuplicateId { id: v.id.clone() });
+            }
+        }
+        Ok(())
+    }
+
+    /// The rules about one vehicle: its fields' ranges and its route; its route index.
+    fn check_vehicle(&self, v: &VehicleReport) -> Result<usize, SnapshotError> {
+        v.validate()?;
+        self.intersection
+            .route_index(&v.route)
+            .ok_or_else(|| SnapshotError::UnknownRoute {
+                id: v.id.clone(),
+                route: v.route.clone(),
+            })
+    }
+
+    /// Separates the vehicles the engine cannot use (a field out of range, for instance after
+    /// dead reckoning carried a report past the engine's bounds, or an unknown route) from the
+    /// rest: one vehicle's data must never stop the decisions of the others. The usable
+    /// vehicles come back as a snapshot (borrowed when all are usable), the others with why.
+    pub fn split_unusable<'s>(
+        &self,
+        snapshot: &'s Snapshot,
+    ) -> Result<(Cow<'s, Snapshot>, Vec<Isolated>), SnapshotError> {
+        self.check_snapshot_bounds(snapshot)?;
+        let isolated: Vec<Isolated> = snapshot
             .vehicles
             .iter()
-            .map(|v| {
-                v.validate()?;
-                if !seen.insert(v.id.as_str()) {
-                    return Err(SnapshotError::DuplicateId { id: v.id.clone() });
-                }
-                self.intersection
-                    .route_index(&v.route)
-                    .ok_or_else(|| SnapshotError::UnknownRoute {
-                        id: v.id.clone(),
-                        route: v.route.clone(),
-                    })
+            .filter_map(|v| {
+                self.check_vehicle(v).err().map(|error| Isolated {
+                    vehicle_id: v.id.clone(),
+                    error,
+                })
             })
-            .collect()
+            .collect();
+        if isolated.is_empty() {
+            return Ok((Cow::Borrowed(snapshot), isolated));
+        }
+        let usable = Snapshot {
+            tick: snapshot.tick,
+            vehicles: snapshot
+                .vehicles
+                .iter()
+                .filter(|v| !isolated.iter().any(|i| i.vehicle_id == v.id))
+                .cloned()
+                .collect(),
+        };
+        Ok((Cow::Owned(usable), isolated))
     }
 
     /// Step 2 of a tick: agents in vehicle-id order with classes, roles and gates.
@@ -284,8 +334,30 @@ impl Engine {
         }))
     }
 
-    /// Runs one tick. On a snapshot error nothing changes.
+    /// Runs one tick. A vehicle whose data the engine cannot use is isolated: it is told to
+    /// brake (`Decision::isolated`, counted in `TickReport::isolated`) and left out of everyone
+    /// else's decisions. Only a snapshot that breaks the rules about the whole (size, unique
+    /// ids) is refused; then nothing changes.
     pub fn step(
+        &mut self,
+        snapshot: &Snapshot,
+        budget: &mut dyn Budget,
+    ) -> Result<TickOutput, SnapshotError> {
+        let (usable, isolated) = self.split_unusable(snapshot)?;
+        let mut out = self.step_usable(&usable, budget)?;
+        if !isolated.is_empty() {
+            out.report.isolated = isolated.len() as u32;
+            let brake = -self.config.safety.brake_mps2;
+            out.decisions
+                .extend(isolated.into_iter().map(|i| Decision::isolated(i, brake)));
+            out.decisions
+                .sort_by(|a, b| a.vehicle_id.cmp(&b.vehicle_id));
+        }
+        Ok(out)
+    }
+
+    /// [`Engine::step`] on a snapshot whose every vehicle is usable.
+    fn step_usable(
         &mut self,
         snapshot: &Snapshot,
         budget: &mut dyn Budget,
@@ -564,6 +636,7 @@ impl Engine {
                     overrides: supervision
                         .as_ref()
                         .map_or_else(Vec::new, |s| s[i].reasons.clone()),
+                    isolated: false,
                 }
             })
             .collect();
@@ -602,6 +675,7 @@ impl Engine {
                 .map(Violation::tracking)
                 .fold(0.0, f64::max),
             fallbacks: counts,
+            isolated: 0,
             safety,
             gates,
             verification,

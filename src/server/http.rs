@@ -227,6 +227,7 @@ pub async fn status(State(shared): State<AppState>) -> Response {
         "overruns": s.overruns,
         "ticks_skipped": s.skipped,
         "tick_errors": s.errors,
+        "isolated_vehicles": s.isolated,
         "budget_exhausted": s.budget_exhausted,
         "mode": mode,
         "mode_requested": requested,

@@ -70,6 +70,10 @@ pub struct TickStatus {
     pub overruns: u64,
     pub skipped: u64,
     pub errors: u64,
+    /// Ticks in a row that the engine refused (reset by the next tick that decides).
+    pub failing_ticks: u64,
+    /// Vehicle-ticks the engine left out because their data was unusable.
+    pub isolated: u64,
     pub budget_exhausted: u64,
     pub last_tick_done: Option<Instant>,
     pub solve_ms: VecDeque<f64>,
@@ -543,15 +547,24 @@ impl Shared {
         lock(&self.mode).0 = m;
     }
 
-    /// Ready: a tick finished within `ready_late_ticks` periods and no shutdown has begun.
+    /// Ready: a tick finished within `ready_late_ticks` periods, fewer than `ready_late_ticks`
+    /// ticks in a row failed, and no shutdown has begun.
     pub fn ready(&self) -> Result<(), String> {
         if self.shutdown.is_cancelled() {
             return Err("shutting down".into());
         }
+        let late_ticks = self.config.server.ready_late_ticks;
         let late = std::time::Duration::from_millis(
-            u64::from(self.config.tick.period_ms) * u64::from(self.config.server.ready_late_ticks),
+            u64::from(self.config.tick.period_ms) * u64::from(late_ticks),
         );
-        match lock(&self.status).last_tick_done {
+        let status = lock(&self.status);
+        if status.failing_ticks >= u64::from(late_ticks) {
+            return Err(format!(
+                "the last {} ticks failed without decisions",
+                status.failing_ticks
+            ));
+        }
+        match status.last_tick_done {
             None => Err("no tick has run yet".into()),
             Some(t) if t.elapsed() > late => Err(format!(
                 "the last tick finished {} ms ago",

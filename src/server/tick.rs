@@ -163,8 +163,11 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             Err(e) => {
                 warn!(tick, error = %e, "tick without decisions");
                 shared.metrics.count("rsu_tick_errors_total", 1);
-                shared.update_status(|s| s.errors += 1);
-                shared.update_status(|s| s.last_tick_done = Some(Instant::now()));
+                shared.update_status(|s| {
+                    s.errors += 1;
+                    s.failing_ticks += 1;
+                    s.last_tick_done = Some(Instant::now());
+                });
                 broadcast_frame(
                     &shared,
                     tick,
@@ -259,6 +262,8 @@ fn record(
     let exhausted = r.status == SolveStatus::BudgetExhausted;
     shared.update_status(|s| {
         s.ticks_run += 1;
+        s.failing_ticks = 0;
+        s.isolated += u64::from(r.isolated);
         s.overruns += u64::from(overrun);
         s.budget_exhausted += u64::from(exhausted);
         s.last_tick_done = Some(Instant::now());
@@ -277,6 +282,9 @@ fn record(
     shared.metrics.with(|| {
         use metrics::{counter, gauge, histogram};
         counter!("rsu_ticks_total").increment(1);
+        if r.isolated > 0 {
+            counter!("rsu_isolated_vehicles_total").increment(u64::from(r.isolated));
+        }
         if overrun {
             counter!("rsu_tick_overruns_total").increment(1);
         }

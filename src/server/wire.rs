@@ -326,6 +326,7 @@ impl DecisionMsg {
     ) -> DecisionMsg {
         let mut reasons: Vec<String> = d.reason.iter().cloned().collect();
         reasons.extend(d.overrides.iter().map(|r| r.describe()));
+        let implausible = from.implausible || d.isolated;
         if from.implausible {
             reasons
                 .push("implausible jump in the vehicle's reports: held as an obstacle".to_string());
@@ -349,7 +350,7 @@ impl DecisionMsg {
             overridden: d.overridden(),
             reasons,
             stale: d.stale && !from.implausible,
-            implausible: from.implausible,
+            implausible,
             leader: d.leader.clone(),
             conflict_with: d.conflict.as_ref().map(|c| c.vehicle_id.clone()),
             report_seq: from.seq,

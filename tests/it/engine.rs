@@ -4,8 +4,8 @@
 use intersection_manager::config::{Config, GameMode};
 use intersection_manager::engine::vehicle_model::{advance, State, VehicleParams};
 use intersection_manager::engine::{
-    BestResponseBudget, Engine, Fallback, Snapshot, SnapshotError, SolveStatus, TickOutput,
-    Unlimited, VehicleReport,
+    BestResponseBudget, Engine, Fallback, Intersection, Snapshot, SnapshotError, SolveStatus,
+    TickOutput, Unlimited, VehicleReport,
 };
 use intersection_manager::scenarios::{paper_case, paper_case_names};
 use proptest::prelude::*;
@@ -313,7 +313,7 @@ fn invalid_snapshots_are_error_values() {
             tick: 1,
             vehicles: vec![report("V0"), r],
         };
-        let err = e.step(&snap, &mut Unlimited).unwrap_err();
+        let err = e.validate(&snap).unwrap_err();
         let msg = err.to_string();
         match &err {
             SnapshotError::InvalidField { field: f, .. } => assert_eq!(*f, field, "{what}"),
@@ -322,6 +322,18 @@ fn invalid_snapshots_are_error_values() {
             other => panic!("{what}: unexpected {other:?}"),
         }
         assert!(msg.len() < 300, "{what}: error message too long: {msg}");
+        // A tick isolates the unusable vehicle and decides for the other.
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        assert_eq!(out.decisions.len(), 2, "{what}");
+        assert_eq!(out.report.isolated, 1, "{what}");
+        let bad = out.decisions.iter().find(|d| d.isolated).unwrap();
+        assert!(
+            bad.accel_mps2 < 0.0 && bad.fallback == Fallback::SafeStop,
+            "{what}"
+        );
+        assert!(bad.reason.as_deref().unwrap().contains(&msg), "{what}");
+        let v0 = out.decisions.iter().find(|d| d.vehicle_id == "V0").unwrap();
+        assert!(!v0.isolated && v0.player, "{what}: V0 is decided as usual");
     }
     let dup = Snapshot {
         tick: 1,
@@ -337,6 +349,58 @@ fn invalid_snapshots_are_error_values() {
         vehicles: vec![report("V1")],
     };
     assert_eq!(e.step(&ok, &mut Unlimited).unwrap().decisions.len(), 1);
+}
+
+/// The published ranges of a report's fields (what the daemon's acceptance lets through).
+fn arb_in_range_report() -> impl Strategy<Value = VehicleReport> {
+    use intersection_manager::engine::snapshot::ranges::*;
+    let p = POSITION_ABS_MAX_M;
+    (
+        (-p..p, -p..p, -HEADING_ABS_MAX_RAD..HEADING_ABS_MAX_RAD),
+        (0.0..SPEED_MAX_MPS, -ACCEL_ABS_MAX_MPS2..ACCEL_ABS_MAX_MPS2),
+        (-STEER_ABS_MAX_RAD..STEER_ABS_MAX_RAD, -1.0..1.0f64),
+        (0usize..16, 0.0..3000.0f64),
+    )
+        .prop_map(|((x, y, h), (v, a), (st, kappa), (ri, age))| {
+            let mut r = report("ZZ-BAD");
+            r.route = Intersection::from_config(&Config::default())
+                .unwrap()
+                .routes[ri]
+                .id
+                .clone();
+            (r.x_m, r.y_m, r.heading_rad) = (x, y, h);
+            (r.speed_mps, r.accel_mps2, r.steer_rad, r.kappa) = (v, a, st, kappa);
+            r.report_age_ms = age;
+            r
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Any report within the published ranges, moved on as a caller's dead reckoning would
+    /// (up to 3 s at its own speed and steering), added to a valid snapshot: every other
+    /// vehicle still gets its decision, exactly as without it or with it taken into account.
+    #[test]
+    fn one_vehicles_data_never_stops_the_others(
+        r in arb_in_range_report(),
+        reckon_s in 0.0..3.0f64,
+    ) {
+        let mut e = engine(GameMode::Fuzzy);
+        let mut snap = case("paper-case3", &e);
+        let others: Vec<String> = snap.vehicles.iter().map(|v| v.id.clone()).collect();
+        let cfg = e.config().clone();
+        let s = r.dead_reckoned(&cfg.vehicle, reckon_s, 70.0);
+        let mut moved = r.clone();
+        (moved.x_m, moved.y_m, moved.heading_rad, moved.speed_mps) =
+            (s.x_m, s.y_m, s.heading_rad, s.speed_mps);
+        snap.vehicles.push(moved);
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        prop_assert_eq!(out.decisions.len(), others.len() + 1);
+        for id in &others {
+            let d = out.decisions.iter().find(|d| &d.vehicle_id == id).unwrap();
+            prop_assert!(!d.isolated && d.accel_mps2.is_finite() && d.steer_rad.is_finite());
+        }
+    }
 }
 
 #[test]

@@ -5,6 +5,7 @@
 mod bad_input;
 mod case1;
 mod contract;
+mod isolation;
 mod lifecycle;
 mod vehicle;
 
