@@ -63,8 +63,33 @@ pub struct Config {
     pub cost: CostConfig,
     pub game: GameConfig,
     pub safety: SafetyConfig,
+    pub schedule: ScheduleConfig,
+    pub signal: SignalConfig,
     pub tick: TickConfig,
     pub server: ServerConfig,
+}
+
+/// Speed profiles that meet conflict-area time slots (`engine::schedule`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleConfig {
+    pub comfort_accel_mps2: f64,
+    pub comfort_brake_mps2: f64,
+}
+
+/// The fixed-time traffic light of mode `signal` (`engine::signal`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SignalConfig {
+    pub design_demand_vph: f64,
+    pub saturation_flow_vph: f64,
+    pub startup_lost_s: f64,
+    pub yellow_s: f64,
+    pub yellow_used_s: f64,
+    pub all_red_s: f64,
+    pub min_green_s: f64,
+    pub min_cycle_s: f64,
+    pub max_cycle_s: f64,
 }
 
 /// Layout of the intersection (model.md §2).
@@ -484,6 +509,39 @@ impl Config {
                 expected: "at least safety.rss_brake_min_mps2 and safety.brake_mps2".into(),
             });
         }
+        let p = &self.schedule;
+        check_f(
+            "schedule.comfort_accel_mps2",
+            p.comfort_accel_mps2,
+            0.2,
+            8.0,
+        )?;
+        check_f(
+            "schedule.comfort_brake_mps2",
+            p.comfort_brake_mps2,
+            0.2,
+            8.0,
+        )?;
+        let g = &self.signal;
+        check_f(
+            "signal.design_demand_vph",
+            g.design_demand_vph,
+            0.0,
+            10_000.0,
+        )?;
+        check_f(
+            "signal.saturation_flow_vph",
+            g.saturation_flow_vph,
+            100.0,
+            10_000.0,
+        )?;
+        check_f("signal.startup_lost_s", g.startup_lost_s, 0.0, 10.0)?;
+        check_f("signal.yellow_s", g.yellow_s, 1.0, 10.0)?;
+        check_f("signal.yellow_used_s", g.yellow_used_s, 0.0, g.yellow_s)?;
+        check_f("signal.all_red_s", g.all_red_s, 0.0, 10.0)?;
+        check_f("signal.min_green_s", g.min_green_s, 1.0, 60.0)?;
+        check_f("signal.min_cycle_s", g.min_cycle_s, 10.0, 300.0)?;
+        check_f("signal.max_cycle_s", g.max_cycle_s, g.min_cycle_s, 300.0)?;
         let t = &self.tick;
         check_u("tick.max_vehicles", t.max_vehicles, 1, 100_000)?;
         check_u("tick.period_ms", t.period_ms, 10, 2000)?;

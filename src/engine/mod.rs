@@ -17,6 +17,8 @@ pub mod qp;
 pub mod risk_field;
 pub mod roles;
 pub mod safe_command;
+pub mod schedule;
+pub mod signal;
 pub mod snapshot;
 pub mod step;
 pub mod supervisor;

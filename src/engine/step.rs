@@ -13,6 +13,8 @@ use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, Solv
 use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent};
 use super::safe_command::{lane_keeping_steer, safe_accel};
+use super::schedule::{fcfs, Context, Proposal, ScheduleState};
+use super::signal::{signal_commands, SignalPlan};
 use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
 use super::supervisor::{
     distance_during, supervise, SupervisorInput, SupervisorReport, SupervisorState,
@@ -43,6 +45,7 @@ struct Prepared {
     /// their report; the others: where they are).
     s_least: Vec<f64>,
     over_capacity: Vec<bool>,
+    in_zone: Vec<bool>,
     gates: super::roles::GateCounts,
 }
 
@@ -64,6 +67,10 @@ pub struct Engine {
     intersection: Intersection,
     memory: BTreeMap<String, Memory>,
     supervisor: SupervisorState,
+    /// The `fcfs` baseline's request order.
+    schedule: ScheduleState,
+    /// The `signal` baseline's timing (None when the layout cannot be split-phased).
+    signal: Option<SignalPlan>,
 }
 
 impl Engine {
@@ -71,12 +78,24 @@ impl Engine {
     pub fn new(config: Config) -> Result<Engine, ConfigError> {
         config.validate()?;
         let intersection = Intersection::from_config(&config)?;
+        let signal = match SignalPlan::new(&config, &intersection) {
+            Ok(plan) => Some(plan),
+            Err(e) if config.game.mode == GameMode::Signal => return Err(e),
+            Err(_) => None,
+        };
         Ok(Engine {
             config,
             intersection,
             memory: BTreeMap::new(),
             supervisor: SupervisorState::default(),
+            schedule: ScheduleState::default(),
+            signal,
         })
+    }
+
+    /// The `signal` baseline's timing plan, if the layout can be split-phased.
+    pub fn signal_plan(&self) -> Option<&SignalPlan> {
+        self.signal.as_ref()
     }
 
     pub fn config(&self) -> &Config {
@@ -92,20 +111,27 @@ impl Engine {
         self.config.game.mode
     }
 
-    /// Changes the game mode from the next tick on.
-    pub fn set_mode(&mut self, mode: GameMode) {
+    /// Changes the mode from the next tick on. `signal` needs a layout it can split-phase.
+    pub fn set_mode(&mut self, mode: GameMode) -> Result<(), ConfigError> {
+        if mode == GameMode::Signal && self.signal.is_none() {
+            return Err(ConfigError::Geometry(
+                "this layout has conflicting movements from one approach: no signal plan".into(),
+            ));
+        }
         if mode != self.config.game.mode {
             self.config.game.mode = mode;
             for m in self.memory.values_mut() {
                 m.u_mode = m.u_noncooperative;
             }
         }
+        Ok(())
     }
 
     /// Forgets every vehicle (warm starts and previous commands).
     pub fn reset(&mut self) {
         self.memory.clear();
         self.supervisor = SupervisorState::default();
+        self.schedule = ScheduleState::default();
     }
 
     /// Checks a snapshot without changing any state; returns the vehicles' route indices in
@@ -298,6 +324,7 @@ impl Engine {
             stale,
             s_least,
             over_capacity,
+            in_zone,
             gates,
         })
     }
@@ -369,14 +396,25 @@ impl Engine {
             stale,
             s_least,
             over_capacity,
+            in_zone,
             gates,
         } = self.prepare(snapshot)?;
+        let held: Vec<bool> = (0..agents.len())
+            .map(|i| agents[i].fixed.is_some())
+            .collect();
+        // A baseline policy proposes instead of the game; nobody plays.
+        let policy = (!self.config.game.mode.is_game())
+            .then(|| self.propose_by_policy(snapshot, &agents, &held, &in_zone));
+        let (is_player, players) = if policy.is_some() {
+            (vec![false; agents.len()], Vec::new())
+        } else {
+            (is_player, players)
+        };
         let config = &self.config;
         let x = &self.intersection;
         let model = CostModel::new(config, x);
         let mode = config.game.mode;
         let n = agents.len();
-        let held: Vec<bool> = (0..n).map(|i| agents[i].fixed.is_some()).collect();
 
         // Warm starts.
         let default_u = |a: &Agent| {
@@ -415,7 +453,19 @@ impl Engine {
             stats.add(&sol.stats);
             sol
         };
-        let nc = solve(&vec![0.0; n], &start_nc);
+        let nc = match &policy {
+            Some(proposal) => {
+                let u: Vec<[f64; 2]> = (0..n)
+                    .map(|i| {
+                        let a = &agents[i];
+                        let accel = proposal.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
+                        [accel, lane_keeping_steer(x, a)]
+                    })
+                    .collect();
+                solution_at(&model, &agents, u)
+            }
+            None => solve(&vec![0.0; n], &start_nc),
+        };
         let tol = config.game.feasibility_tolerance;
         let costs =
             |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
@@ -441,7 +491,7 @@ impl Engine {
         let mut mode_warm: Option<Vec<[f64; 2]>> = None;
         let mut status = nc.status;
         let mut residual = nc.residual;
-        if mode != GameMode::Noncooperative && !players.is_empty() {
+        if mode.is_game() && mode != GameMode::Noncooperative && !players.is_empty() {
             // Allocation, verification and the vehicles that fail them (Algorithm 1, step 21).
             // A vehicle fails when its allocation breaks individual rationality or when the
             // coalition's solution leaves it less safe than the noncooperative one (a TTC
@@ -593,6 +643,7 @@ impl Engine {
                 reported_accel_mps2: &reported,
                 now_s: snapshot.tick as f64 * config.tick.period_s(),
                 participation: &p,
+                order: policy.as_ref().map(|pr| pr.order.as_slice()),
             };
             let (sup, rep) = supervise(config, x, &input, &accel, &mut self.supervisor);
             for i in 0..n {
@@ -681,5 +732,53 @@ impl Engine {
             verification,
         };
         Ok(TickOutput { decisions, report })
+    }
+
+    /// The baseline's proposal: `fcfs` slots or the `signal`'s go and stop commands.
+    fn propose_by_policy(
+        &mut self,
+        snapshot: &Snapshot,
+        agents: &[Agent],
+        held: &[bool],
+        in_zone: &[bool],
+    ) -> Proposal {
+        let ids: Vec<&str> = agents
+            .iter()
+            .map(|a| snapshot.vehicles[a.vehicle].id.as_str())
+            .collect();
+        let cx = Context {
+            config: &self.config,
+            x: &self.intersection,
+            agents,
+            ids: &ids,
+            held,
+            in_zone,
+        };
+        match (self.config.game.mode, self.signal.as_ref()) {
+            (GameMode::Signal, Some(plan)) => {
+                let now_s = snapshot.tick as f64 * self.config.tick.period_s();
+                signal_commands(&cx, plan, now_s)
+            }
+            _ => fcfs(&cx, &mut self.schedule),
+        }
+    }
+}
+
+/// A fixed set of decisions as a solution (what a baseline proposes), with its predictions and
+/// constraint values, so the rest of the tick treats it as the game's.
+fn solution_at(model: &CostModel, agents: &[Agent], u: Vec<[f64; 2]>) -> GameSolution {
+    let preds: Vec<Pred> = (0..agents.len())
+        .map(|i| model.predict(&agents[i], u[i]))
+        .collect();
+    let violations = (0..agents.len())
+        .map(|i| super::best_response::current_violation(model, agents, &preds, i, u[i]))
+        .collect();
+    GameSolution {
+        u,
+        preds,
+        violations,
+        status: SolveStatus::Converged,
+        residual: 0.0,
+        stats: SolveStats::default(),
     }
 }

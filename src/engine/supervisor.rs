@@ -155,7 +155,27 @@ pub struct SupervisorInput<'a> {
     pub now_s: f64,
     /// Each vehicle's participation in the grand coalition this tick (0 for non-players).
     pub participation: &'a [f64],
+    /// A baseline policy's priority order (agent indices, first goes first). Committed
+    /// vehicles still come first in the order they had; the rest keep the policy's order.
+    /// None: the supervisor's own order (first come, first served, with the game's swaps).
+    pub order: Option<&'a [usize]>,
 }
+
+/// Whether a vehicle is committed to the conflict zone: inside or past it, or moving and unable
+/// to stop before its stop line even braking at b_max after the response time. A vehicle that
+/// stands still before the zone is never committed, wherever it stopped.
+pub fn is_committed(config: &Config, x: &Intersection, a: &Agent) -> bool {
+    let sc = &config.safety;
+    let b_max = sc.rss_brake_max_mps2;
+    let stop_line = x.routes[a.route].cz_entry_s_m - sc.stop_margin_m;
+    let v = a.state.speed_mps;
+    a.class != VehicleClass::RV
+        || (v >= STANDING_MPS
+            && stop_distance(v, -b_max, sc.response_time_s, b_max) > stop_line - a.s_m)
+}
+
+/// Below this speed a vehicle counts as standing.
+const STANDING_MPS: f64 = 0.05;
 
 /// Distance to stand still from speed `v` when `a` is applied for `rho` seconds and then the
 /// vehicle brakes at `b`.
@@ -305,54 +325,21 @@ pub fn supervise(
         .map(|i| state.vehicles[input.ids[i]].noncompliant)
         .collect();
     let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
-    let committed: Vec<bool> = (0..n)
-        .map(|i| {
-            let a = &agents[i];
-            a.class != VehicleClass::RV
-                || stop_distance(a.state.speed_mps, -b_max, rho, b_max) > cz_stop(i) - a.s_m
-        })
-        .collect();
+    let committed: Vec<bool> = agents.iter().map(|a| is_committed(config, x, a)).collect();
     let tier = |i: usize| if committed[i] { 1 } else { 2 };
-    // The priority order persists between ticks. Vehicles join at its end in the order they
-    // are first seen (first come, first served, so nobody starves); committed vehicles come
-    // first; and two neighbours that can both still stop swap when the game
-    // plans the later one to arrive more than the hysteresis earlier (one swap per position
-    // per tick), unless they share a lane (first in, first out on a lane) or the earlier one
-    // has already been overtaken `max_overtaken` times.
+    // The priority order persists between ticks (`own_order`), or is the baseline policy's
+    // with the committed vehicles first (`policy_order`).
     let lane = |i: usize| {
         let r = &x.routes[agents[i].route];
         (r.entry_arm, r.lane)
     };
-    let index_of: BTreeMap<&str, usize> = (0..n).map(|i| (input.ids[i], i)).collect();
-    let mut order: Vec<usize> = state
-        .order
-        .iter()
-        .filter_map(|id| index_of.get(id.as_str()).copied())
-        .collect();
-    let keys: Vec<f64> = (0..n).map(|i| state.vehicles[input.ids[i]].key_s).collect();
-    let key = |i: usize| keys[i];
-    let mut listed = vec![false; n];
-    for &i in &order {
-        listed[i] = true;
-    }
-    let mut newcomers: Vec<usize> = (0..n).filter(|&i| !listed[i]).collect();
-    newcomers.sort_by(|&a, &b| key(a).total_cmp(&key(b)).then(a.cmp(&b)));
-    order.extend(newcomers);
-    order.sort_by_key(|&i| tier(i));
-    for k in 0..order.len().saturating_sub(1) {
-        let (a, b) = (order[k], order[k + 1]);
-        if tier(a) == 2
-            && tier(b) == 2
-            && lane(a) != lane(b)
-            && key(b) < key(a) - sc.reorder_hysteresis_s
-            && state.vehicles[input.ids[a]].overtaken < sc.max_overtaken
-        {
-            order.swap(k, k + 1);
-            if let Some(e) = state.vehicles.get_mut(input.ids[a]) {
-                e.overtaken += 1;
-            }
+    let order = match input.order {
+        Some(policy) => policy_order(input, state, policy, &committed),
+        None => {
+            let keys: Vec<f64> = (0..n).map(|i| state.vehicles[input.ids[i]].key_s).collect();
+            own_order(input, state, &keys, &tier, &lane, sc)
         }
-    }
+    };
     state.order = order.iter().map(|&i| input.ids[i].to_string()).collect();
     let mut rank = vec![0u32; n];
     for (r, &i) in order.iter().enumerate() {
@@ -599,6 +586,84 @@ pub fn supervise(
         e.commands = [Some(final_accel[i]), e.commands[0]];
     }
     (out, report)
+}
+
+/// The supervisor's own priority order, kept between ticks: vehicles join at its end in the
+/// order they are first seen (first come, first served, so nobody starves); committed vehicles
+/// come first; two neighbours that can both still stop swap when the game plans the later one
+/// to arrive more than the hysteresis earlier (one swap per position per tick), unless they
+/// share a lane or the earlier one has been overtaken `max_overtaken` times.
+fn own_order(
+    input: &SupervisorInput,
+    state: &mut SupervisorState,
+    keys: &[f64],
+    tier: &dyn Fn(usize) -> u8,
+    lane: &dyn Fn(usize) -> (u8, u32),
+    sc: &crate::config::SafetyConfig,
+) -> Vec<usize> {
+    let n = input.agents.len();
+    let index_of: BTreeMap<&str, usize> = (0..n).map(|i| (input.ids[i], i)).collect();
+    let mut order: Vec<usize> = state
+        .order
+        .iter()
+        .filter_map(|id| index_of.get(id.as_str()).copied())
+        .collect();
+    let key = |i: usize| keys[i];
+    let mut listed = vec![false; n];
+    for &i in &order {
+        listed[i] = true;
+    }
+    let mut newcomers: Vec<usize> = (0..n).filter(|&i| !listed[i]).collect();
+    newcomers.sort_by(|&a, &b| key(a).total_cmp(&key(b)).then(a.cmp(&b)));
+    order.extend(newcomers);
+    order.sort_by_key(|&i| tier(i));
+    for k in 0..order.len().saturating_sub(1) {
+        let (a, b) = (order[k], order[k + 1]);
+        if tier(a) == 2
+            && tier(b) == 2
+            && lane(a) != lane(b)
+            && key(b) < key(a) - sc.reorder_hysteresis_s
+            && state.vehicles[input.ids[a]].overtaken < sc.max_overtaken
+        {
+            order.swap(k, k + 1);
+            if let Some(e) = state.vehicles.get_mut(input.ids[a]) {
+                e.overtaken += 1;
+            }
+        }
+    }
+    order
+}
+
+/// A policy's order with the committed vehicles first, in the order they had.
+fn policy_order(
+    input: &SupervisorInput,
+    state: &SupervisorState,
+    policy: &[usize],
+    committed: &[bool],
+) -> Vec<usize> {
+    let n = input.agents.len();
+    let before: BTreeMap<&str, usize> = state
+        .order
+        .iter()
+        .enumerate()
+        .map(|(k, id)| (id.as_str(), k))
+        .collect();
+    let mut place = vec![usize::MAX; n];
+    for (k, &i) in policy.iter().enumerate() {
+        place[i] = place[i].min(k);
+    }
+    let mut first: Vec<usize> = (0..n).filter(|&i| committed[i]).collect();
+    first.sort_by_key(|&i| {
+        (
+            before.get(input.ids[i]).copied().unwrap_or(usize::MAX),
+            place[i],
+            i,
+        )
+    });
+    let mut rest: Vec<usize> = (0..n).filter(|&i| !committed[i]).collect();
+    rest.sort_by_key(|&i| (place[i], i));
+    first.extend(rest);
+    first
 }
 
 #[cfg(test)]

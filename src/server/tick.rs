@@ -55,7 +55,9 @@ fn engine_thread(mut engine: Engine, jobs: mpsc::Receiver<Job>) {
     let config = engine.config().clone();
     while let Ok(job) = jobs.recv() {
         if let Some(m) = job.mode {
-            engine.set_mode(m);
+            if let Err(e) = engine.set_mode(m) {
+                tracing::warn!(error = %e, "mode change refused");
+            }
         }
         let start = Instant::now();
         let mut budget = DeadlineBudget {

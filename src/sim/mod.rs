@@ -159,6 +159,10 @@ pub fn run(
 ) -> Result<SimResult, ConfigError> {
     let mut cfg = config.clone();
     cfg.game.mode = options.mode;
+    // The signal is timed for the demand it serves.
+    if let Some(r) = &scenario.random {
+        cfg.signal.design_demand_vph = r.demand_vph;
+    }
     let mut engine = Engine::new(cfg.clone())?;
     let x = engine.intersection().clone();
     let params = scenario::default_params(&cfg);

@@ -1,0 +1,503 @@
+//! Conflict-area time slots, and the two baseline policies built on them (docs/BASELINES.md):
+//!
+//! - **`fcfs`**: reservations in the style of AIM (Dresner & Stone 2008). A vehicle requests
+//!   once it is in the decision zone and its lane leader holds a grant (lane FIFO); requests
+//!   are served in the order they were made and never reordered. Each tick a forward pass over
+//!   that order gives every vehicle the earliest conflict-zone arrival at which each conflict
+//!   area on its route is free of the earlier vehicles' occupancy by `safety.gap_min_s`, and
+//!   a comfortable speed profile that meets it: slow early, then cross fast.
+//! - **`signal`**: a fixed-time light (`engine::signal`); this module gives it the same
+//!   "go" and "stop at the line" commands.
+//!
+//! The timing is a pure function of the agents and the request order; the order is the only
+//! state ([`ScheduleState`]). The supervisor then checks every command as it does the game's:
+//! the policy proposes, the supervisor disposes (it takes the policy's order as its priority).
+
+use super::cost::Agent;
+use super::geometry::{Intersection, VehicleClass};
+use super::supervisor::{is_committed, time_to_travel};
+use crate::config::Config;
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Comfortable rates and the speed limit, the profile's bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rates {
+    pub accel_mps2: f64,
+    pub brake_mps2: f64,
+    pub v_max_mps: f64,
+}
+
+impl Rates {
+    pub fn from_config(config: &Config) -> Rates {
+        Rates {
+            accel_mps2: config.schedule.comfort_accel_mps2,
+            brake_mps2: config.schedule.comfort_brake_mps2,
+            v_max_mps: config.limits.speed_max_mps,
+        }
+    }
+}
+
+/// A plan to reach the conflict-zone entry: when, how fast, and the acceleration to apply now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    pub arrive_s: f64,
+    pub arrive_speed_mps: f64,
+    pub accel_now_mps2: f64,
+}
+
+/// The profile "change speed to `v_c` at a comfortable rate, hold it, then accelerate to the
+/// speed limit so as to reach the entry `d` metres on as fast as possible" from speed `v0`.
+/// Arrival time falls as `v_c` rises, so [`meet`] can search it.
+pub fn approach(d: f64, v0: f64, v_c: f64, r: Rates) -> Approach {
+    let v0 = v0.max(0.0);
+    if d <= 0.0 {
+        return Approach {
+            arrive_s: 0.0,
+            arrive_speed_mps: v0,
+            accel_now_mps2: r.accel_mps2,
+        };
+    }
+    let rate1 = if v_c < v0 {
+        -r.brake_mps2
+    } else {
+        r.accel_mps2
+    };
+    let t1 = (v_c - v0) / rate1;
+    let d1 = 0.5 * (v0 + v_c) * t1;
+    if d1 >= d {
+        // The entry comes during the speed change: d = v0·t + ½·rate1·t².
+        let disc = (v0 * v0 + 2.0 * rate1 * d).max(0.0);
+        let t = 2.0 * d / (v0 + disc.sqrt()).max(1e-9);
+        return Approach {
+            arrive_s: t,
+            arrive_speed_mps: v0 + rate1 * t,
+            accel_now_mps2: rate1,
+        };
+    }
+    let rem = d - d1;
+    let d3_full = (r.v_max_mps * r.v_max_mps - v_c * v_c).max(0.0) / (2.0 * r.accel_mps2);
+    let (d2, v_arr) = if d3_full <= rem {
+        (rem - d3_full, r.v_max_mps)
+    } else {
+        (0.0, (v_c * v_c + 2.0 * r.accel_mps2 * rem).sqrt())
+    };
+    let t3 = (v_arr - v_c) / r.accel_mps2;
+    let t2 = if d2 > 0.0 { d2 / v_c.max(1e-9) } else { 0.0 };
+    let accel_now = if t1 > 1e-3 {
+        rate1
+    } else if d2 > 1e-3 {
+        0.0
+    } else {
+        r.accel_mps2
+    };
+    Approach {
+        arrive_s: t1 + t2 + t3,
+        arrive_speed_mps: v_arr,
+        accel_now_mps2: accel_now,
+    }
+}
+
+/// The slowest held speed the profile uses; a vehicle that would have to go slower stops at
+/// its stop line and waits instead.
+const CREEP_MPS: f64 = 0.5;
+
+/// How a vehicle meets an arrival time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Meet {
+    /// A profile that arrives at the time asked (or as early as it can, if that is later).
+    Drive(Approach),
+    /// Too early even at a creep: stop at the stop line and start when the time comes.
+    Stop { arrive_speed_mps: f64 },
+}
+
+/// The profile that reaches the entry `d` metres on at `target_s` (or at its earliest).
+pub fn meet(d: f64, v0: f64, target_s: f64, r: Rates) -> Meet {
+    let fastest = approach(d, v0, r.v_max_mps, r);
+    if target_s <= fastest.arrive_s {
+        return Meet::Drive(fastest);
+    }
+    let slowest = approach(d, v0, CREEP_MPS, r);
+    if target_s > slowest.arrive_s {
+        // Leaving the stop line from (almost) standstill.
+        return Meet::Stop {
+            arrive_speed_mps: CREEP_MPS,
+        };
+    }
+    let (mut lo, mut hi) = (CREEP_MPS, r.v_max_mps);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if approach(d, v0, mid, r).arrive_s > target_s {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Meet::Drive(approach(d, v0, hi, r))
+}
+
+/// The acceleration that brings a vehicle at speed `v` to a stop within `room` metres, or
+/// `go` while it need not brake harder than most of the comfortable rate yet.
+pub fn stop_at_line(v: f64, room: f64, go: f64, r: Rates, hold_mps2: f64) -> f64 {
+    if v < 0.05 {
+        return hold_mps2;
+    }
+    let need = v * v / (2.0 * room.max(0.05));
+    if need >= 0.8 * r.brake_mps2 {
+        -need
+    } else {
+        go
+    }
+}
+
+/// The acceleration of a vehicle with nothing to wait for: up to the speed limit comfortably.
+pub fn go(v: f64, r: Rates) -> f64 {
+    if v < r.v_max_mps - 0.05 {
+        r.accel_mps2
+    } else {
+        0.0
+    }
+}
+
+/// One vehicle's occupancy of one conflict area (times from now).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Slot {
+    point: usize,
+    in_s: f64,
+    out_s: f64,
+}
+
+/// The request order of `fcfs`, the policy's only memory.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ScheduleState {
+    pub granted: Vec<String>,
+}
+
+/// What a policy proposes for a tick: one acceleration per agent and the priority order the
+/// supervisor is to keep (agent indices, first goes first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Proposal {
+    pub accel_mps2: Vec<f64>,
+    pub order: Vec<usize>,
+    /// Planned conflict-zone arrival per agent (s from now), where the policy planned one.
+    pub planned_arrival_s: Vec<Option<f64>>,
+}
+
+/// Facts the policies need about each agent besides its state.
+pub struct Context<'a> {
+    pub config: &'a Config,
+    pub x: &'a Intersection,
+    pub agents: &'a [Agent],
+    pub ids: &'a [&'a str],
+    /// Held vehicles (stale, over capacity): not planned for, they get safe commands.
+    pub held: &'a [bool],
+    pub in_zone: &'a [bool],
+}
+
+impl Context<'_> {
+    fn entry_m(&self, i: usize) -> f64 {
+        self.x.routes[self.agents[i].route].cz_entry_s_m
+    }
+    /// Distance to the conflict-zone entry (negative once past it).
+    pub fn to_entry_m(&self, i: usize) -> f64 {
+        self.entry_m(i) - self.agents[i].s_m
+    }
+    /// Room to the stop line (the entry less the stop margin).
+    pub fn to_stop_line_m(&self, i: usize) -> f64 {
+        self.to_entry_m(i) - self.config.safety.stop_margin_m
+    }
+    /// A full stop within a tick for a vehicle all but standing.
+    pub fn hold_mps2(&self, i: usize) -> f64 {
+        -(self.agents[i].state.speed_mps / self.config.tick.period_s())
+            .min(self.config.safety.rss_brake_max_mps2)
+    }
+    /// Before the zone and still able to stop before it (so it can be given a slot).
+    fn approaching(&self, i: usize) -> bool {
+        self.agents[i].class == VehicleClass::RV
+            && self.to_entry_m(i) > 0.0
+            && !is_committed(self.config, self.x, &self.agents[i])
+    }
+}
+
+/// `fcfs`: updates the request order, times every granted vehicle and proposes the
+/// accelerations that meet the times.
+pub fn fcfs(cx: &Context, state: &mut ScheduleState) -> Proposal {
+    let n = cx.agents.len();
+    let r = Rates::from_config(cx.config);
+    let order = committed_first(cx, update_requests(cx, state));
+    let slots = time_slots(cx, &order, r);
+    let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
+    let mut planned = vec![None; n];
+    for (&i, plan) in order.iter().zip(&slots) {
+        let Some((target, _)) = plan.arrival else {
+            continue; // already in the conflict zone: go on and clear it
+        };
+        planned[i] = Some(target);
+        let v = cx.agents[i].state.speed_mps;
+        accel[i] = match meet(cx.to_entry_m(i), v, target, r) {
+            Meet::Drive(a) => a.accel_now_mps2,
+            Meet::Stop { .. } => {
+                stop_at_line(v, cx.to_stop_line_m(i), r.accel_mps2, r, cx.hold_mps2(i))
+            }
+        };
+    }
+    // Vehicles without a grant come after the granted ones, nearest the zone first.
+    let mut full = order.clone();
+    full.extend(ungranted(cx, &order));
+    Proposal {
+        accel_mps2: accel,
+        order: full,
+        planned_arrival_s: planned,
+    }
+}
+
+/// The order the supervisor will keep: committed vehicles cannot wait for anyone, so they
+/// come first (in their grant order), then the rest of the grants.
+fn committed_first(cx: &Context, order: Vec<usize>) -> Vec<usize> {
+    let (mut first, rest): (Vec<usize>, Vec<usize>) =
+        order.into_iter().partition(|&i| !cx.approaching(i));
+    first.extend(rest);
+    first
+}
+
+/// The vehicles not in `order`, nearest the conflict zone first (then by id).
+pub fn ungranted(cx: &Context, order: &[usize]) -> Vec<usize> {
+    let listed: BTreeSet<usize> = order.iter().copied().collect();
+    let mut rest: Vec<usize> = (0..cx.agents.len())
+        .filter(|i| !listed.contains(i))
+        .collect();
+    rest.sort_by(|&a, &b| {
+        cx.to_entry_m(a)
+            .total_cmp(&cx.to_entry_m(b))
+            .then(cx.ids[a].cmp(cx.ids[b]))
+    });
+    rest
+}
+
+/// Keeps the grants of vehicles still here, in their order, and appends this tick's requests:
+/// vehicles in the decision zone whose lane leader holds a grant (or who have none), nearest
+/// the conflict zone first.
+fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
+    let index: BTreeMap<&str, usize> = cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+    let mut order: Vec<usize> = state
+        .granted
+        .iter()
+        .filter_map(|id| index.get(id.as_str()).copied())
+        .filter(|&i| !cx.held[i])
+        .collect();
+    let mut granted: BTreeSet<usize> = order.iter().copied().collect();
+    loop {
+        let mut new: Vec<usize> = (0..cx.agents.len())
+            .filter(|&i| !granted.contains(&i) && !cx.held[i] && cx.in_zone[i])
+            .filter(|&i| {
+                cx.agents[i]
+                    .leader
+                    .is_none_or(|l| granted.contains(&l.agent) || !cx.in_zone[l.agent])
+            })
+            .collect();
+        if new.is_empty() {
+            break;
+        }
+        new.sort_by(|&a, &b| {
+            cx.to_entry_m(a)
+                .total_cmp(&cx.to_entry_m(b))
+                .then(cx.ids[a].cmp(cx.ids[b]))
+        });
+        granted.extend(new.iter().copied());
+        order.extend(new);
+    }
+    state.granted = order.iter().map(|&i| cx.ids[i].to_string()).collect();
+    order
+}
+
+/// One vehicle's timing: its planned arrival at the zone entry with the arrival speed
+/// (None once inside), and its occupancy of the conflict areas it has not left.
+#[derive(Debug, Clone, PartialEq)]
+struct Timing {
+    arrival: Option<(f64, f64)>,
+    slots: Vec<Slot>,
+}
+
+/// Extra time added to an earlier vehicle's planned exit for tracking error (our choice).
+const EXIT_MARGIN_S: f64 = 0.2;
+
+/// The forward pass: in `order`, each vehicle's earliest arrival at which every conflict area
+/// on its route is free of the earlier vehicles' occupancy by the gap, and no earlier than its
+/// lane leader's arrival plus a following headway.
+fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing> {
+    let gap = cx.config.safety.gap_min_s;
+    let mut out: Vec<Timing> = Vec::with_capacity(order.len());
+    let mut by_agent: BTreeMap<usize, usize> = BTreeMap::new();
+    for &j in order {
+        let timing = if cx.approaching(j) {
+            time_one(cx, j, r, gap, &out, &by_agent)
+        } else {
+            let a = &cx.agents[j];
+            let floor = cx.config.safety.cz_min_speed_mps;
+            Timing {
+                arrival: None,
+                slots: occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0),
+            }
+        };
+        by_agent.insert(j, out.len());
+        out.push(timing);
+    }
+    out
+}
+
+fn time_one(
+    cx: &Context,
+    j: usize,
+    r: Rates,
+    gap: f64,
+    done: &[Timing],
+    by_agent: &BTreeMap<usize, usize>,
+) -> Timing {
+    let a = &cx.agents[j];
+    let d = cx.to_entry_m(j);
+    let v = a.state.speed_mps;
+    let earliest = approach(d, v, r.v_max_mps, r);
+    let mut target = earliest.arrive_s;
+    // The lane leader's arrival plus the time the follower needs behind it.
+    if let Some(l) = a.leader {
+        if let Some(&k) = by_agent.get(&l.agent) {
+            if let Some((t_l, v_l)) = done[k].arrival {
+                target = target.max(t_l + headway_s(cx, j, v_l));
+            }
+        }
+    }
+    let mut slots = Vec::new();
+    for _ in 0..6 {
+        let v_arr = match meet(d, v, target, r) {
+            Meet::Drive(p) => p.arrive_speed_mps,
+            Meet::Stop { arrive_speed_mps } => arrive_speed_mps,
+        };
+        slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
+        let mut need = target;
+        for s in &slots {
+            let cp = &cx.x.conflict_points[s.point];
+            let other = cp.other(a.route);
+            for (&i, &k) in by_agent {
+                if cx.agents[i].route != other {
+                    continue;
+                }
+                if let Some(o) = done[k].slots.iter().find(|o| o.point == s.point) {
+                    let clear = o.out_s + EXIT_MARGIN_S + gap;
+                    if s.in_s < clear {
+                        need = need.max(target + clear - s.in_s);
+                    }
+                }
+            }
+        }
+        if need <= target + 1e-3 {
+            break;
+        }
+        target = need;
+    }
+    Timing {
+        arrival: Some((target, slots_arrival_speed(d, v, target, r))),
+        slots,
+    }
+}
+
+fn slots_arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
+    match meet(d, v, target, r) {
+        Meet::Drive(p) => p.arrive_speed_mps,
+        Meet::Stop { arrive_speed_mps } => arrive_speed_mps,
+    }
+}
+
+/// Time a follower keeps behind its lane leader at the entry: its length plus the RSS safe
+/// distance at the leader's arrival speed, covered at that speed.
+fn headway_s(cx: &Context, j: usize, v_l: f64) -> f64 {
+    let sc = &cx.config.safety;
+    let rho = sc.response_time_s;
+    let v = v_l.max(1.0);
+    let v_end = v + rho * sc.rss_accel_max_mps2;
+    let d_rss = (v * rho
+        + 0.5 * sc.rss_accel_max_mps2 * rho * rho
+        + v_end * v_end / (2.0 * sc.rss_brake_min_mps2)
+        - v * v / (2.0 * sc.rss_brake_max_mps2))
+        .max(0.0);
+    (d_rss + cx.agents[j].params.length_m) / v
+}
+
+/// The conflict areas a vehicle has not left, with the times it occupies them when it is at
+/// the zone entry (or where it is, once inside) at `t0` with speed `v0`, accelerating at `a`.
+fn occupancy(cx: &Context, j: usize, t0: f64, v0: f64, a: f64) -> Vec<Slot> {
+    let ag = &cx.agents[j];
+    let from = ag.s_m.max(cx.entry_m(j));
+    let v_max = cx.config.limits.speed_max_mps;
+    let extra = 0.5 * (ag.params.length_m - cx.config.vehicle.length_m).max(0.0);
+    cx.x.conflicts_of_route[ag.route]
+        .iter()
+        .filter_map(|&k| {
+            let (start, end) = cx.x.conflict_points[k].area_on(ag.route);
+            let (start, end) = (start - extra, end + extra);
+            if ag.s_m > end {
+                return None;
+            }
+            let t = |s: f64| t0 + time_to_travel((s - from).max(0.0), v0, a, v_max, 0.0);
+            Some(Slot {
+                point: k,
+                in_s: t(start),
+                out_s: t(end),
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const R: Rates = Rates {
+        accel_mps2: 2.0,
+        brake_mps2: 2.0,
+        v_max_mps: 8.0,
+    };
+
+    #[test]
+    fn the_fastest_profile_by_hand() {
+        // From 4 m/s: 12 m to reach 8 m/s in 2 s, then 8 m at 8 m/s in 1 s.
+        let a = approach(20.0, 4.0, 8.0, R);
+        assert!((a.arrive_s - 3.0).abs() < 1e-9, "{a:?}");
+        assert_eq!(a.arrive_speed_mps, 8.0);
+        assert_eq!(a.accel_now_mps2, 2.0);
+    }
+
+    #[test]
+    fn a_later_arrival_slows_early_and_crosses_fast() {
+        let m = meet(40.0, 8.0, 8.0, R);
+        let Meet::Drive(a) = m else { panic!("{m:?}") };
+        assert!((a.arrive_s - 8.0).abs() < 1e-6, "{a:?}");
+        assert!(a.accel_now_mps2 < 0.0, "slows first: {a:?}");
+        assert!(a.arrive_speed_mps > 6.0, "crosses fast: {a:?}");
+    }
+
+    #[test]
+    fn arrival_time_falls_as_the_held_speed_rises() {
+        let mut checked = 0;
+        for d in [5.0, 20.0, 45.0] {
+            for v0 in [0.0, 3.0, 8.0] {
+                let mut prev = f64::INFINITY;
+                for k in 1..=16 {
+                    let t = approach(d, v0, 0.5 * k as f64, R).arrive_s;
+                    assert!(t <= prev + 1e-9, "d {d} v0 {v0} k {k}: {t} > {prev}");
+                    prev = t;
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 144);
+    }
+
+    #[test]
+    fn too_early_means_stop_and_wait() {
+        assert!(matches!(meet(10.0, 2.0, 60.0, R), Meet::Stop { .. }));
+        // Stop at the line: 4 m/s with 4 m of room needs 2 m/s², more than 0.8 of the rate.
+        assert!((stop_at_line(4.0, 4.0, 1.0, R, -0.5) + 2.0).abs() < 1e-12);
+        // Far away it goes on.
+        assert_eq!(stop_at_line(4.0, 40.0, 1.0, R, -0.5), 1.0);
+        assert_eq!(stop_at_line(0.0, 1.0, 1.0, R, -0.5), -0.5);
+    }
+}
