@@ -6,6 +6,8 @@ use intersection_manager::bench::{run_case, run_dense, BenchResult};
 use intersection_manager::config::{Config, GameMode, QpBackend};
 use intersection_manager::engine::Intersection;
 use intersection_manager::scenarios::paper_case;
+use intersection_manager::sim::adversary::parse_adversary;
+use intersection_manager::sim::scenario::Behaviour;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 
@@ -60,6 +62,8 @@ enum Command {
         lossy: bool,
         #[arg(long, default_value = "fuzzy")]
         mode: GameMode,
+        #[command(flatten)]
+        steady: SteadyArgs,
         /// Worker threads (default: the machine's cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -67,6 +71,37 @@ enum Command {
         config: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "table")]
         format: Format,
+    },
+    /// Every control mode (or --modes) on identical seeded demand, side by side: throughput,
+    /// delay and level of service, conflicts, safety, solve time.
+    Compare {
+        /// Modes, comma separated (default: fuzzy, noncooperative, grand, fcfs, signal).
+        #[arg(long, value_delimiter = ',')]
+        modes: Option<Vec<GameMode>>,
+        /// Demands per approach lane (veh/h), comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
+        demands_vph: Vec<f64>,
+        /// Seeds per mode and demand.
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        /// Simulated time of each run, warm-up included.
+        #[arg(long, default_value_t = 900.0)]
+        duration_s: f64,
+        /// Every run over a lossy, late, noisy link.
+        #[arg(long)]
+        lossy: bool,
+        #[command(flatten)]
+        steady: SteadyArgs,
+        /// Worker threads (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+        /// Write compare.json, delay.svg and throughput.svg here.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Closed-loop simulation with the engine in-process; prints the paper-style tables.
     Sim {
@@ -98,6 +133,8 @@ enum Command {
         /// Standard deviation of position noise in reports (m).
         #[arg(long, default_value_t = 0.0)]
         position_noise_m: f64,
+        #[command(flatten)]
+        steady: SteadyArgs,
         /// Write trajectories.csv and SVG plots here.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -206,6 +243,85 @@ enum Command {
     },
 }
 
+/// The warm-up and the adversaries, shared by `sim`, `campaign` and `compare`.
+#[derive(clap::Args)]
+struct SteadyArgs {
+    /// Count throughput, delay, queues and conflicts only after this much simulated time (s).
+    #[arg(long, default_value_t = 0.0)]
+    warmup_s: f64,
+    /// A vehicle that does not behave: ID:ignore, ID:silent@T (silent from time T, s) or
+    /// ID:stop@T (once in the conflict zone, stop for T s). Repeatable.
+    #[arg(long = "adversary", value_name = "ID:KIND", value_parser = parse_adversary_arg)]
+    adversaries: Vec<(String, Behaviour)>,
+    /// Each random arrival misbehaves with this probability (one of the three kinds, drawn
+    /// from the seed).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    adversary_rate: f64,
+}
+
+impl SteadyArgs {
+    /// The options of every run, checked against its duration.
+    fn options(
+        &self,
+        mode: GameMode,
+        duration_s: Option<f64>,
+    ) -> Result<intersection_manager::sim::SimOptions> {
+        if !(self.warmup_s.is_finite() && self.warmup_s >= 0.0) {
+            bail!("--warmup-s must be a non-negative number");
+        }
+        if duration_s.is_some_and(|d| self.warmup_s >= d) {
+            bail!("--warmup-s must be shorter than the run");
+        }
+        Ok(intersection_manager::sim::SimOptions {
+            mode,
+            warmup_s: self.warmup_s,
+            adversaries: self.adversaries.clone(),
+            adversary_rate: self.adversary_rate,
+            ..Default::default()
+        })
+    }
+}
+
+fn parse_adversary_arg(s: &str) -> Result<(String, Behaviour), String> {
+    parse_adversary(s).map_err(|e| e.to_string())
+}
+
+fn parse_probability(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("`{s}` is not a probability in [0, 1]")),
+    }
+}
+
+/// A progress bar over runs on stderr, drawn only when stderr is a terminal (indicatif hides
+/// it otherwise), so stdout stays clean for JSON.
+fn runs_bar(what: &'static str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:32}] {pos}/{len} runs  {elapsed_precise} (eta {eta})",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(what);
+    bar
+}
+
+fn threads_or_cores(threads: Option<usize>) -> usize {
+    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+fn check_demands(seeds: u64, demands_vph: &[f64], duration_s: f64) -> Result<()> {
+    if seeds == 0 || demands_vph.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
+        bail!("--seeds must be positive and every demand a positive number");
+    }
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
+        bail!("--duration-s must be in (0, 86400]");
+    }
+    Ok(())
+}
+
 fn parse_backend(s: &str) -> Result<QpBackend, String> {
     match s {
         "dense" => Ok(QpBackend::Dense),
@@ -237,6 +353,7 @@ fn run(cli: Cli) -> Result<()> {
             duration_s,
             lossy,
             mode,
+            steady,
             threads,
             config,
             format,
@@ -246,78 +363,92 @@ fn run(cli: Cli) -> Result<()> {
             if intersection_manager::sim::scenario::build(&scenario, &x, None, 0).is_none() {
                 bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
             }
-            if seeds == 0 || demands_vph.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
-                bail!("--seeds must be positive and every demand a positive number");
-            }
-            if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
-                bail!("--duration-s must be in (0, 86400]");
-            }
+            check_demands(seeds, &demands_vph, duration_s)?;
             let spec = intersection_manager::sim::campaign::CampaignSpec {
                 scenario,
                 demands_vph,
                 seeds,
                 duration_s,
                 lossy,
-                threads: threads
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
-                base: intersection_manager::sim::SimOptions {
-                    mode,
-                    ..Default::default()
-                },
+                threads: threads_or_cores(threads),
+                base: steady.options(mode, Some(duration_s))?,
             };
-            let tty = std::io::stderr().is_terminal();
+            let bar = runs_bar("campaign");
             let progress = |done: usize, total: usize| {
-                if tty {
-                    eprint!("\rcampaign: {done}/{total} runs");
-                    let _ = std::io::stderr().flush();
-                } else if done % 50 == 0 || done == total {
-                    eprintln!("campaign: {done}/{total} runs");
-                }
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
             };
             let s = intersection_manager::sim::campaign::campaign(&cfg, &spec, &progress)?;
-            if tty {
-                eprintln!();
-            }
+            bar.finish_and_clear();
             if format == Format::Json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
             } else {
-                let q = |q: &Option<intersection_manager::sim::campaign::Quantiles>| {
-                    q.map_or("-".to_string(), |q| {
-                        format!(
-                            "min {:.2}  p1 {:.2}  p5 {:.2}  median {:.2}  (n = {})",
-                            q.min, q.p01, q.p05, q.p50, q.count
-                        )
-                    })
-                };
-                println!(
-                    "scenario {}  runs {}  simulated {:.0} s",
-                    s.scenario, s.runs, s.simulated_s
+                print_campaign(&s);
+            }
+            if s.collisions > 0 || s.gridlocks > 0 {
+                bail!(
+                    "{} collision(s) among compliant vehicles and {} gridlock(s)",
+                    s.collisions,
+                    s.gridlocks
                 );
-                println!(
-                    "vehicles {}  completed {}  throughput {:.0} veh/h per run  mean delay {:.2} s",
-                    s.vehicles, s.completed, s.throughput_vph_mean, s.delay_s_mean
-                );
-                println!(
-                    "collisions among compliant vehicles {}  with adversaries {}  deadlocks {}",
-                    s.collisions, s.collisions_with_adversaries, s.deadlocks
-                );
-                println!(
-                    "emergency stops {}  comfort exceedances {}",
-                    s.emergency_stops, s.comfort_exceedances
-                );
-                println!("min TTC per pair (s): {}", q(&s.min_ttc_s));
-                println!("PET per pair (s):     {}", q(&s.pet_s));
-                println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
-                if !s.failures.is_empty() {
-                    println!("failing runs (demand, seed, lossy): {:?}", s.failures);
+            }
+            Ok(())
+        }
+        Command::Compare {
+            modes,
+            demands_vph,
+            seeds,
+            duration_s,
+            lossy,
+            steady,
+            threads,
+            config,
+            format,
+            out,
+        } => {
+            let cfg = load_config(&config)?;
+            check_demands(seeds, &demands_vph, duration_s)?;
+            let modes = modes.unwrap_or_else(|| GameMode::CONTROLS.to_vec());
+            if modes.is_empty() {
+                bail!("--modes must name at least one mode");
+            }
+            let spec = intersection_manager::sim::compare::CompareSpec {
+                scenario: "random".to_string(),
+                modes,
+                demands_vph,
+                seeds,
+                duration_s,
+                lossy,
+                threads: threads_or_cores(threads),
+                base: steady.options(GameMode::Fuzzy, Some(duration_s))?,
+            };
+            let bar = runs_bar("compare");
+            let progress = |done: usize, total: usize| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            };
+            let started = std::time::Instant::now();
+            let s = intersection_manager::sim::compare::compare(&cfg, &spec, &progress)?;
+            bar.finish_and_clear();
+            if let Some(dir) = &out {
+                intersection_manager::sim::compare::write_outputs(dir, &s)
+                    .with_context(|| format!("writing {}", dir.display()))?;
+            }
+            match format {
+                Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+                Format::Table => {
+                    print!("{}", intersection_manager::sim::output::compare_table(&s));
+                    println!(
+                        "{} runs of {duration_s:.0} s (warm-up {:.0} s) in {:.0} s wall",
+                        s.results.iter().map(|r| r.seeds).sum::<usize>(),
+                        spec.base.warmup_s,
+                        started.elapsed().as_secs_f64()
+                    );
                 }
             }
-            if s.collisions > 0 || s.deadlocks > 0 {
-                bail!(
-                    "{} collision(s) and {} deadlock(s) among compliant vehicles",
-                    s.collisions,
-                    s.deadlocks
-                );
+            let (collisions, gridlocks) = s.failures();
+            if collisions > 0 || gridlocks > 0 {
+                bail!("{collisions} collision(s) among compliant vehicles and {gridlocks} gridlock(s)");
             }
             Ok(())
         }
@@ -338,6 +469,7 @@ fn run(cli: Cli) -> Result<()> {
             report_loss,
             decision_loss,
             position_noise_m,
+            steady,
             out,
             config,
             format,
@@ -369,7 +501,6 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
             let options = intersection_manager::sim::SimOptions {
-                mode,
                 seed,
                 duration_s,
                 report_latency_s: report_latency_ms / 1000.0,
@@ -378,7 +509,7 @@ fn run(cli: Cli) -> Result<()> {
                 decision_loss,
                 position_noise_m,
                 record: out.is_some(),
-                ..Default::default()
+                ..steady.options(mode, Some(duration_s.unwrap_or(sc.duration_s)))?
             };
             let tty = std::io::stderr().is_terminal();
             let mut last_print = -10.0;
@@ -401,11 +532,11 @@ fn run(cli: Cli) -> Result<()> {
                 Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
                 Format::Table => print!("{}", intersection_manager::sim::output::table(&r)),
             }
-            if r.collisions > 0 || r.deadlocks > 0 {
+            if r.collisions > 0 || r.gridlocks > 0 {
                 bail!(
-                    "{} collision(s) and {} deadlock(s) among compliant vehicles",
+                    "{} collision(s) among compliant vehicles and {} gridlock(s)",
                     r.collisions,
-                    r.deadlocks
+                    r.gridlocks
                 );
             }
             Ok(())
@@ -565,6 +696,43 @@ fn run(cli: Cli) -> Result<()> {
             }
             print_bench(&results, format)
         }
+    }
+}
+
+fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
+    let q = |q: &Option<intersection_manager::sim::campaign::Quantiles>| {
+        q.map_or("-".to_string(), |q| {
+            format!(
+                "min {:.2}  p1 {:.2}  p5 {:.2}  median {:.2}  (n = {})",
+                q.min, q.p01, q.p05, q.p50, q.count
+            )
+        })
+    };
+    println!(
+        "scenario {}  runs {}  simulated {:.0} s ({:.1}x real time per run)  warm-up {:.0} s",
+        s.scenario, s.runs, s.simulated_s, s.sim_speed_x, s.warmup_s
+    );
+    println!(
+        "vehicles {}  completed {}  throughput {:.0} veh/h per run  delay mean {:.2} p95 {:.2} s",
+        s.vehicles, s.completed, s.throughput_vph_mean, s.delay_s.mean, s.delay_s.p95
+    );
+    println!(
+        "collisions among compliant vehicles {}  with adversaries {}  gridlocks {}  long stops {} (longest wait {:.1} s)",
+        s.collisions, s.collisions_with_adversaries, s.gridlocks, s.long_stops, s.longest_wait_s
+    );
+    println!(
+        "emergency stops {} ({:.3} per vehicle)  comfort exceedances {}  conflicts {} ({:.1} per 1000 vehicles)",
+        s.emergency_stops,
+        s.emergency_stops_per_vehicle,
+        s.comfort_exceedances,
+        s.conflicts,
+        s.conflicts_per_1000_vehicles
+    );
+    println!("min TTC per pair (s): {}", q(&s.min_ttc_s));
+    println!("PET per pair (s):     {}", q(&s.pet_s));
+    println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
+    if !s.failures.is_empty() {
+        println!("failing runs (demand, seed, lossy): {:?}", s.failures);
     }
 }
 

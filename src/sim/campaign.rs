@@ -1,14 +1,15 @@
 //! `rsu campaign`: many seeded simulations (demands × seeds × link qualities) summarised as
-//! the safety record: collisions, deadlocks, emergency stops, the distribution of minimum TTC
-//! and post-encroachment time, throughput. Runs are spread over the machine's cores.
+//! the safety record: collisions, gridlocks, long stops, emergency stops, conflicts and the
+//! distribution of minimum TTC and post-encroachment time, steady-state throughput and delay.
+//! Runs are spread over the machine's cores (`pool`).
 
+use super::measures::{nearest_rank, Spread};
+use super::pool::run_jobs;
 use super::scenario::build;
 use super::{run, SimOptions, SimResult};
 use crate::config::{Config, ConfigError};
 use crate::engine::Intersection;
 use serde::Serialize;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// One campaign's set-up.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,10 +21,11 @@ pub struct CampaignSpec {
     /// Run every (demand, seed) once on perfect links and once on lossy ones.
     pub lossy: bool,
     pub threads: usize,
+    /// Mode, warm-up, adversary rate and link of every run.
     pub base: SimOptions,
 }
 
-/// Quantiles of a sample.
+/// Quantiles of a sample, from its low end (small TTCs and PETs are the risky ones).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Quantiles {
     pub min: f64,
@@ -39,12 +41,11 @@ impl Quantiles {
             return None;
         }
         v.sort_by(f64::total_cmp);
-        let q = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
         Some(Quantiles {
             min: v[0],
-            p01: q(0.01),
-            p05: q(0.05),
-            p50: q(0.5),
+            p01: nearest_rank(&v, 0.01),
+            p05: nearest_rank(&v, 0.05),
+            p50: nearest_rank(&v, 0.5),
             count: v.len(),
         })
     }
@@ -55,26 +56,60 @@ impl Quantiles {
 pub struct CampaignSummary {
     pub scenario: String,
     pub runs: usize,
+    pub warmup_s: f64,
     pub simulated_s: f64,
     pub vehicles: usize,
     pub completed: usize,
     pub collisions: u32,
     pub collisions_with_adversaries: u32,
-    pub deadlocks: u32,
+    pub gridlocks: u32,
+    pub long_stops: u32,
+    pub longest_wait_s: f64,
     pub emergency_stops: u32,
     pub comfort_exceedances: u32,
+    pub emergency_stops_per_vehicle: f64,
+    pub conflicts: u32,
+    pub conflicts_per_1000_vehicles: f64,
     pub throughput_vph_mean: f64,
-    pub delay_s_mean: f64,
+    /// Delay of every vehicle of every run that arrived after the warm-up and left.
+    pub delay_s: Spread,
     /// Per conflicting pair: its minimum TTC, and its post-encroachment time.
     pub min_ttc_s: Option<Quantiles>,
     pub pet_s: Option<Quantiles>,
     pub solve_ms_p99_max: f64,
-    /// (demand, seed, lossy) of runs with a collision or deadlock among compliant vehicles.
+    /// Simulated seconds per wall second of one run, over all runs (per worker thread).
+    pub sim_speed_x: f64,
+    /// (demand, seed, lossy) of runs with a collision among compliant vehicles or a gridlock.
     pub failures: Vec<(f64, u64, bool)>,
 }
 
 /// One run of a campaign: (demand, seed, lossy).
 type Job = (f64, u64, bool);
+
+/// Runs one job of a scenario: the seeded demand, on a perfect or a lossy link.
+pub(crate) fn run_job(
+    config: &Config,
+    x: &Intersection,
+    scenario: &str,
+    base: &SimOptions,
+    duration_s: f64,
+    (demand, seed, lossy): Job,
+) -> Result<Option<SimResult>, ConfigError> {
+    let Some(sc) = build(scenario, x, Some(demand), seed) else {
+        return Ok(None);
+    };
+    let options = SimOptions {
+        seed,
+        duration_s: Some(duration_s),
+        ..base.clone()
+    };
+    let options = if lossy {
+        options.with_lossy_link()
+    } else {
+        options
+    };
+    run(config, &sc, &options, &mut |_, _, _| {}).map(Some)
+}
 
 /// Runs a campaign; `progress(done, total)` after each run.
 pub fn campaign(
@@ -92,89 +127,65 @@ pub fn campaign(
             }
         }
     }
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<(Job, SimResult)>> = Mutex::new(Vec::new());
-    let error: Mutex<Option<ConfigError>> = Mutex::new(None);
-    std::thread::scope(|s| {
-        for _ in 0..spec.threads.max(1) {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::SeqCst);
-                let Some(&(demand, seed, lossy)) = jobs.get(k) else {
-                    break;
-                };
-                let Some(sc) = build(&spec.scenario, &x, Some(demand), seed) else {
-                    break;
-                };
-                let mut options = SimOptions {
-                    seed,
-                    duration_s: Some(spec.duration_s),
-                    ..spec.base.clone()
-                };
-                if lossy {
-                    options.report_latency_s = options.report_latency_s.max(0.05);
-                    options.decision_latency_s = options.decision_latency_s.max(0.03);
-                    options.report_loss = options.report_loss.max(0.1);
-                    options.decision_loss = options.decision_loss.max(0.1);
-                    options.position_noise_m = options.position_noise_m.max(0.05);
-                }
-                match run(config, &sc, &options, &mut |_, _, _| {}) {
-                    Ok(r) => results
-                        .lock()
-                        .expect("no poisoned lock")
-                        .push(((demand, seed, lossy), r)),
-                    Err(e) => {
-                        *error.lock().expect("no poisoned lock") = Some(e);
-                        break;
-                    }
-                }
-                progress(done.fetch_add(1, Ordering::SeqCst) + 1, jobs.len());
-            });
-        }
-    });
-    if let Some(e) = error.into_inner().expect("no poisoned lock") {
-        return Err(e);
-    }
-    let mut results = results.into_inner().expect("no poisoned lock");
-    results.sort_by(|a, b| {
-        a.0 .0
-            .total_cmp(&b.0 .0)
-            .then(a.0 .1.cmp(&b.0 .1))
-            .then(a.0 .2.cmp(&b.0 .2))
-    });
+    let work = |&job: &Job| {
+        run_job(config, &x, &spec.scenario, &spec.base, spec.duration_s, job)
+            .map(|r| r.map(|r| (job, r)))
+    };
+    let results: Vec<(Job, SimResult)> = run_jobs(&jobs, spec.threads, work, progress)?
+        .into_iter()
+        .flatten()
+        .collect();
+    Ok(summarise(spec, &results))
+}
+
+/// The campaign's record from its runs (in job order).
+fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSummary {
     let mut ttc = Vec::new();
     let mut pet = Vec::new();
     let mut delays = Vec::new();
     let mut sum = CampaignSummary {
         scenario: spec.scenario.clone(),
         runs: results.len(),
+        warmup_s: spec.base.warmup_s,
         simulated_s: 0.0,
         vehicles: 0,
         completed: 0,
         collisions: 0,
         collisions_with_adversaries: 0,
-        deadlocks: 0,
+        gridlocks: 0,
+        long_stops: 0,
+        longest_wait_s: 0.0,
         emergency_stops: 0,
         comfort_exceedances: 0,
+        emergency_stops_per_vehicle: 0.0,
+        conflicts: 0,
+        conflicts_per_1000_vehicles: 0.0,
         throughput_vph_mean: 0.0,
-        delay_s_mean: 0.0,
+        delay_s: Spread::of(Vec::new()),
         min_ttc_s: None,
         pet_s: None,
         solve_ms_p99_max: 0.0,
+        sim_speed_x: 0.0,
         failures: Vec::new(),
     };
-    for (job, r) in &results {
+    let (mut wall_s, mut present) = (0.0, 0u32);
+    for (job, r) in results {
         sum.simulated_s += r.duration_s;
+        wall_s += r.wall_s;
         sum.vehicles += r.vehicles.len();
+        present += r.vehicles_after_warmup;
         sum.completed += r.completed as usize;
         sum.collisions += r.collisions;
         sum.collisions_with_adversaries += r.collisions_with_adversaries;
-        sum.deadlocks += r.deadlocks;
+        sum.gridlocks += r.gridlocks;
+        sum.long_stops += r.long_stops;
+        sum.longest_wait_s = sum.longest_wait_s.max(r.longest_wait_s);
         sum.emergency_stops += r.emergency_stops;
         sum.comfort_exceedances += r.comfort_exceedances;
+        sum.conflicts += r.conflicts;
         sum.throughput_vph_mean += r.throughput_vph;
         sum.solve_ms_p99_max = sum.solve_ms_p99_max.max(r.solve_ms.p99);
-        if r.collisions > 0 || r.deadlocks > 0 {
+        if r.collisions > 0 || r.gridlocks > 0 {
             sum.failures.push(*job);
         }
         ttc.extend(r.pairs.iter().filter_map(|p| p.min_ttc_s));
@@ -182,17 +193,20 @@ pub fn campaign(
         delays.extend(
             r.vehicles
                 .iter()
-                .filter(|v| v.exit_time_s.is_some())
+                .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
                 .map(|v| v.delay_s),
         );
     }
     if !results.is_empty() {
         sum.throughput_vph_mean /= results.len() as f64;
     }
-    if !delays.is_empty() {
-        sum.delay_s_mean = delays.iter().sum::<f64>() / delays.len() as f64;
+    sum.emergency_stops_per_vehicle = f64::from(sum.emergency_stops) / (sum.vehicles.max(1) as f64);
+    if present > 0 {
+        sum.conflicts_per_1000_vehicles = 1000.0 * f64::from(sum.conflicts) / f64::from(present);
     }
+    sum.sim_speed_x = sum.simulated_s / f64::max(wall_s, 1e-9);
+    sum.delay_s = Spread::of(delays);
     sum.min_ttc_s = Quantiles::of(ttc);
     sum.pet_s = Quantiles::of(pet);
-    Ok(sum)
+    sum
 }

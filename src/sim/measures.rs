@@ -1,10 +1,98 @@
 //! The measures of model.md §9, accumulated while a simulation runs: per vehicle (speed,
 //! acceleration and jerk, max and RMS; travel time and delay), per conflicting pair (minimum
-//! distance, minimum TTC, post-encroachment time), collisions and deadlocks.
+//! distance, SSAM's path-based time to collision, post-encroachment time), collisions,
+//! gridlocks and long stops.
+//!
+//! Each measure means what its name says, because the comparison of control modes rests on
+//! them: a TTC is a time until two footprints would touch (not a difference of arrival times,
+//! which is kept apart as `min_dttc_s`), a gridlock is the whole zone standing still (not one
+//! long queue at oversaturation), and every rate says what it is per.
 
-use crate::engine::geometry::{ConflictKind, Vec2};
+use crate::config::GameMode;
+use crate::engine::geometry::{ConflictKind, Path, Vec2};
 use crate::engine::Intersection;
 use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// How far ahead the time to collision looks (s): pairs that would not touch within it have
+/// none.
+pub const TTC_HORIZON_S: f64 = 10.0;
+/// The coarse sampling step of the TTC search (s), refined by bisection at the first overlap.
+pub const TTC_STEP_S: f64 = 0.1;
+/// SSAM's default threshold: a pair whose minimum TTC falls below it is a conflict.
+pub const CONFLICT_TTC_S: f64 = 1.5;
+/// A gridlock is a period this long in which nobody in the zone moves.
+pub const GRIDLOCK_S: f64 = 30.0;
+/// "Moves" for the gridlock detector: more than this far since the period began.
+pub const GRIDLOCK_MOVE_M: f64 = 1.0;
+/// A compliant vehicle stopped longer than this has a long stop.
+pub const LONG_STOP_S: f64 = 30.0;
+/// Below this speed a vehicle is stopped.
+pub const STOPPED_MPS: f64 = 0.05;
+/// Below this speed a vehicle before its conflict-zone entry stands in a queue.
+pub const QUEUE_SPEED_MPS: f64 = 2.0;
+/// Less mean delay than each bound (s) is level A, B, … E; more than the last is F. Highway
+/// Capacity Manual, signalised intersections.
+pub const LOS_SIGNALISED_S: [f64; 5] = [10.0, 20.0, 35.0, 55.0, 80.0];
+/// The same for unsignalised (two-way and all-way stop) intersections.
+pub const LOS_UNSIGNALISED_S: [f64; 5] = [10.0, 15.0, 25.0, 35.0, 50.0];
+/// More than this share of the arrivals still waiting to enter at the end is v/c > 1: level F.
+pub const LOS_F_WAITING_SHARE: f64 = 0.05;
+
+/// The nearest-rank quantile `q` ∈ [0, 1] of an ascending, non-empty sample: the one rank rule
+/// every summary of the simulator uses.
+pub fn nearest_rank(sorted: &[f64], q: f64) -> f64 {
+    let n = sorted.len();
+    sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1]
+}
+
+/// A sample's size, mean and upper quantiles (all zero for an empty sample: `count` says so).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    pub count: usize,
+    pub mean: f64,
+    pub p50: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(mut v: Vec<f64>) -> Spread {
+        if v.is_empty() {
+            return Spread {
+                count: 0,
+                mean: 0.0,
+                p50: 0.0,
+                p95: 0.0,
+                max: 0.0,
+            };
+        }
+        v.sort_by(f64::total_cmp);
+        Spread {
+            count: v.len(),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            p50: nearest_rank(&v, 0.5),
+            p95: nearest_rank(&v, 0.95),
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+/// The HCM level of service ("A" … "F") of a mean control delay: the signalised table for the
+/// fixed-time signal, the unsignalised one for every other mode; "F" whatever the delay when
+/// more than 5 % of the arrivals could not even enter (demand above capacity).
+pub fn level_of_service(mode: GameMode, mean_delay_s: f64, waiting_share: f64) -> &'static str {
+    const LEVELS: [&str; 6] = ["A", "B", "C", "D", "E", "F"];
+    if waiting_share > LOS_F_WAITING_SHARE {
+        return "F";
+    }
+    let bounds = if mode == GameMode::Signal {
+        &LOS_SIGNALISED_S
+    } else {
+        &LOS_UNSIGNALISED_S
+    };
+    LEVELS[bounds.iter().take_while(|&&b| mean_delay_s > b).count()]
+}
 
 /// One vehicle's measures over its time in the decision zone.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -18,7 +106,14 @@ pub struct VehicleSummary {
     pub a_rms_mps2: f64,
     pub jerk_max_mps3: f64,
     pub jerk_rms_mps3: f64,
+    /// When it arrived at the decision-zone edge (before any wait to enter).
+    pub arrival_time_s: f64,
+    /// When it entered the zone.
+    pub enter_time_s: f64,
+    /// Time in the zone: exit (or the end of the run) − entry.
     pub travel_time_s: f64,
+    /// (exit − arrival) − the free-flow time over the distance it drove, at the speed limit:
+    /// the wait to enter counts.
     pub delay_s: f64,
     /// When it left the decision zone, if it did.
     pub exit_time_s: Option<f64>,
@@ -33,9 +128,15 @@ pub struct PairSummary {
     /// `cross`, `confluence` or `following`.
     pub kind: &'static str,
     pub min_distance_m: f64,
-    /// Following: gap / closing speed; crossing and merging: |TTC_a − TTC_b| at the shared
-    /// point while both are before it. None if never defined.
+    /// The least SSAM time to collision over the pair's samples: the time until the two
+    /// footprints would first overlap if both kept their speed along their routes (None if
+    /// they never would within `TTC_HORIZON_S`).
     pub min_ttc_s: Option<f64>,
+    /// The TTC at the pair's first sample.
+    pub start_ttc_s: Option<f64>,
+    /// Crossing and merging pairs: the least |t_a − t_b| of the two arrival times at the
+    /// shared point while both are before it (an arrival-time gap, not a TTC).
+    pub min_dttc_s: Option<f64>,
     /// Post-encroachment time at the shared point, if both passed it.
     pub pet_s: Option<f64>,
 }
@@ -57,6 +158,8 @@ pub struct VehicleTrack {
     pub kappa: f64,
     pub route: usize,
     pub compliant: bool,
+    /// When it arrived at the zone edge; it may have waited to enter until `enter_s`.
+    pub arrive_s: f64,
     pub enter_s: f64,
     pub s_enter_m: f64,
     pub exit_s: Option<f64>,
@@ -73,18 +176,28 @@ pub struct VehicleTrack {
     pub stopped_since_s: Option<f64>,
     pub longest_stop_s: f64,
     /// The same for stops spent waiting on an adversary (directly or through a chain of
-    /// waiting vehicles): not a deadlock, the vehicle is held behind an obstacle.
+    /// waiting vehicles): not a long stop, the vehicle is held behind an obstacle.
     blocked_since_s: Option<f64>,
     pub longest_blocked_stop_s: f64,
 }
 
 impl VehicleTrack {
-    pub fn new(id: String, kappa: f64, route: usize, compliant: bool, t: f64, s: f64) -> Self {
+    /// A vehicle that arrived at `arrive_s` and entered at `t`, at arc length `s`.
+    pub fn new(
+        id: String,
+        kappa: f64,
+        route: usize,
+        compliant: bool,
+        arrive_s: f64,
+        t: f64,
+        s: f64,
+    ) -> Self {
         VehicleTrack {
             id,
             kappa,
             route,
             compliant,
+            arrive_s: arrive_s.min(t),
             enter_s: t,
             s_enter_m: s,
             exit_s: None,
@@ -121,11 +234,11 @@ impl VehicleTrack {
             self.j_n += 1;
         }
         self.last_accel = Some(a);
-        if v < 0.05 && blocked {
+        if v < STOPPED_MPS && blocked {
             self.stopped_since_s = None;
             let since = *self.blocked_since_s.get_or_insert(t);
             self.longest_blocked_stop_s = self.longest_blocked_stop_s.max(t - since);
-        } else if v < 0.05 {
+        } else if v < STOPPED_MPS {
             self.blocked_since_s = None;
             let since = *self.stopped_since_s.get_or_insert(t);
             self.longest_stop_s = self.longest_stop_s.max(t - since);
@@ -133,6 +246,11 @@ impl VehicleTrack {
             self.stopped_since_s = None;
             self.blocked_since_s = None;
         }
+    }
+
+    /// Whether the vehicle was in the run at or after `t_s` (it had not left before).
+    pub fn present_after(&self, t_s: f64) -> bool {
+        self.exit_s.is_none_or(|e| e >= t_s)
     }
 
     pub fn summary(&self, x: &Intersection, now_s: f64, v_max_mps: f64) -> VehicleSummary {
@@ -150,8 +268,10 @@ impl VehicleTrack {
             a_rms_mps2: (self.a_sq / n).sqrt(),
             jerk_max_mps3: self.j_max,
             jerk_rms_mps3: (self.j_sq / self.j_n.max(1) as f64).sqrt(),
+            arrival_time_s: self.arrive_s,
+            enter_time_s: self.enter_s,
             travel_time_s: travel,
-            delay_s: (travel - free).max(0.0),
+            delay_s: (end - self.arrive_s - free).max(0.0),
             exit_time_s: self.exit_s,
             compliant: self.compliant,
         }
@@ -209,8 +329,21 @@ pub struct PairTrack {
     pub relations: Vec<Relation>,
     pub min_distance_m: f64,
     pub min_ttc_s: Option<f64>,
+    /// The least TTC over samples after the warm-up (what makes a conflict).
+    pub min_ttc_measured_s: Option<f64>,
+    pub start_ttc_s: Option<f64>,
+    pub min_dttc_s: Option<f64>,
+    sampled: bool,
     /// Times each vehicle passed each point relation (by index).
     pub passed: Vec<(Option<f64>, Option<f64>)>,
+}
+
+/// The smaller of a running minimum and a new value, if any.
+fn min_opt(m: Option<f64>, v: Option<f64>) -> Option<f64> {
+    match (m, v) {
+        (Some(m), Some(v)) => Some(m.min(v)),
+        (m, v) => m.or(v),
+    }
 }
 
 impl PairTrack {
@@ -222,6 +355,10 @@ impl PairTrack {
             relations,
             min_distance_m: f64::INFINITY,
             min_ttc_s: None,
+            min_ttc_measured_s: None,
+            start_ttc_s: None,
+            min_dttc_s: None,
+            sampled: false,
             passed: vec![(None, None); n],
         }
     }
@@ -240,52 +377,48 @@ impl PairTrack {
         }
     }
 
-    /// A sample: positions along each route, speeds, lengths, centre positions.
-    #[allow(clippy::too_many_arguments)]
+    /// A sample at `t`: each vehicle's arc length, speed and centre, their arc lengths at the
+    /// previous tick, the pair's TTC now (`path_ttc_s`), and whether `t` is after the warm-up.
     pub fn sample(
         &mut self,
         t: f64,
-        (sa, va, la, pa): (f64, f64, f64, Vec2),
-        (sb, vb, lb, pb): (f64, f64, f64, Vec2),
+        (sa, va, pa): (f64, f64, Vec2),
+        (sb, vb, pb): (f64, f64, Vec2),
         prev: Option<(f64, f64)>,
+        ttc_s: Option<f64>,
+        measured: bool,
     ) {
         self.min_distance_m = self.min_distance_m.min(pa.dist(pb));
-        let mut ttc = |v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                self.min_ttc_s = Some(self.min_ttc_s.map_or(v, |m: f64| m.min(v)));
-            }
-        };
+        if !self.sampled {
+            self.sampled = true;
+            self.start_ttc_s = ttc_s;
+        }
+        self.min_ttc_s = min_opt(self.min_ttc_s, ttc_s);
+        if measured {
+            self.min_ttc_measured_s = min_opt(self.min_ttc_measured_s, ttc_s);
+        }
         for (k, r) in self.relations.iter().enumerate() {
-            match *r {
-                Relation::Point { s_a, s_b, .. } => {
-                    if sa < s_a && sb < s_b && va > 0.1 && vb > 0.1 {
-                        ttc(((s_a - sa) / va - (s_b - sb) / vb).abs());
-                    }
-                    if let Some((psa, psb)) = prev {
-                        if psa < s_a && sa >= s_a && self.passed[k].0.is_none() {
-                            self.passed[k].0 = Some(t);
-                        }
-                        if psb < s_b && sb >= s_b && self.passed[k].1.is_none() {
-                            self.passed[k].1 = Some(t);
-                        }
-                    }
+            let Relation::Point { s_a, s_b, .. } = *r else {
+                continue;
+            };
+            if sa < s_a && sb < s_b && va > 0.1 && vb > 0.1 {
+                let dttc = ((s_a - sa) / va - (s_b - sb) / vb).abs();
+                self.min_dttc_s = min_opt(self.min_dttc_s, Some(dttc));
+            }
+            if let Some((psa, psb)) = prev {
+                if psa < s_a && sa >= s_a && self.passed[k].0.is_none() {
+                    self.passed[k].0 = Some(t);
                 }
-                Relation::Lane { from, to, offset } => {
-                    let sb_on_a = sb - offset;
-                    let on = |s: f64| s >= from - la && s <= to + la;
-                    if on(sa) && on(sb_on_a) {
-                        let (gap, closing) = if sb_on_a > sa {
-                            (sb_on_a - sa - 0.5 * (la + lb), va - vb)
-                        } else {
-                            (sa - sb_on_a - 0.5 * (la + lb), vb - va)
-                        };
-                        if closing > 1e-3 && gap > 0.0 {
-                            ttc(gap / closing);
-                        }
-                    }
+                if psb < s_b && sb >= s_b && self.passed[k].1.is_none() {
+                    self.passed[k].1 = Some(t);
                 }
             }
         }
+    }
+
+    /// Whether the pair was a conflict after the warm-up (min TTC below `CONFLICT_TTC_S`).
+    pub fn is_conflict(&self) -> bool {
+        self.min_ttc_measured_s.is_some_and(|t| t < CONFLICT_TTC_S)
     }
 
     pub fn pet_s(&self) -> Option<f64> {
@@ -297,6 +430,168 @@ impl PairTrack {
 }
 
 pub use crate::engine::geometry::footprint::rects_overlap;
+
+/// A vehicle as the TTC sees it: where it is on its route and how fast it goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mover {
+    pub route: usize,
+    pub s_m: f64,
+    pub speed_mps: f64,
+}
+
+/// The centre and heading at arc length `s` of a route; past its end the vehicle goes on
+/// straight along the last heading (it has left the zone, it has not vanished).
+pub(crate) fn pose_at(path: &Path, s: f64) -> (Vec2, f64) {
+    if s <= path.length_m {
+        return (path.point_at(s), path.heading_at(s));
+    }
+    let h = path.heading_at(path.length_m);
+    let end = path.point_at(path.length_m);
+    (end.plus(Vec2::from_heading(h).scale(s - path.length_m)), h)
+}
+
+/// SSAM's time to collision, along the routes: the first τ ∈ [0, `TTC_HORIZON_S`] at which the
+/// footprints (`length_m` × `width_m`, centred on the route) would overlap if both vehicles
+/// kept their current speed along their routes; None if they would not.
+///
+/// The search advances conservatively: two centres farther apart than a footprint diagonal
+/// cannot touch before they have closed that distance at the sum of their speeds, so far-apart
+/// pairs cost a few samples; closer ones are sampled every `TTC_STEP_S` and the first overlap
+/// is refined by bisection.
+pub fn path_ttc_s(
+    x: &Intersection,
+    a: Mover,
+    b: Mover,
+    length_m: f64,
+    width_m: f64,
+) -> Option<f64> {
+    let (path_a, path_b) = (&x.routes[a.route].path, &x.routes[b.route].path);
+    let at = |tau: f64| {
+        (
+            pose_at(path_a, a.s_m + a.speed_mps * tau),
+            pose_at(path_b, b.s_m + b.speed_mps * tau),
+        )
+    };
+    let touch = |((pa, ha), (pb, hb)): ((Vec2, f64), (Vec2, f64))| {
+        rects_overlap((pa, ha, length_m, width_m), (pb, hb, length_m, width_m))
+    };
+    let reach_m = length_m.hypot(width_m);
+    let closing_max_mps = a.speed_mps.max(0.0) + b.speed_mps.max(0.0);
+    let mut tau = 0.0;
+    let mut clear = 0.0;
+    loop {
+        let poses = at(tau);
+        if touch(poses) {
+            if tau == 0.0 {
+                return Some(0.0);
+            }
+            let (mut lo, mut hi) = (clear, tau);
+            for _ in 0..30 {
+                let mid = 0.5 * (lo + hi);
+                if touch(at(mid)) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            return Some(hi);
+        }
+        let gap_m = poses.0 .0.dist(poses.1 .0) - reach_m;
+        if tau >= TTC_HORIZON_S
+            || closing_max_mps <= 1e-9
+            || gap_m > closing_max_mps * (TTC_HORIZON_S - tau)
+        {
+            return None;
+        }
+        clear = tau;
+        tau = (tau + (gap_m / closing_max_mps).max(TTC_STEP_S)).min(TTC_HORIZON_S);
+    }
+}
+
+/// One vehicle in the decision zone at a tick, as the gridlock detector sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ZoneSample {
+    /// A stable identity (the vehicle's track index).
+    pub track: usize,
+    pub position: Vec2,
+    pub speed_mps: f64,
+    pub compliant: bool,
+    /// Waiting on an adversary, directly or through a chain of waiting vehicles.
+    pub waiting_on_adversary: bool,
+}
+
+/// Finds gridlocks: periods of `GRIDLOCK_S` in which no vehicle in the decision zone moves
+/// more than `GRIDLOCK_MOVE_M` while a compliant vehicle waits (is stopped), with no adversary
+/// involved (none in the zone, and the waiting vehicle not waiting on one). Each episode counts
+/// once, however long it lasts. A long queue that keeps creeping, or crossing traffic that
+/// flows while a queue waits, is not a gridlock.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct GridlockDetector {
+    /// Since when the zone has stood still, and where each vehicle stood then.
+    since_s: Option<f64>,
+    anchor: BTreeMap<usize, Vec2>,
+    counted: bool,
+    pub episodes: u32,
+}
+
+impl GridlockDetector {
+    /// The zone at tick `t`.
+    pub fn observe(&mut self, t: f64, zone: &[ZoneSample]) {
+        let adversary = zone.iter().any(|v| !v.compliant);
+        let waiting = zone
+            .iter()
+            .any(|v| v.compliant && v.speed_mps < STOPPED_MPS && !v.waiting_on_adversary);
+        if adversary || !waiting {
+            self.since_s = None;
+            return;
+        }
+        let known = zone
+            .iter()
+            .filter(|v| self.anchor.contains_key(&v.track))
+            .count();
+        let left = known < self.anchor.len();
+        let moved = zone.iter().any(|v| {
+            self.anchor
+                .get(&v.track)
+                .is_some_and(|p| p.dist(v.position) > GRIDLOCK_MOVE_M)
+        });
+        let Some(since) = self.since_s.filter(|_| !left && !moved) else {
+            self.since_s = Some(t);
+            self.counted = false;
+            self.anchor = zone.iter().map(|v| (v.track, v.position)).collect();
+            return;
+        };
+        for v in zone {
+            self.anchor.entry(v.track).or_insert(v.position);
+        }
+        if !self.counted && t - since >= GRIDLOCK_S {
+            self.counted = true;
+            self.episodes += 1;
+        }
+    }
+}
+
+/// The longest queue on any incoming lane: per lane, its vehicles before their conflict-zone
+/// entry slower than `QUEUE_SPEED_MPS`, plus the lane's vehicles waiting to enter.
+/// `lane_of_route` maps routes to incoming lanes; `vehicles` are (route, arc length, speed).
+pub(crate) fn longest_queue_veh(
+    x: &Intersection,
+    lane_of_route: &[usize],
+    vehicles: impl Iterator<Item = (usize, f64, f64)>,
+    waiting_per_lane: &[usize],
+) -> usize {
+    let lanes = lane_of_route.iter().max().map_or(0, |m| m + 1);
+    let mut queue = vec![0usize; lanes.max(waiting_per_lane.len())];
+    for (k, w) in waiting_per_lane.iter().enumerate() {
+        queue[k] += w;
+    }
+    for (route, s, v) in vehicles {
+        if s < x.routes[route].cz_entry_s_m && v < QUEUE_SPEED_MPS {
+            queue[lane_of_route[route]] += 1;
+        }
+    }
+    queue.into_iter().max().unwrap_or(0)
+}
 
 #[cfg(test)]
 mod tests {

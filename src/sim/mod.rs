@@ -4,22 +4,27 @@
 //! the same `Engine` the daemon runs; the simulator plays the daemon's part of building
 //! snapshots (dead-reckoning each report to the tick instant).
 
+pub mod adversary;
 pub mod campaign;
+pub mod compare;
 pub mod measures;
 pub mod output;
+mod pool;
 pub mod scenario;
+pub mod steady;
 
 use crate::bench::TimeSummary;
 use crate::config::{Config, ConfigError, GameMode};
-use crate::engine::geometry::rect_overlaps_square;
+use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::State;
 use crate::engine::{
-    reckoning_horizon_s, retention, Decision, Engine, Fallback, Retention, Snapshot, Unlimited,
-    VehicleReport,
+    reckoning_horizon_s, retention, Decision, Engine, Fallback, Intersection, Retention, Snapshot,
+    Unlimited, VehicleReport,
 };
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
-    rects_overlap, relations, Collision, PairSummary, PairTrack, VehicleSummary, VehicleTrack,
+    longest_queue_veh, path_ttc_s, rects_overlap, relations, Collision, GridlockDetector, Mover,
+    PairSummary, PairTrack, Spread, VehicleSummary, VehicleTrack, ZoneSample, LONG_STOP_S,
 };
 use scenario::{Arrival, ArrivalStream, Behaviour, Scenario};
 use serde::Serialize;
@@ -46,6 +51,10 @@ pub struct SimOptions {
     pub position_noise_m: f64,
     /// Vehicles (by id) that do not behave.
     pub adversaries: Vec<(String, Behaviour)>,
+    /// Each random arrival misbehaves with this probability (`adversary::drawn`).
+    pub adversary_rate: f64,
+    /// Throughput, delay, queues and conflicts count only after this time (s).
+    pub warmup_s: f64,
     /// Keep one row per vehicle per tick for `trajectories.csv` and the plots.
     pub record: bool,
 }
@@ -63,8 +72,23 @@ impl Default for SimOptions {
             decision_loss: 0.0,
             position_noise_m: 0.0,
             adversaries: Vec::new(),
+            adversary_rate: 0.0,
+            warmup_s: 0.0,
             record: false,
         }
+    }
+}
+
+impl SimOptions {
+    /// The same run over a lossy, late, noisy link (at least 50 ms report and 30 ms decision
+    /// latency, 10 % loss each way, 5 cm position noise): the campaign's and compare's `--lossy`.
+    pub fn with_lossy_link(mut self) -> SimOptions {
+        self.report_latency_s = self.report_latency_s.max(0.05);
+        self.decision_latency_s = self.decision_latency_s.max(0.03);
+        self.report_loss = self.report_loss.max(0.1);
+        self.decision_loss = self.decision_loss.max(0.1);
+        self.position_noise_m = self.position_noise_m.max(0.05);
+        self
     }
 }
 
@@ -89,36 +113,63 @@ pub struct TrajectoryRow {
     pub reasons: String,
 }
 
-/// The result of a run (the JSON of interfaces.md, plus more).
+/// The result of a run (the JSON of interfaces.md, plus more; every field in docs/OUTPUTS.md).
 #[derive(Debug, Clone, Serialize)]
 pub struct SimResult {
     pub scenario: String,
     pub mode: GameMode,
     pub seed: u64,
     pub duration_s: f64,
+    pub warmup_s: f64,
     pub ticks: u64,
-    /// Collisions among compliant vehicles (the number the exit status gates on).
+    /// Collisions among compliant vehicles (the exit status gates on them).
     pub collisions: u32,
     /// Collisions that involve a vehicle that does not behave.
     pub collisions_with_adversaries: u32,
     pub collision_list: Vec<Collision>,
-    /// Compliant vehicles stopped for more than 30 s.
-    pub deadlocks: u32,
-    /// Compliant vehicles stopped for longer than the deadlock threshold while waiting on an
-    /// adversary (an obstacle the supervisor keeps them behind): counted apart from deadlocks.
+    /// Periods of 30 s in which the whole zone stood still while a compliant vehicle waited,
+    /// with no adversary involved (the exit status gates on them).
+    pub gridlocks: u32,
+    /// Compliant vehicles stopped for more than 30 s (queues at oversaturation do this).
+    pub long_stops: u32,
+    /// The longest stop of a compliant vehicle not held by an adversary (s).
+    pub longest_wait_s: f64,
+    /// Compliant vehicles stopped for more than 30 s while waiting on an adversary (an
+    /// obstacle the supervisor keeps them behind): counted apart from long stops.
     pub blocked_by_adversaries: u32,
     pub completed: u32,
     pub emergency_stops: u32,
     pub comfort_exceedances: u32,
+    /// Per vehicle that was in the run.
+    pub emergency_stops_per_vehicle: f64,
+    pub comfort_exceedances_per_vehicle: f64,
     pub system_v_rms_mps: f64,
+    /// Vehicles that left the zone after the warm-up, per hour of measured time.
     pub throughput_vph: f64,
+    /// Delay of the vehicles that arrived after the warm-up and left (s).
+    pub delay_s: Spread,
+    /// HCM level of service of the mean delay.
+    pub los: Option<&'static str>,
+    pub queue_length_p95_veh: f64,
     /// Vehicles that arrived but were still waiting to enter at the end.
     pub waiting_to_enter: u32,
+    /// Vehicles that arrived after the warm-up (entered or still waiting), and of those the
+    /// ones still waiting to enter at the end.
+    pub arrived_after_warmup: u32,
+    pub waiting_after_warmup: u32,
+    /// Vehicles that were in the zone at or after the warm-up.
+    pub vehicles_after_warmup: u32,
+    /// Pairs whose TTC after the warm-up fell below 1.5 s, and per 1000 vehicles of the above.
+    pub conflicts: u32,
+    pub conflicts_per_1000_vehicles: f64,
     pub vehicles: Vec<VehicleSummary>,
     pub pairs: Vec<PairSummary>,
     pub solve_ms: TimeSummary,
     pub fallbacks: u64,
     pub overrides: u64,
+    /// Wall-clock time of the run (s), and simulated seconds per wall second.
+    pub wall_s: f64,
+    pub sim_speed_x: f64,
     #[serde(skip)]
     pub trajectory: Vec<TrajectoryRow>,
 }
@@ -130,6 +181,11 @@ impl SimResult {
             .iter()
             .filter_map(|p| p.min_ttc_s)
             .reduce(f64::min)
+    }
+
+    /// Smallest post-encroachment time over all pairs.
+    pub fn min_pet_s(&self) -> Option<f64> {
+        self.pairs.iter().filter_map(|p| p.pet_s).reduce(f64::min)
     }
 }
 
@@ -148,7 +204,21 @@ struct Live {
     last_decision: Option<Decision>,
 }
 
-const DEADLOCK_S: f64 = 30.0;
+/// What a run counts as it goes, beyond the vehicles' and pairs' own tracks.
+#[derive(Default)]
+struct Tally {
+    ticks: u64,
+    solve_ms: Vec<f64>,
+    fallbacks: u64,
+    overrides: u64,
+    emergencies: u32,
+    comfort: u32,
+    collisions: Vec<Collision>,
+    collided: std::collections::BTreeSet<(usize, usize)>,
+    gridlock: GridlockDetector,
+    /// The longest queue at each tick after the warm-up.
+    queue_veh: Vec<f64>,
+}
 
 /// Runs a scenario.
 pub fn run(
@@ -157,6 +227,7 @@ pub fn run(
     options: &SimOptions,
     progress: &mut dyn FnMut(f64, f64, usize),
 ) -> Result<SimResult, ConfigError> {
+    let wall = Instant::now();
     let mut cfg = config.clone();
     cfg.game.mode = options.mode;
     let mut engine = Engine::new(cfg.clone())?;
@@ -173,6 +244,7 @@ pub fn run(
         stop_margin_m: cfg.safety.stop_margin_m,
     };
     let validity_s = f64::from(cfg.tick.decision_validity_ticks) * period;
+    let lane_of_route = scenario::incoming_lanes(&x);
     let mut rng = SplitMix64::new(options.seed ^ 0xC0FF_EE00);
     let gauss = |rng: &mut SplitMix64| {
         let u1 = rng.uniform(1e-12, 1.0);
@@ -193,24 +265,17 @@ pub fn run(
     let mut live: Vec<Live> = Vec::new();
     let mut tracks: Vec<VehicleTrack> = Vec::new();
     let mut pairs: BTreeMap<(usize, usize), PairTrack> = BTreeMap::new();
-    let mut collisions: Vec<Collision> = Vec::new();
-    let mut collided: std::collections::BTreeSet<(usize, usize)> = Default::default();
-    let mut solve_ms = Vec::new();
-    let (mut fallbacks, mut overrides, mut emergencies, mut comfort) = (0u64, 0u64, 0u32, 0u32);
+    let mut tally = Tally::default();
     let mut trajectory = Vec::new();
-    let mut ticks = 0u64;
-    let behaviour_of = |id: &str| {
+    let named = |id: &str| {
         options
             .adversaries
             .iter()
             .find(|(a, _)| a == id)
-            .map_or(Behaviour::Compliant, |(_, b)| *b)
+            .map(|(_, b)| *b)
     };
     let spawn = |a: Arrival, t: f64, live: &mut Vec<Live>, tracks: &mut Vec<VehicleTrack>| {
-        let behaviour = match a.behaviour {
-            Behaviour::Compliant => behaviour_of(&a.id),
-            b => b,
-        };
+        let behaviour = named(&a.id).unwrap_or(a.behaviour);
         let sim = SimVehicle::on_route(
             a.id.clone(),
             &x,
@@ -225,6 +290,7 @@ pub fn run(
             a.kappa,
             a.route,
             behaviour == Behaviour::Compliant,
+            a.time_s,
             t,
             a.s_m,
         ));
@@ -253,15 +319,24 @@ pub fn run(
             }
             if let Some(stream) = stream.as_mut() {
                 stream.arrive(t);
+                // Each lane admits at most one vehicle a tick, so one look at the vehicles
+                // already in serves every lane.
+                let entered: Vec<(usize, f64, f64)> = live
+                    .iter()
+                    .map(|l| {
+                        let lane = lane_of_route[l.sim.route];
+                        (lane, l.sim.route_s_m(&x), l.sim.state.speed_mps)
+                    })
+                    .collect();
                 for lane in 0..stream.waiting.len() {
                     let Some(first) = stream.waiting[lane].first().cloned() else {
                         continue;
                     };
                     // The entry is clear when the last vehicle on this lane is far enough in.
-                    let last = live
+                    let last = entered
                         .iter()
-                        .filter(|l| stream.lane_of(l.sim.route) == lane)
-                        .map(|l| (l.sim.route_s_m(&x), l.sim.state.speed_mps))
+                        .filter(|e| e.0 == lane)
+                        .map(|e| (e.1, e.2))
                         .min_by(|a, b| a.0.total_cmp(&b.0));
                     let clear = last
                         .is_none_or(|(s, _)| s >= params.length_m + 1.5 * first.speed_mps + 2.0);
@@ -270,6 +345,7 @@ pub fn run(
                         if let Some((_, v)) = last {
                             a.speed_mps = a.speed_mps.min(v + 1.0);
                         }
+                        a.behaviour = adversary::drawn(options.seed, &a, options.adversary_rate);
                         spawn(a, t, &mut live, &mut tracks);
                     }
                 }
@@ -322,21 +398,21 @@ pub fn run(
                 })
                 .collect();
             let snapshot = Snapshot {
-                tick: ticks,
+                tick: tally.ticks,
                 vehicles,
             };
             let start = Instant::now();
             let out = engine
                 .step(&snapshot, &mut Unlimited)
                 .expect("the simulator builds valid snapshots");
-            solve_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            ticks += 1;
+            tally.solve_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            tally.ticks += 1;
             let r = &out.report;
-            fallbacks +=
+            tally.fallbacks +=
                 u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
-            overrides += u64::from(r.safety.overrides);
-            emergencies += r.safety.emergencies;
-            comfort += r.safety.comfort_exceedances;
+            tally.overrides += u64::from(r.safety.overrides);
+            tally.emergencies += r.safety.emergencies;
+            tally.comfort += r.safety.comfort_exceedances;
             for d in out.decisions {
                 let Some(l) = live.iter_mut().find(|l| l.sim.id == d.vehicle_id) else {
                     continue;
@@ -394,75 +470,37 @@ pub fn run(
         let t_next = t + dt;
 
         // Measures: footprints every sub-step; the rest at ticks.
-        for i in 0..live.len() {
-            for j in i + 1..live.len() {
-                let (a, b) = (&live[i], &live[j]);
-                let fa = (
-                    a.sim.position(),
-                    a.sim.state.heading_rad,
-                    params.length_m,
-                    params.width_m,
-                );
-                let fb = (
-                    b.sim.position(),
-                    b.sim.state.heading_rad,
-                    params.length_m,
-                    params.width_m,
-                );
-                let key = (a.track.min(b.track), a.track.max(b.track));
-                if a.sim.position().dist(b.sim.position()) < params.length_m + 0.5
-                    && rects_overlap(fa, fb)
-                    && collided.insert(key)
-                {
-                    collisions.push(Collision {
-                        a: a.sim.id.clone(),
-                        b: b.sim.id.clone(),
-                        time_s: t_next,
-                        among_compliant: a.behaviour == Behaviour::Compliant
-                            && b.behaviour == Behaviour::Compliant,
-                    });
-                }
-            }
-        }
+        footprint_collisions(&live, params, t_next, &mut tally);
         if step % steps_per_tick == 0 {
             let s_now: Vec<f64> = live.iter().map(|l| l.sim.route_s_m(&x)).collect();
+            let measured = t_next >= options.warmup_s;
             // Pairs first: they compare with the positions of the previous tick.
-            for i in 0..live.len() {
-                for j in i + 1..live.len() {
-                    let (a, b) = (&live[i], &live[j]);
-                    let (ta, tb) = (a.track.min(b.track), a.track.max(b.track));
-                    let (la, lb) = if a.track < b.track { (a, b) } else { (b, a) };
-                    let (sa, sb) = if a.track < b.track {
-                        (s_now[i], s_now[j])
-                    } else {
-                        (s_now[j], s_now[i])
-                    };
-                    let entry = pairs.entry((ta, tb)).or_insert_with(|| {
-                        PairTrack::new(ta, tb, relations(&x, la.sim.route, lb.sim.route))
-                    });
-                    if entry.relations.is_empty() {
-                        continue;
-                    }
-                    let prev = (tracks[ta].s_last_m, tracks[tb].s_last_m);
-                    entry.sample(
-                        t_next,
-                        (
-                            sa,
-                            la.sim.state.speed_mps,
-                            params.length_m,
-                            la.sim.position(),
-                        ),
-                        (
-                            sb,
-                            lb.sim.state.speed_mps,
-                            params.length_m,
-                            lb.sim.position(),
-                        ),
-                        Some(prev),
-                    );
-                }
-            }
+            sample_pairs(
+                &x, &live, &s_now, &tracks, &mut pairs, params, t_next, measured,
+            );
             let blocked = waiting_on_adversaries(&live);
+            let zone: Vec<ZoneSample> = live
+                .iter()
+                .map(|l| ZoneSample {
+                    track: l.track,
+                    position: l.sim.position(),
+                    speed_mps: l.sim.state.speed_mps,
+                    compliant: l.behaviour == Behaviour::Compliant,
+                    waiting_on_adversary: blocked.contains(l.sim.id.as_str()),
+                })
+                .collect();
+            tally.gridlock.observe(t_next, &zone);
+            if measured {
+                let waiting: Vec<usize> = stream
+                    .as_ref()
+                    .map_or(Vec::new(), |s| s.waiting.iter().map(Vec::len).collect());
+                let on_lanes = live
+                    .iter()
+                    .zip(&s_now)
+                    .map(|(l, &s)| (l.sim.route, s, l.sim.state.speed_mps));
+                let q = longest_queue_veh(&x, &lane_of_route, on_lanes, &waiting);
+                tally.queue_veh.push(q as f64);
+            }
             for (k, l) in live.iter().enumerate() {
                 tracks[l.track].sample(
                     t_next,
@@ -473,30 +511,7 @@ pub fn run(
                     blocked.contains(l.sim.id.as_str()),
                 );
                 if options.record {
-                    let d = l.last_decision.as_ref();
-                    trajectory.push(TrajectoryRow {
-                        time_s: t_next,
-                        id: l.sim.id.clone(),
-                        x_m: l.sim.state.x_m,
-                        y_m: l.sim.state.y_m,
-                        heading_rad: l.sim.state.heading_rad,
-                        speed_mps: l.sim.state.speed_mps,
-                        accel_mps2: l.sim.accel_mps2,
-                        steer_rad: l.sim.steer_rad,
-                        route_s_m: s_now[k],
-                        class: d.map_or("", |d| d.class.as_str()),
-                        participation: d.map_or(0.0, |d| d.participation),
-                        fallback: d.map_or(Fallback::None, |d| d.fallback).as_str(),
-                        overridden: d.is_some_and(|d| d.overridden()),
-                        priority: d.and_then(|d| d.priority),
-                        reasons: d.map_or(String::new(), |d| {
-                            d.overrides
-                                .iter()
-                                .map(|r| r.describe())
-                                .collect::<Vec<_>>()
-                                .join(";")
-                        }),
-                    });
+                    trajectory.push(trajectory_row(t_next, l, s_now[k]));
                 }
             }
             progress(t_next, duration, live.len());
@@ -504,8 +519,7 @@ pub fn run(
 
         // Vehicles that left the decision zone.
         live.retain(|l| {
-            let s = l.sim.route_s_m(&x);
-            let gone = s >= x.routes[l.sim.route].path.length_m;
+            let gone = past_route_end(&x.routes[l.sim.route].path, l.sim.position());
             if gone {
                 tracks[l.track].exit_s = Some(t_next);
             }
@@ -517,9 +531,200 @@ pub fn run(
         }
     }
     let end_s = step as f64 * dt;
+    let waiting_arrivals_s: Vec<f64> = stream.as_ref().map_or(Vec::new(), |s| {
+        s.waiting.iter().flatten().map(|a| a.time_s).collect()
+    });
+    let mut r = finish(
+        scenario,
+        options,
+        &x,
+        v_max,
+        end_s,
+        &tracks,
+        &pairs,
+        &waiting_arrivals_s,
+        tally,
+    );
+    r.trajectory = trajectory;
+    r.wall_s = wall.elapsed().as_secs_f64();
+    r.sim_speed_x = r.duration_s / r.wall_s.max(1e-9);
+    Ok(r)
+}
 
+/// Whether a vehicle at `p` has left by the end of its route: `route_s_m` ≥ the route's
+/// length. Only the last segment can put a projection there, so a foot point well inside that
+/// segment settles it without projecting on the whole path (the same answer, a fraction of the
+/// work, at every sub-step).
+fn past_route_end(path: &Path, p: crate::engine::geometry::Vec2) -> bool {
+    let n = path.segments.len();
+    let last = &path.segments[n - 1];
+    let is_line = matches!(last, Segment::Line { .. });
+    let t_min = if n == 1 && is_line {
+        f64::NEG_INFINITY
+    } else {
+        0.0
+    };
+    let t_max = if is_line {
+        f64::INFINITY
+    } else {
+        last.length_m()
+    };
+    let (t, _, _) = last.project(p, t_min, t_max);
+    if t < last.length_m() - 1e-6 {
+        return false;
+    }
+    path.project(p).s_m >= path.length_m
+}
+
+/// Footprints that overlap after a sub-step, each pair recorded once. Only centres closer
+/// than a length and a half-metre can overlap: a sweep over the vehicles sorted by x finds
+/// those candidates without looking at every pair; they are checked in the order of the full
+/// double loop, so the collision list is the same.
+fn footprint_collisions(
+    live: &[Live],
+    params: crate::engine::vehicle_model::VehicleParams,
+    t_next: f64,
+    tally: &mut Tally,
+) {
+    let reach_m = params.length_m + 0.5;
+    let pos: Vec<_> = live.iter().map(|l| l.sim.position()).collect();
+    let mut by_x: Vec<usize> = (0..live.len()).collect();
+    by_x.sort_by(|&i, &j| pos[i].x.total_cmp(&pos[j].x));
+    let mut near: Vec<(usize, usize)> = Vec::new();
+    for (k, &i) in by_x.iter().enumerate() {
+        for &j in &by_x[k + 1..] {
+            if pos[j].x - pos[i].x >= reach_m {
+                break;
+            }
+            if pos[i].dist(pos[j]) < reach_m {
+                near.push((i.min(j), i.max(j)));
+            }
+        }
+    }
+    near.sort_unstable();
+    for (i, j) in near {
+        let (a, b) = (&live[i], &live[j]);
+        let fa = (
+            pos[i],
+            a.sim.state.heading_rad,
+            params.length_m,
+            params.width_m,
+        );
+        let fb = (
+            pos[j],
+            b.sim.state.heading_rad,
+            params.length_m,
+            params.width_m,
+        );
+        let key = (a.track.min(b.track), a.track.max(b.track));
+        if rects_overlap(fa, fb) && tally.collided.insert(key) {
+            tally.collisions.push(Collision {
+                a: a.sim.id.clone(),
+                b: b.sim.id.clone(),
+                time_s: t_next,
+                among_compliant: a.behaviour == Behaviour::Compliant
+                    && b.behaviour == Behaviour::Compliant,
+            });
+        }
+    }
+}
+
+/// One tick's sample of every pair of vehicles whose routes relate: distance, TTC along the
+/// routes, arrival-time gap, passage times. `s_now` are the vehicles' arc lengths now, the
+/// tracks still hold the previous tick's.
+#[allow(clippy::too_many_arguments)]
+fn sample_pairs(
+    x: &Intersection,
+    live: &[Live],
+    s_now: &[f64],
+    tracks: &[VehicleTrack],
+    pairs: &mut BTreeMap<(usize, usize), PairTrack>,
+    params: crate::engine::vehicle_model::VehicleParams,
+    t_next: f64,
+    measured: bool,
+) {
+    for i in 0..live.len() {
+        for j in i + 1..live.len() {
+            let (i, j) = if live[i].track < live[j].track {
+                (i, j)
+            } else {
+                (j, i)
+            };
+            let (la, lb) = (&live[i], &live[j]);
+            let entry = pairs.entry((la.track, lb.track)).or_insert_with(|| {
+                PairTrack::new(la.track, lb.track, relations(x, la.sim.route, lb.sim.route))
+            });
+            if entry.relations.is_empty() {
+                continue;
+            }
+            let mover = |l: &Live, s: f64| Mover {
+                route: l.sim.route,
+                s_m: s,
+                speed_mps: l.sim.state.speed_mps,
+            };
+            let ttc = path_ttc_s(
+                x,
+                mover(la, s_now[i]),
+                mover(lb, s_now[j]),
+                params.length_m,
+                params.width_m,
+            );
+            let prev = (tracks[la.track].s_last_m, tracks[lb.track].s_last_m);
+            entry.sample(
+                t_next,
+                (s_now[i], la.sim.state.speed_mps, la.sim.position()),
+                (s_now[j], lb.sim.state.speed_mps, lb.sim.position()),
+                Some(prev),
+                ttc,
+                measured,
+            );
+        }
+    }
+}
+
+/// One row of `trajectories.csv`.
+fn trajectory_row(t: f64, l: &Live, s_m: f64) -> TrajectoryRow {
+    let d = l.last_decision.as_ref();
+    TrajectoryRow {
+        time_s: t,
+        id: l.sim.id.clone(),
+        x_m: l.sim.state.x_m,
+        y_m: l.sim.state.y_m,
+        heading_rad: l.sim.state.heading_rad,
+        speed_mps: l.sim.state.speed_mps,
+        accel_mps2: l.sim.accel_mps2,
+        steer_rad: l.sim.steer_rad,
+        route_s_m: s_m,
+        class: d.map_or("", |d| d.class.as_str()),
+        participation: d.map_or(0.0, |d| d.participation),
+        fallback: d.map_or(Fallback::None, |d| d.fallback).as_str(),
+        overridden: d.is_some_and(|d| d.overridden()),
+        priority: d.and_then(|d| d.priority),
+        reasons: d.map_or(String::new(), |d| {
+            d.overrides
+                .iter()
+                .map(|r| r.describe())
+                .collect::<Vec<_>>()
+                .join(";")
+        }),
+    }
+}
+
+/// The result of a finished run from its tracks and tallies.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    scenario: &Scenario,
+    options: &SimOptions,
+    x: &Intersection,
+    v_max: f64,
+    end_s: f64,
+    tracks: &[VehicleTrack],
+    pairs: &BTreeMap<(usize, usize), PairTrack>,
+    waiting_arrivals_s: &[f64],
+    tally: Tally,
+) -> SimResult {
     let summaries: Vec<VehicleSummary> =
-        tracks.iter().map(|t| t.summary(&x, end_s, v_max)).collect();
+        tracks.iter().map(|t| t.summary(x, end_s, v_max)).collect();
     let done: Vec<&VehicleSummary> = summaries
         .iter()
         .filter(|s| s.exit_time_s.is_some())
@@ -534,54 +739,96 @@ pub fn run(
     } else {
         (rms_base.iter().map(|s| s.v_rms_mps.powi(2)).sum::<f64>() / rms_base.len() as f64).sqrt()
     };
-    let deadlocks = tracks
-        .iter()
-        .filter(|t| t.compliant && t.longest_stop_s > DEADLOCK_S)
+    let compliant = || tracks.iter().filter(|t| t.compliant);
+    let long_stops = compliant()
+        .filter(|t| t.longest_stop_s > LONG_STOP_S)
         .count() as u32;
-    let blocked_by_adversaries = tracks
-        .iter()
-        .filter(|t| t.compliant && t.longest_blocked_stop_s > DEADLOCK_S)
+    let blocked_by_adversaries = compliant()
+        .filter(|t| t.longest_blocked_stop_s > LONG_STOP_S)
         .count() as u32;
-    let pair_summaries = pairs
-        .values()
-        .filter(|p| !p.relations.is_empty() && p.min_distance_m.is_finite())
+    let longest_wait_s = compliant().map(|t| t.longest_stop_s).fold(0.0, f64::max);
+    let related = || {
+        pairs
+            .values()
+            .filter(|p| !p.relations.is_empty() && p.min_distance_m.is_finite())
+    };
+    let pair_summaries = related()
         .map(|p| PairSummary {
             a: tracks[p.a].id.clone(),
             b: tracks[p.b].id.clone(),
             kind: p.kind(),
             min_distance_m: p.min_distance_m,
             min_ttc_s: p.min_ttc_s,
+            start_ttc_s: p.start_ttc_s,
+            min_dttc_s: p.min_dttc_s,
             pet_s: p.pet_s(),
         })
         .collect();
-    let waiting = stream
-        .as_ref()
-        .map_or(0, |s| s.waiting.iter().map(Vec::len).sum::<usize>()) as u32;
-    Ok(SimResult {
+    let conflicts = related().filter(|p| p.is_conflict()).count() as u32;
+    let present = tracks
+        .iter()
+        .filter(|t| t.present_after(options.warmup_s))
+        .count() as u32;
+    let per_vehicle = |n: u32| f64::from(n) / tracks.len().max(1) as f64;
+    let steady = steady::steady_state(
+        options.mode,
+        options.warmup_s,
+        end_s,
+        &summaries,
+        waiting_arrivals_s,
+        tally.queue_veh,
+    );
+    SimResult {
         scenario: scenario.name.clone(),
         mode: options.mode,
         seed: options.seed,
         duration_s: end_s,
-        ticks,
-        collisions: collisions.iter().filter(|c| c.among_compliant).count() as u32,
-        collisions_with_adversaries: collisions.iter().filter(|c| !c.among_compliant).count()
-            as u32,
-        collision_list: collisions,
-        deadlocks,
+        warmup_s: options.warmup_s,
+        ticks: tally.ticks,
+        collisions: tally
+            .collisions
+            .iter()
+            .filter(|c| c.among_compliant)
+            .count() as u32,
+        collisions_with_adversaries: tally
+            .collisions
+            .iter()
+            .filter(|c| !c.among_compliant)
+            .count() as u32,
+        collision_list: tally.collisions,
+        gridlocks: tally.gridlock.episodes,
+        long_stops,
+        longest_wait_s,
         blocked_by_adversaries,
         completed: done.len() as u32,
-        emergency_stops: emergencies,
-        comfort_exceedances: comfort,
+        emergency_stops: tally.emergencies,
+        comfort_exceedances: tally.comfort,
+        emergency_stops_per_vehicle: per_vehicle(tally.emergencies),
+        comfort_exceedances_per_vehicle: per_vehicle(tally.comfort),
         system_v_rms_mps: system_v_rms,
-        throughput_vph: done.len() as f64 * 3600.0 / end_s.max(1e-9),
-        waiting_to_enter: waiting,
+        throughput_vph: steady.throughput_vph,
+        delay_s: steady.delay_s,
+        los: steady.los,
+        queue_length_p95_veh: steady.queue_length_p95_veh,
+        waiting_to_enter: waiting_arrivals_s.len() as u32,
+        arrived_after_warmup: steady.arrived_after_warmup,
+        waiting_after_warmup: steady.waiting_after_warmup,
+        vehicles_after_warmup: present,
+        conflicts,
+        conflicts_per_1000_vehicles: if present > 0 {
+            1000.0 * f64::from(conflicts) / f64::from(present)
+        } else {
+            0.0
+        },
         vehicles: summaries,
         pairs: pair_summaries,
-        solve_ms: TimeSummary::of(&solve_ms),
-        fallbacks,
-        overrides,
-        trajectory,
-    })
+        solve_ms: TimeSummary::of(&tally.solve_ms),
+        fallbacks: tally.fallbacks,
+        overrides: tally.overrides,
+        wall_s: 0.0,
+        sim_speed_x: 0.0,
+        trajectory: Vec::new(),
+    }
 }
 
 /// The vehicles that wait on an adversary this tick: the adversaries themselves, and every

@@ -68,12 +68,14 @@ pub fn table(r: &SimResult) -> String {
     if !pairs.is_empty() {
         let _ = writeln!(
             o,
-            "\n{:<8} {:<8} {:<10} {:>10} {:>9} {:>7}{}",
+            "\n{:<8} {:<8} {:<10} {:>10} {:>9} {:>11} {:>10} {:>7}{}",
             "pair",
             "",
             "kind",
             "min dist m",
             "min TTC s",
+            "start TTC s",
+            "min dTTC s",
             "PET s",
             if many { "   (10 lowest TTC)" } else { "" }
         );
@@ -81,33 +83,56 @@ pub fn table(r: &SimResult) -> String {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
             let _ = writeln!(
                 o,
-                "{:<8} {:<8} {:<10} {:>10.2} {:>9} {:>7}",
+                "{:<8} {:<8} {:<10} {:>10.2} {:>9} {:>11} {:>10} {:>7}",
                 p.a,
                 p.b,
                 p.kind,
                 p.min_distance_m,
                 f(p.min_ttc_s),
+                f(p.start_ttc_s),
+                f(p.min_dttc_s),
                 f(p.pet_s)
             );
         }
     }
     let _ = writeln!(
         o,
-        "\ncollisions {} (with adversaries {})  deadlocks {} (blocked by adversaries {})  emergency stops {}  comfort exceedances {}",
+        "\ncollisions {} (with adversaries {})  gridlocks {}  long stops {} (longest wait {:.1} s; blocked by adversaries {})",
         r.collisions,
         r.collisions_with_adversaries,
-        r.deadlocks,
+        r.gridlocks,
+        r.long_stops,
+        r.longest_wait_s,
         r.blocked_by_adversaries,
-        r.emergency_stops,
-        r.comfort_exceedances
     );
     let _ = writeln!(
         o,
-        "completed {}  throughput {:.0} veh/h  waiting to enter {}  min TTC {}",
-        r.completed,
-        r.throughput_vph,
-        r.waiting_to_enter,
+        "emergency stops {} ({:.3} per vehicle)  comfort exceedances {} ({:.3} per vehicle)  conflicts {} ({:.1} per 1000 vehicles)  min TTC {}",
+        r.emergency_stops,
+        r.emergency_stops_per_vehicle,
+        r.comfort_exceedances,
+        r.comfort_exceedances_per_vehicle,
+        r.conflicts,
+        r.conflicts_per_1000_vehicles,
         r.min_ttc_s().map_or("-".into(), |v| format!("{v:.2} s"))
+    );
+    let _ = writeln!(
+        o,
+        "after the {:.0} s warm-up: throughput {:.0} veh/h  delay mean {:.2} p50 {:.2} p95 {:.2} max {:.2} s (n = {})  LOS {}  queue p95 {:.0} veh",
+        r.warmup_s,
+        r.throughput_vph,
+        r.delay_s.mean,
+        r.delay_s.p50,
+        r.delay_s.p95,
+        r.delay_s.max,
+        r.delay_s.count,
+        r.los.unwrap_or("-"),
+        r.queue_length_p95_veh
+    );
+    let _ = writeln!(
+        o,
+        "completed {}  waiting to enter {}  simulated {:.1}x real time",
+        r.completed, r.waiting_to_enter, r.sim_speed_x
     );
     let _ = writeln!(
         o,
@@ -407,5 +432,60 @@ fn series_svg(
     }
     legend(&mut o, &ids, 620.0, 50.0);
     o.push_str("</svg>\n");
+    o
+}
+
+/// The side-by-side table of `rsu compare`: one line per mode and demand.
+pub fn compare_table(s: &super::compare::CompareSummary) -> String {
+    let mut o = String::new();
+    let pm = |v: f64, se: Option<f64>, digits: usize| match se {
+        Some(se) => format!("{v:.digits$} ± {se:.digits$}"),
+        None => format!("{v:.digits$}"),
+    };
+    let _ = writeln!(
+        o,
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "mode",
+        "demand",
+        "seeds",
+        "throughput",
+        "delay mean",
+        "delay95",
+        "LOS",
+        "confl/1000",
+        "min PET",
+        "e-stop/v",
+        "coll",
+        "grid",
+        "waiting",
+        "solve99",
+        "speed"
+    );
+    let _ = writeln!(
+        o,
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "", "", "s", "", "", "", "veh", "ms", "x"
+    );
+    for r in &s.results {
+        let _ = writeln!(
+            o,
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>4} {:>10.1} {:>7} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
+            r.mode.as_str(),
+            r.demand_vph,
+            r.seeds,
+            pm(r.throughput_vph, r.throughput_vph_se, 0),
+            pm(r.delay_s.mean, r.delay_s.mean_se, 1),
+            r.delay_s.p95,
+            r.los.unwrap_or("-"),
+            r.conflicts_per_1000_vehicles,
+            r.min_pet_s.map_or("-".to_string(), |v| format!("{v:.2}")),
+            r.emergency_stops_per_vehicle,
+            r.collisions,
+            r.gridlocks,
+            r.waiting_to_enter,
+            r.solve_ms_p99,
+            r.sim_speed_x
+        );
+    }
     o
 }

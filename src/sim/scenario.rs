@@ -132,6 +132,22 @@ pub fn build(name: &str, x: &Intersection, demand_vph: Option<f64>, seed: u64) -
     })
 }
 
+/// The incoming lane of each route (by route index): lanes are (entry arm, lane) pairs,
+/// numbered in the order the routes first name them, the numbering `ArrivalStream` uses.
+pub fn incoming_lanes(x: &Intersection) -> Vec<usize> {
+    let mut lanes: Vec<(u8, u32)> = Vec::new();
+    x.routes
+        .iter()
+        .map(|r| {
+            let key = (r.entry_arm, r.lane);
+            lanes.iter().position(|k| *k == key).unwrap_or_else(|| {
+                lanes.push(key);
+                lanes.len() - 1
+            })
+        })
+        .collect()
+}
+
 /// Poisson arrival times per incoming lane and the routes the arrivals take.
 pub struct ArrivalStream {
     rng: SplitMix64,
@@ -145,21 +161,17 @@ pub struct ArrivalStream {
 
 impl ArrivalStream {
     pub fn new(x: &Intersection, traffic: RandomTraffic) -> ArrivalStream {
-        let mut lanes: Vec<(u8, u32, Vec<usize>)> = Vec::new();
-        for (i, r) in x.routes.iter().enumerate() {
-            match lanes
-                .iter_mut()
-                .find(|(a, l, _)| *a == r.entry_arm && *l == r.lane)
-            {
-                Some(e) => e.2.push(i),
-                None => lanes.push((r.entry_arm, r.lane, vec![i])),
-            }
+        let lane_of = incoming_lanes(x);
+        let n = lane_of.iter().max().map_or(0, |m| m + 1);
+        let mut routes: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (i, &l) in lane_of.iter().enumerate() {
+            routes[l].push(i);
         }
         let mut rng = SplitMix64::new(traffic.seed ^ 0x0005_EED0_FA11);
         let mean = 3600.0 / traffic.demand_vph.max(1e-9);
-        let lanes: Vec<(Vec<usize>, f64)> = lanes
+        let lanes: Vec<(Vec<usize>, f64)> = routes
             .into_iter()
-            .map(|(_, _, r)| {
+            .map(|r| {
                 let t = -mean * (1.0 - rng.uniform(0.0, 1.0)).ln();
                 (r, t)
             })

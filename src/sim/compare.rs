@@ -1,0 +1,369 @@
+//! `rsu compare`: every control mode on identical seeded demand, side by side, so that a
+//! difference in throughput, delay or safety is the control's and not the traffic's. The
+//! arrival stream depends only on (seed, demand) (`ArrivalStream` draws nothing from the mode),
+//! and so do the drawn adversaries (`adversary::drawn`). Rows give the mean over seeds with its
+//! standard error where the seeds' spread matters (throughput, mean delay) and pooled figures
+//! where a run-by-run mean would hide the tail (delay p95, conflicts per 1000 vehicles, min PET).
+
+use super::campaign::run_job;
+use super::measures::{level_of_service, nearest_rank};
+use super::pool::run_jobs;
+use super::SimOptions;
+use crate::config::{Config, ConfigError, GameMode};
+use crate::engine::Intersection;
+use serde::Serialize;
+use std::path::Path;
+
+/// One comparison's set-up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompareSpec {
+    /// The scenario of every run (random traffic unless told).
+    pub scenario: String,
+    pub modes: Vec<GameMode>,
+    pub demands_vph: Vec<f64>,
+    pub seeds: u64,
+    pub duration_s: f64,
+    /// Every run over the lossy, late, noisy link (`SimOptions::with_lossy_link`).
+    pub lossy: bool,
+    pub threads: usize,
+    /// Warm-up, adversary rate and link of every run (its mode is replaced by each of `modes`).
+    pub base: SimOptions,
+}
+
+/// Mean delay with its standard error over seeds, and the pooled 95th percentile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DelayRow {
+    pub mean: f64,
+    pub mean_se: Option<f64>,
+    pub p95: f64,
+}
+
+/// One mode at one demand, over its seeds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CompareRow {
+    pub mode: GameMode,
+    pub demand_vph: f64,
+    /// Runs (seeds) behind the row.
+    pub seeds: usize,
+    pub duration_s: f64,
+    pub warmup_s: f64,
+    pub lossy: bool,
+    pub throughput_vph: f64,
+    /// Standard error of the mean over seeds; none with a single seed.
+    pub throughput_vph_se: Option<f64>,
+    pub delay_s: DelayRow,
+    pub los: Option<&'static str>,
+    pub conflicts_per_1000_vehicles: f64,
+    pub min_ttc_s: Option<f64>,
+    pub min_pet_s: Option<f64>,
+    pub emergency_stops_per_vehicle: f64,
+    pub comfort_exceedances_per_vehicle: f64,
+    pub collisions: u32,
+    pub collisions_with_adversaries: u32,
+    pub gridlocks: u32,
+    pub long_stops: u32,
+    /// Mean over seeds of the vehicles still waiting to enter at the end.
+    pub waiting_to_enter: f64,
+    pub queue_length_p95_veh: f64,
+    /// The worst run's 99th percentile of solve time per tick.
+    pub solve_ms_p99: f64,
+    /// Simulated seconds per wall second of one run, over the row's runs.
+    pub sim_speed_x: f64,
+}
+
+/// The comparison: one row per (mode, demand), modes in the order asked.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CompareSummary {
+    pub results: Vec<CompareRow>,
+}
+
+impl CompareSummary {
+    /// Runs with a collision among compliant vehicles or a gridlock (the exit status).
+    pub fn failures(&self) -> (u32, u32) {
+        self.results
+            .iter()
+            .fold((0, 0), |(c, g), r| (c + r.collisions, g + r.gridlocks))
+    }
+}
+
+/// What one run contributes to its row.
+struct Digest {
+    throughput_vph: f64,
+    delay_mean_s: Option<f64>,
+    delays_s: Vec<f64>,
+    arrived: u32,
+    waiting_after_warmup: u32,
+    conflicts: u32,
+    present: u32,
+    vehicles: usize,
+    min_ttc_s: Option<f64>,
+    min_pet_s: Option<f64>,
+    emergencies: u32,
+    comfort: u32,
+    collisions: u32,
+    collisions_with_adversaries: u32,
+    gridlocks: u32,
+    long_stops: u32,
+    waiting_to_enter: u32,
+    queue_p95_veh: f64,
+    solve_ms_p99: f64,
+    simulated_s: f64,
+    wall_s: f64,
+}
+
+/// Runs every mode × demand × seed; `progress(done, total)` after each run.
+pub fn compare(
+    config: &Config,
+    spec: &CompareSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<CompareSummary, ConfigError> {
+    let x = Intersection::from_config(config)?;
+    let mut jobs: Vec<(GameMode, f64, u64)> = Vec::new();
+    for &mode in &spec.modes {
+        for &d in &spec.demands_vph {
+            jobs.extend((0..spec.seeds).map(|seed| (mode, d, seed)));
+        }
+    }
+    let work = |&(mode, demand, seed): &(GameMode, f64, u64)| {
+        let base = SimOptions {
+            mode,
+            ..spec.base.clone()
+        };
+        let job = (demand, seed, spec.lossy);
+        let r = run_job(config, &x, &spec.scenario, &base, spec.duration_s, job)?;
+        Ok(r.map(|r| {
+            let delays_s = r
+                .vehicles
+                .iter()
+                .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
+                .map(|v| v.delay_s)
+                .collect();
+            Digest {
+                throughput_vph: r.throughput_vph,
+                delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
+                delays_s,
+                arrived: r.arrived_after_warmup,
+                waiting_after_warmup: r.waiting_after_warmup,
+                conflicts: r.conflicts,
+                present: r.vehicles_after_warmup,
+                vehicles: r.vehicles.len(),
+                min_ttc_s: r.min_ttc_s(),
+                min_pet_s: r.min_pet_s(),
+                emergencies: r.emergency_stops,
+                comfort: r.comfort_exceedances,
+                collisions: r.collisions,
+                collisions_with_adversaries: r.collisions_with_adversaries,
+                gridlocks: r.gridlocks,
+                long_stops: r.long_stops,
+                waiting_to_enter: r.waiting_to_enter,
+                queue_p95_veh: r.queue_length_p95_veh,
+                solve_ms_p99: r.solve_ms.p99,
+                simulated_s: r.duration_s,
+                wall_s: r.wall_s,
+            }
+        }))
+    };
+    let digests = run_jobs(&jobs, spec.threads, work, progress)?;
+    let mut results = Vec::new();
+    for &mode in &spec.modes {
+        for &d in &spec.demands_vph {
+            let runs: Vec<&Digest> = jobs
+                .iter()
+                .zip(&digests)
+                .filter(|((m, dd, _), _)| *m == mode && *dd == d)
+                .filter_map(|(_, g)| g.as_ref())
+                .collect();
+            results.push(row(spec, mode, d, &runs));
+        }
+    }
+    Ok(CompareSummary { results })
+}
+
+/// Mean and standard error of the mean (none below two values).
+fn mean_se(v: &[f64]) -> (f64, Option<f64>) {
+    if v.is_empty() {
+        return (0.0, None);
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (mean, None);
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, Some((var / n).sqrt()))
+}
+
+/// One row from its runs.
+fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) -> CompareRow {
+    let sum = |f: fn(&Digest) -> u32| runs.iter().map(|g| f(g)).sum::<u32>();
+    let min = |f: fn(&Digest) -> Option<f64>| runs.iter().filter_map(|g| f(g)).reduce(f64::min);
+    let (throughput_vph, throughput_vph_se) =
+        mean_se(&runs.iter().map(|g| g.throughput_vph).collect::<Vec<_>>());
+    let seed_means: Vec<f64> = runs.iter().filter_map(|g| g.delay_mean_s).collect();
+    let (delay_mean, delay_se) = mean_se(&seed_means);
+    let mut pooled: Vec<f64> = runs
+        .iter()
+        .flat_map(|g| g.delays_s.iter().copied())
+        .collect();
+    pooled.sort_by(f64::total_cmp);
+    let arrived = sum(|g| g.arrived);
+    let waiting = sum(|g| g.waiting_after_warmup);
+    let share = if arrived > 0 {
+        f64::from(waiting) / f64::from(arrived)
+    } else {
+        0.0
+    };
+    let los = match (seed_means.is_empty(), waiting > 0) {
+        (false, _) => Some(level_of_service(mode, delay_mean, share)),
+        (true, true) => Some(level_of_service(mode, f64::INFINITY, share)),
+        (true, false) => None,
+    };
+    let vehicles = runs.iter().map(|g| g.vehicles).sum::<usize>().max(1) as f64;
+    let present = sum(|g| g.present);
+    let n = runs.len().max(1) as f64;
+    CompareRow {
+        mode,
+        demand_vph,
+        seeds: runs.len(),
+        duration_s: spec.duration_s,
+        warmup_s: spec.base.warmup_s,
+        lossy: spec.lossy,
+        throughput_vph,
+        throughput_vph_se,
+        delay_s: DelayRow {
+            mean: delay_mean,
+            mean_se: delay_se,
+            p95: if pooled.is_empty() {
+                0.0
+            } else {
+                nearest_rank(&pooled, 0.95)
+            },
+        },
+        los,
+        conflicts_per_1000_vehicles: if present > 0 {
+            1000.0 * f64::from(sum(|g| g.conflicts)) / f64::from(present)
+        } else {
+            0.0
+        },
+        min_ttc_s: min(|g| g.min_ttc_s),
+        min_pet_s: min(|g| g.min_pet_s),
+        emergency_stops_per_vehicle: f64::from(sum(|g| g.emergencies)) / vehicles,
+        comfort_exceedances_per_vehicle: f64::from(sum(|g| g.comfort)) / vehicles,
+        collisions: sum(|g| g.collisions),
+        collisions_with_adversaries: sum(|g| g.collisions_with_adversaries),
+        gridlocks: sum(|g| g.gridlocks),
+        long_stops: sum(|g| g.long_stops),
+        waiting_to_enter: f64::from(sum(|g| g.waiting_to_enter)) / n,
+        queue_length_p95_veh: runs.iter().map(|g| g.queue_p95_veh).sum::<f64>() / n,
+        solve_ms_p99: runs.iter().map(|g| g.solve_ms_p99).fold(0.0, f64::max),
+        sim_speed_x: runs.iter().map(|g| g.simulated_s).sum::<f64>()
+            / runs.iter().map(|g| g.wall_s).sum::<f64>().max(1e-9),
+    }
+}
+
+/// Why the comparison's files could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareOutputError {
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("plot {file}: {message}")]
+    Plot { file: String, message: String },
+}
+
+/// Writes `compare.json`, `delay.svg` (mean delay against demand) and `throughput.svg`
+/// (throughput against demand), one line per mode.
+pub fn write_outputs(dir: &Path, s: &CompareSummary) -> Result<(), CompareOutputError> {
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(dir.join("compare.json"), serde_json::to_string_pretty(s)?)?;
+    let plot = |file: &str, title: &str, ylabel: &str, f: fn(&CompareRow) -> f64| {
+        let path = dir.join(file);
+        plot_against_demand(&path, s, title, ylabel, f).map_err(|message| {
+            CompareOutputError::Plot {
+                file: path.display().to_string(),
+                message,
+            }
+        })
+    };
+    plot(
+        "delay.svg",
+        "Mean delay against demand",
+        "mean delay (s)",
+        |r| r.delay_s.mean,
+    )?;
+    plot(
+        "throughput.svg",
+        "Throughput against demand",
+        "throughput (veh/h)",
+        |r| r.throughput_vph,
+    )?;
+    Ok(())
+}
+
+/// One line per mode of `f` against the demand, with axis labels and a legend.
+fn plot_against_demand(
+    path: &Path,
+    s: &CompareSummary,
+    title: &str,
+    ylabel: &str,
+    f: fn(&CompareRow) -> f64,
+) -> Result<(), String> {
+    use plotters::prelude::*;
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let mut modes: Vec<GameMode> = Vec::new();
+    for r in &s.results {
+        if !modes.contains(&r.mode) {
+            modes.push(r.mode);
+        }
+    }
+    let (x0, x1) = s
+        .results
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), r| {
+            (lo.min(r.demand_vph), hi.max(r.demand_vph))
+        });
+    let x0 = if x0.is_finite() { x0 } else { 0.0 };
+    let pad = (0.05 * (x1 - x0)).max(10.0);
+    let y1 = s.results.iter().map(f).fold(0.0f64, f64::max).max(1.0) * 1.1;
+    let root = SVGBackend::new(path, (760, 460)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(16)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d((x0 - pad)..(x1 + pad), 0.0..y1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("demand per approach lane (veh/h)")
+        .y_desc(ylabel)
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (k, mode) in modes.iter().enumerate() {
+        let colour = Palette99::pick(k).to_rgba();
+        let points: Vec<(f64, f64)> = s
+            .results
+            .iter()
+            .filter(|r| r.mode == *mode)
+            .map(|r| (r.demand_vph, f(r)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+            .map_err(|e| err(&e))?
+            .label(mode.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+        chart
+            .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+            .map_err(|e| err(&e))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))
+}
