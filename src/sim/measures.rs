@@ -596,6 +596,302 @@ pub(crate) fn longest_queue_veh(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
+    use std::f64::consts::FRAC_PI_2;
+
+    const L: f64 = 4.5;
+    const W: f64 = 1.8;
+
+    fn intersection() -> Intersection {
+        Intersection::from_config(&Config::default()).unwrap()
+    }
+
+    /// Whether a route runs straight over [from, to] of arc length.
+    fn straight(x: &Intersection, route: usize, from: f64, to: f64) -> bool {
+        let p = &x.routes[route].path;
+        let h0 = p.heading_at(from.max(0.0));
+        (0..=20).all(|k| {
+            let s = from + (to - from) * f64::from(k) / 20.0;
+            (pose_at(p, s).1 - h0).abs() < 1e-9
+        })
+    }
+
+    /// Two through routes that cross at right angles, straight for 25 m before the crossing
+    /// and 10 m after it: (route a, s* on a, route b, s* on b).
+    fn right_angle_crossing(x: &Intersection) -> (usize, f64, usize, f64) {
+        x.conflict_points
+            .iter()
+            .filter(|cp| cp.kind == ConflictKind::Cross)
+            .map(|cp| {
+                (
+                    cp.route_a,
+                    cp.s_on(cp.route_a),
+                    cp.route_b,
+                    cp.s_on(cp.route_b),
+                )
+            })
+            .find(|&(a, sa, b, sb)| {
+                let ha = x.routes[a].path.heading_at(sa);
+                let hb = x.routes[b].path.heading_at(sb);
+                (crate::engine::geometry::wrap_angle(ha - hb).abs() - FRAC_PI_2).abs() < 1e-9
+                    && sa > 25.0
+                    && sb > 25.0
+                    && straight(x, a, sa - 25.0, sa + 10.0)
+                    && straight(x, b, sb - 25.0, sb + 10.0)
+            })
+            .expect("the default layout has straight crossings at right angles")
+    }
+
+    #[test]
+    fn ttc_of_two_crossing_vehicles_is_the_hand_computed_one() {
+        // A is 20 m before the crossing at 10 m/s, B 15 m before it at 8 m/s, on straight
+        // perpendicular paths. Axis-aligned footprints 4.5 × 1.8 overlap when each centre is
+        // within 4.5/2 + 1.8/2 = 3.15 m of the crossing: A from (20 − 3.15)/10 = 1.685 s to
+        // 2.315 s, B from (15 − 3.15)/8 = 1.48125 s to 2.26875 s. First overlap: 1.685 s.
+        let x = intersection();
+        let (ra, sa, rb, sb) = right_angle_crossing(&x);
+        let a = Mover {
+            route: ra,
+            s_m: sa - 20.0,
+            speed_mps: 10.0,
+        };
+        let b = Mover {
+            route: rb,
+            s_m: sb - 15.0,
+            speed_mps: 8.0,
+        };
+        let ttc = path_ttc_s(&x, a, b, L, W).expect("they meet");
+        assert!((ttc - 1.685).abs() < 1e-3, "TTC {ttc}");
+        // Symmetric in the pair.
+        let rev = path_ttc_s(&x, b, a, L, W).unwrap();
+        assert!((rev - ttc).abs() < 1e-6);
+        // B slower (6 m/s): in [1.975, 3.025] s, so the first overlap is B's arrival.
+        let slow = path_ttc_s(
+            &x,
+            a,
+            Mover {
+                speed_mps: 6.0,
+                ..b
+            },
+            L,
+            W,
+        )
+        .unwrap();
+        assert!((slow - 1.975).abs() < 1e-3, "TTC {slow}");
+    }
+
+    #[test]
+    fn vehicles_that_never_meet_have_no_ttc() {
+        // A 5 m before the crossing at 10 m/s is past it by (5 + 3.15)/10 = 0.815 s; B 30 m
+        // before it at 10 m/s reaches it at (30 − 3.15)/10 = 2.685 s. No overlap, and none
+        // later: both go on straight and apart.
+        let x = intersection();
+        let (ra, sa, rb, sb) = right_angle_crossing(&x);
+        let mut checked = 0;
+        for (da, va, db, vb) in [(5.0, 10.0, 30.0, 10.0), (5.0, 10.0, 24.0, 0.0)] {
+            let a = Mover {
+                route: ra,
+                s_m: sa - da,
+                speed_mps: va,
+            };
+            let b = Mover {
+                route: rb,
+                s_m: sb - db,
+                speed_mps: vb,
+            };
+            assert_eq!(path_ttc_s(&x, a, b, L, W), None, "{da} {va} {db} {vb}");
+            checked += 1;
+        }
+        // Two standing vehicles far apart: never.
+        let still = |route, s_m| Mover {
+            route,
+            s_m,
+            speed_mps: 0.0,
+        };
+        assert_eq!(path_ttc_s(&x, still(ra, 0.0), still(rb, 0.0), L, W), None);
+        checked += 1;
+        assert_eq!(checked, 3);
+    }
+
+    #[test]
+    fn a_follower_closing_on_its_leader_has_gap_over_closing_speed() {
+        // Same straight lane: the follower's centre at 10 m, 10 m/s; the leader's at 30 m,
+        // 5 m/s. Bumper gap 30 − 10 − 4.5 = 15.5 m, closing at 5 m/s: TTC 3.1 s.
+        let x = intersection();
+        let route = (0..x.routes.len())
+            .find(|&r| straight(&x, r, 0.0, 50.0))
+            .expect("a route straight for 50 m");
+        let m = |s_m, speed_mps| Mover {
+            route,
+            s_m,
+            speed_mps,
+        };
+        let cases = [
+            (m(10.0, 10.0), m(30.0, 5.0), Some(3.1)),
+            // 4 m/s faster than a leader 12.5 m ahead (8 m gap): 2 s.
+            (m(10.0, 9.0), m(22.5, 5.0), Some(2.0)),
+            // Not closing: never.
+            (m(10.0, 5.0), m(30.0, 5.0), None),
+            (m(10.0, 4.0), m(30.0, 5.0), None),
+        ];
+        for (f, l, want) in cases {
+            let got = path_ttc_s(&x, f, l, L, W);
+            match (got, want) {
+                (Some(g), Some(w)) => assert!((g - w).abs() < 1e-3, "{g} against {w}"),
+                (g, w) => assert_eq!(g, w),
+            }
+        }
+        // Footprints that already overlap: a collision, TTC 0.
+        assert_eq!(path_ttc_s(&x, m(10.0, 1.0), m(13.0, 1.0), L, W), Some(0.0));
+        assert_eq!(cases.len(), 4);
+    }
+
+    #[test]
+    fn a_pair_keeps_its_start_and_minimum_ttc_and_counts_conflicts_after_warmup() {
+        let mut p = PairTrack::new(0, 1, Vec::new());
+        let at = |s| (s, 5.0, Vec2::new(s, 0.0));
+        let samples = [(3.0, false), (1.2, false), (2.0, true), (1.4, true)];
+        for (ttc, measured) in samples {
+            p.sample(0.0, at(0.0), at(10.0), None, Some(ttc), measured);
+        }
+        p.sample(0.0, at(0.0), at(10.0), None, None, true);
+        assert_eq!(p.start_ttc_s, Some(3.0));
+        assert_eq!(p.min_ttc_s, Some(1.2));
+        assert_eq!(p.min_ttc_measured_s, Some(1.4));
+        assert!(p.is_conflict());
+        assert_eq!(samples.len(), 4);
+    }
+
+    fn zone(
+        t: f64,
+        moving: &[usize],
+        standing: &[usize],
+        adversary: Option<usize>,
+    ) -> Vec<ZoneSample> {
+        let mut v = Vec::new();
+        for &k in moving {
+            v.push(ZoneSample {
+                track: k,
+                position: Vec2::new(k as f64 * 10.0 + 2.0 * t, 0.0),
+                speed_mps: 2.0,
+                compliant: true,
+                waiting_on_adversary: false,
+            });
+        }
+        for &k in standing {
+            v.push(ZoneSample {
+                track: k,
+                position: Vec2::new(k as f64 * 10.0, 5.0),
+                speed_mps: 0.0,
+                compliant: adversary != Some(k),
+                waiting_on_adversary: adversary.is_some(),
+            });
+        }
+        v
+    }
+
+    #[test]
+    fn a_circular_wait_is_one_gridlock() {
+        // Four vehicles that each wait on the next, standing still for 100 s: one episode.
+        let mut g = GridlockDetector::default();
+        let mut ticks = 0;
+        for k in 0..=1000 {
+            g.observe(
+                f64::from(k) * 0.1,
+                &zone(f64::from(k) * 0.1, &[], &[1, 2, 3, 4], None),
+            );
+            ticks += 1;
+        }
+        assert_eq!(g.episodes, 1);
+        // It clears (one moves off), and stands again for 31 s: a second episode.
+        g.observe(100.1, &zone(100.1, &[], &[1, 2, 3], None));
+        for k in 0..=310 {
+            let t = 100.2 + f64::from(k) * 0.1;
+            g.observe(t, &zone(t, &[], &[1, 2, 3], None));
+            ticks += 1;
+        }
+        assert_eq!(g.episodes, 2);
+        assert_eq!(ticks, 1312);
+    }
+
+    #[test]
+    fn a_queue_that_keeps_moving_is_not_a_gridlock() {
+        // Three stand for 120 s while one vehicle drives through at 2 m/s, and a new one comes
+        // every 5 s: somebody always moves more than a metre.
+        let mut g = GridlockDetector::default();
+        let mut ticks = 0;
+        for k in 0..1200 {
+            let t = f64::from(k) * 0.1;
+            let mover = 10 + (k / 50) as usize;
+            g.observe(
+                t,
+                &zone(t - (k / 50) as f64 * 5.0, &[mover], &[1, 2, 3], None),
+            );
+            ticks += 1;
+        }
+        assert_eq!(g.episodes, 0);
+        // A crawl: one vehicle creeps 0.05 m a tick (more than a metre every 2 s).
+        let mut crawl = GridlockDetector::default();
+        for k in 0..1200 {
+            let t = f64::from(k) * 0.1;
+            let mut z = zone(t, &[], &[1, 2, 3], None);
+            z[0].position.x += 0.05 * f64::from(k);
+            crawl.observe(t, &z);
+            ticks += 1;
+        }
+        assert_eq!(crawl.episodes, 0);
+        assert_eq!(ticks, 2400);
+    }
+
+    #[test]
+    fn standing_behind_an_adversary_is_not_a_gridlock() {
+        let mut g = GridlockDetector::default();
+        for k in 0..1200 {
+            let t = f64::from(k) * 0.1;
+            g.observe(t, &zone(t, &[], &[1, 2, 3], Some(1)));
+        }
+        assert_eq!(g.episodes, 0);
+        // Nobody compliant waiting (everyone parked is an adversary): not either.
+        let mut h = GridlockDetector::default();
+        let mut z = zone(0.0, &[], &[1], Some(1));
+        z[0].waiting_on_adversary = false;
+        for k in 0..1200 {
+            h.observe(f64::from(k) * 0.1, &z);
+        }
+        assert_eq!(h.episodes, 0);
+    }
+
+    #[test]
+    fn levels_of_service_follow_the_hcm_tables() {
+        let cases = [
+            (GameMode::Fuzzy, 9.9, 0.0, "A"),
+            (GameMode::Fuzzy, 12.0, 0.0, "B"),
+            (GameMode::Fcfs, 20.0, 0.0, "C"),
+            (GameMode::Grand, 30.0, 0.0, "D"),
+            (GameMode::Noncooperative, 40.0, 0.0, "E"),
+            (GameMode::Fuzzy, 50.1, 0.0, "F"),
+            (GameMode::Signal, 12.0, 0.0, "B"),
+            (GameMode::Signal, 30.0, 0.0, "C"),
+            (GameMode::Signal, 50.1, 0.0, "D"),
+            (GameMode::Signal, 70.0, 0.0, "E"),
+            (GameMode::Signal, 80.1, 0.0, "F"),
+            (GameMode::Fuzzy, 3.0, 0.06, "F"),
+            (GameMode::Signal, 3.0, 0.05, "A"),
+        ];
+        for (mode, d, w, want) in cases {
+            assert_eq!(level_of_service(mode, d, w), want, "{mode} {d} {w}");
+        }
+        assert_eq!(cases.len(), 13);
+    }
+
+    #[test]
+    fn spread_and_nearest_rank() {
+        let s = Spread::of((1..=100).map(f64::from).rev().collect());
+        assert_eq!((s.count, s.p50, s.p95, s.max), (100, 50.0, 95.0, 100.0));
+        assert!((s.mean - 50.5).abs() < 1e-12);
+        assert_eq!(Spread::of(Vec::new()).count, 0);
+        assert_eq!(nearest_rank(&[7.0], 0.95), 7.0);
+    }
 
     #[test]
     fn rectangles() {

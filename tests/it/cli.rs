@@ -120,3 +120,142 @@ fn bench_of_a_paper_case_and_bad_flags() {
     let (code, _, _) = rsu(&["bench", "--mode", "chaos"]);
     assert_ne!(code, 0);
 }
+
+#[test]
+fn compare_json_has_every_field_for_every_mode() {
+    let dir = std::env::temp_dir().join(format!("rsu-it-compare-{}", std::process::id()));
+    let (code, out, err) = rsu(&[
+        "compare",
+        "--demands-vph",
+        "150",
+        "--seeds",
+        "1",
+        "--duration-s",
+        "30",
+        "--warmup-s",
+        "10",
+        "--format",
+        "json",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("stdout is JSON only");
+    let rows = v["results"].as_array().unwrap();
+    let modes: Vec<&str> = rows.iter().map(|r| r["mode"].as_str().unwrap()).collect();
+    assert_eq!(
+        modes,
+        ["fuzzy", "noncooperative", "grand", "fcfs", "signal"]
+    );
+    let fields = [
+        "mode",
+        "demand_vph",
+        "seeds",
+        "throughput_vph",
+        "throughput_vph_se",
+        "delay_s",
+        "los",
+        "conflicts_per_1000_vehicles",
+        "min_pet_s",
+        "emergency_stops_per_vehicle",
+        "collisions",
+        "gridlocks",
+        "waiting_to_enter",
+        "solve_ms_p99",
+        "sim_speed_x",
+    ];
+    let mut checked = 0;
+    for r in rows {
+        for f in fields {
+            assert!(r.get(f).is_some(), "{} lacks {f}", r["mode"]);
+            checked += 1;
+        }
+        for f in ["mean", "mean_se", "p95"] {
+            assert!(
+                r["delay_s"].get(f).is_some(),
+                "{} lacks delay_s.{f}",
+                r["mode"]
+            );
+            checked += 1;
+        }
+        assert_eq!(r["demand_vph"], 150.0);
+        assert_eq!(r["seeds"], 1);
+        assert!(r["sim_speed_x"].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(checked, 5 * (fields.len() + 3));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("compare.json")).unwrap()).unwrap();
+    assert_eq!(saved, v);
+    for svg in ["delay.svg", "throughput.svg"] {
+        let text = std::fs::read_to_string(dir.join(svg)).unwrap();
+        assert!(text.starts_with("<svg") && text.contains("fcfs"), "{svg}");
+        assert!(
+            text.contains("demand per approach lane"),
+            "{svg} has its axis label"
+        );
+    }
+}
+
+#[test]
+fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
+    let (code, out, err) = rsu(&[
+        "sim",
+        "--scenario",
+        "random",
+        "--duration-s",
+        "20",
+        "--warmup-s",
+        "5",
+        "--adversary",
+        "R00003:stop@4",
+        "--adversary",
+        "R00004:silent@9",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let top = [
+        "gridlocks",
+        "long_stops",
+        "longest_wait_s",
+        "emergency_stops_per_vehicle",
+        "conflicts_per_1000_vehicles",
+        "los",
+        "queue_length_p95_veh",
+        "throughput_vph",
+        "waiting_to_enter",
+        "warmup_s",
+        "sim_speed_x",
+    ];
+    for f in top {
+        assert!(v.get(f).is_some(), "sim JSON lacks {f}");
+    }
+    for f in ["mean", "p50", "p95", "max"] {
+        assert!(v["delay_s"][f].is_number(), "delay_s.{f}");
+    }
+    let pairs = v["pairs"].as_array().unwrap();
+    assert!(!pairs.is_empty());
+    for p in pairs {
+        for f in ["min_ttc_s", "min_dttc_s", "start_ttc_s", "pet_s"] {
+            assert!(p.get(f).is_some(), "pair lacks {f}");
+        }
+    }
+    let adversaries = v["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|x| x["compliant"] == false)
+        .count();
+    assert_eq!(adversaries, 2);
+    assert_eq!(v["warmup_s"], 5.0);
+    for bad in ["R1", "R1:fly", "R1:stop@-2"] {
+        let (code, _, err) = rsu(&["sim", "--scenario", "random", "--adversary", bad]);
+        assert_ne!(code, 0, "{bad}");
+        assert!(
+            err.contains(&format!("adversary `{bad}`")) && err.contains("--adversary"),
+            "{bad}: a clear error: {err}"
+        );
+    }
+    assert_eq!(top.len(), 11);
+}

@@ -1,6 +1,6 @@
 //! The safety campaign and the simulator's contract: every paper case in every mode, random
-//! traffic over many seeds at two demands, and adversarial vehicles, with zero collisions and
-//! zero deadlocks among compliant vehicles.
+//! traffic over many seeds at two demands, and adversarial vehicles, with zero collisions among
+//! compliant vehicles and zero gridlocks (long stops in queues are not failures).
 
 use intersection_manager::config::{Config, GameMode};
 use intersection_manager::engine::Intersection;
@@ -35,7 +35,7 @@ fn assert_safe(r: &SimResult, what: &str) {
         "{what}: collisions among compliant vehicles {:?}",
         r.collision_list
     );
-    assert_eq!(r.deadlocks, 0, "{what}: deadlocks");
+    assert_eq!(r.gridlocks, 0, "{what}: gridlocks");
 }
 
 #[test]
@@ -187,7 +187,7 @@ fn rush_traffic_is_safe() {
 }
 
 #[test]
-fn adversaries_do_not_make_compliant_vehicles_collide_or_deadlock() {
+fn adversaries_do_not_make_compliant_vehicles_collide_or_gridlock() {
     let cases: Vec<(&str, &str, Behaviour)> = vec![
         ("paper-case3", "V1", Behaviour::IgnoresDecisions),
         ("paper-case3", "V5", Behaviour::IgnoresDecisions),
@@ -219,7 +219,7 @@ fn adversaries_do_not_make_compliant_vehicles_collide_or_deadlock() {
 
 /// A vehicle that falls silent on its approach stops before the zone by the expiry rule. The
 /// engine keeps it as a ghost where it last reported, so nobody behind it or across its path
-/// runs into it, and the vehicles held behind it count as blocked, not as deadlocked.
+/// runs into it, and the vehicles held behind it count as blocked, not as long stops.
 #[test]
 fn a_vehicle_silent_on_its_approach_is_kept_as_a_ghost() {
     let cfg = Config::default();
@@ -289,4 +289,115 @@ fn lossy_late_noisy_links_stay_safe() {
         let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
         assert_safe(&r, &format!("lossy seed {seed}"));
     }
+}
+
+/// Throughput counts only the vehicles that left after the warm-up, per hour of the measured
+/// time; delays only those that arrived after it.
+#[test]
+fn warm_up_excludes_what_happened_before_it() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let (warmup_s, duration_s) = (30.0, 60.0);
+    let mut checked = 0;
+    for seed in 0..2 {
+        let sc = build("random", &x, Some(300.0), seed).unwrap();
+        let options = SimOptions {
+            seed,
+            duration_s: Some(duration_s),
+            warmup_s,
+            ..Default::default()
+        };
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        let exits: Vec<f64> = r.vehicles.iter().filter_map(|v| v.exit_time_s).collect();
+        let before = exits.iter().filter(|&&e| e < warmup_s).count();
+        let after = exits.iter().filter(|&&e| e >= warmup_s).count();
+        assert!(before > 0, "seed {seed}: vehicles left before the warm-up");
+        let want = after as f64 * 3600.0 / (r.duration_s - warmup_s);
+        assert!(
+            (r.throughput_vph - want).abs() < 1e-9,
+            "seed {seed}: {} against {want}",
+            r.throughput_vph
+        );
+        let measured = r
+            .vehicles
+            .iter()
+            .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= warmup_s)
+            .count();
+        assert_eq!(r.delay_s.count, measured, "seed {seed}");
+        assert!(measured < exits.len());
+        assert!(r
+            .vehicles
+            .iter()
+            .all(|v| v.arrival_time_s <= v.enter_time_s));
+        assert!(r.los.is_some());
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+}
+
+/// The arrival stream depends only on (seed, demand): two modes see the same vehicles arrive
+/// at the same times on the same routes with the same κ (they may let them in at other times).
+#[test]
+fn every_mode_meets_the_same_arrivals() {
+    let a = sim(
+        "random",
+        GameMode::Fuzzy,
+        3,
+        Some(600.0),
+        Some(40.0),
+        Vec::new(),
+    );
+    let b = sim(
+        "random",
+        GameMode::Grand,
+        3,
+        Some(600.0),
+        Some(40.0),
+        Vec::new(),
+    );
+    let mut common = 0;
+    for va in &a.vehicles {
+        if let Some(vb) = b.vehicles.iter().find(|v| v.id == va.id) {
+            assert_eq!(
+                (va.arrival_time_s, &va.route, va.kappa),
+                (vb.arrival_time_s, &vb.route, vb.kappa),
+                "{}",
+                va.id
+            );
+            common += 1;
+        }
+    }
+    assert!(common > 20, "{common} vehicles in both runs");
+    let arrived = |r: &SimResult| r.vehicles.len() + r.waiting_to_enter as usize;
+    assert_eq!(arrived(&a), arrived(&b), "the same number arrived");
+}
+
+/// Drawn adversaries depend on the seed: the same run twice has the same ones, and some.
+#[test]
+fn drawn_adversaries_are_seeded_and_safe() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let sc = build("random", &x, Some(300.0), 4).unwrap();
+    let options = SimOptions {
+        seed: 4,
+        duration_s: Some(60.0),
+        adversary_rate: 0.3,
+        ..Default::default()
+    };
+    let r1 = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+    let r2 = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+    let bad = |r: &SimResult| -> Vec<String> {
+        r.vehicles
+            .iter()
+            .filter(|v| !v.compliant)
+            .map(|v| v.id.clone())
+            .collect()
+    };
+    assert_eq!(bad(&r1), bad(&r2));
+    assert!(
+        !bad(&r1).is_empty(),
+        "some of {} vehicles misbehave",
+        r1.vehicles.len()
+    );
+    assert_safe(&r1, "adversary rate 0.3");
 }
