@@ -307,6 +307,7 @@ pub struct SafetyConfig {
     pub rss_brake_max_mps2: f64,
     pub noncompliance_tolerance_mps2: f64,
     pub noncompliance_ticks: u32,
+    pub standstill_gap_m: f64,
 }
 
 /// Tick timing (model.md §7).
@@ -509,6 +510,12 @@ impl Config {
                 expected: "at least safety.rss_brake_min_mps2 and safety.brake_mps2".into(),
             });
         }
+        check_f(
+            "safety.standstill_gap_m",
+            self.safety.standstill_gap_m,
+            0.0,
+            10.0,
+        )?;
         let p = &self.schedule;
         check_f(
             "schedule.comfort_accel_mps2",

@@ -275,14 +275,15 @@ pub fn ungranted(cx: &Context, order: &[usize]) -> Vec<usize> {
 
 /// Keeps the grants of vehicles still here, in their order, and appends this tick's requests:
 /// vehicles in the decision zone whose lane leader holds a grant (or who have none), nearest
-/// the conflict zone first.
+/// the conflict zone first. A vehicle that is held for a while (a stale report) keeps its
+/// grant: were it to request again it would come after its own followers, and a follower
+/// planned before the leader it stands behind would wait for ever.
 fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
     let index: BTreeMap<&str, usize> = cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
     let mut order: Vec<usize> = state
         .granted
         .iter()
         .filter_map(|id| index.get(id.as_str()).copied())
-        .filter(|&i| !cx.held[i])
         .collect();
     let mut granted: BTreeSet<usize> = order.iter().copied().collect();
     loop {
@@ -417,7 +418,8 @@ fn headway_s(cx: &Context, j: usize, v_l: f64) -> f64 {
         + 0.5 * sc.rss_accel_max_mps2 * rho * rho
         + v_end * v_end / (2.0 * sc.rss_brake_min_mps2)
         - v * v / (2.0 * sc.rss_brake_max_mps2))
-        .max(0.0);
+        .max(0.0)
+        + sc.standstill_gap_m;
     (d_rss + cx.agents[j].params.length_m) / v
 }
 

@@ -520,6 +520,7 @@ pub fn supervise(
                 (vr * rho + 0.5 * a_acc * rho * rho + vr_end * vr_end / (2.0 * b_min)
                     - vf * vf / (2.0 * b_max))
                     .max(0.0)
+                    + sc.standstill_gap_m
             };
             // After one response time with j at `a` and the leader braking at b_max, the RSS
             // distance must still hold.

@@ -518,6 +518,9 @@ pub(crate) struct ZoneSample {
     pub compliant: bool,
     /// Waiting on an adversary, directly or through a chain of waiting vehicles.
     pub waiting_on_adversary: bool,
+    /// Standing before its stop line while its light (mode `signal`) is not green: waiting on
+    /// the controller, not on another vehicle.
+    pub held_by_signal: bool,
 }
 
 /// Finds gridlocks: periods of `GRIDLOCK_S` in which no vehicle in the decision zone moves
@@ -538,9 +541,9 @@ impl GridlockDetector {
     /// The zone at tick `t`.
     pub fn observe(&mut self, t: f64, zone: &[ZoneSample]) {
         let adversary = zone.iter().any(|v| !v.compliant);
-        let waiting = zone
-            .iter()
-            .any(|v| v.compliant && v.speed_mps < STOPPED_MPS && !v.waiting_on_adversary);
+        let waiting = zone.iter().any(|v| {
+            v.compliant && v.speed_mps < STOPPED_MPS && !v.waiting_on_adversary && !v.held_by_signal
+        });
         if adversary || !waiting {
             self.since_s = None;
             return;
@@ -776,6 +779,7 @@ mod tests {
                 speed_mps: 2.0,
                 compliant: true,
                 waiting_on_adversary: false,
+                held_by_signal: false,
             });
         }
         for &k in standing {
@@ -785,6 +789,7 @@ mod tests {
                 speed_mps: 0.0,
                 compliant: adversary != Some(k),
                 waiting_on_adversary: adversary.is_some(),
+                held_by_signal: false,
             });
         }
         v
@@ -859,6 +864,28 @@ mod tests {
             h.observe(f64::from(k) * 0.1, &z);
         }
         assert_eq!(h.episodes, 0);
+    }
+
+    #[test]
+    fn waiting_at_a_red_light_is_not_a_gridlock() {
+        // Three stand at a red light for 120 s with nobody else moving; then the same three
+        // standing on green (held by nobody) are a gridlock.
+        let mut g = GridlockDetector::default();
+        let mut z = zone(0.0, &[], &[1, 2, 3], None);
+        for v in z.iter_mut() {
+            v.held_by_signal = true;
+        }
+        for k in 0..1200 {
+            g.observe(f64::from(k) * 0.1, &z);
+        }
+        assert_eq!(g.episodes, 0);
+        for v in z.iter_mut() {
+            v.held_by_signal = false;
+        }
+        for k in 1200..1600 {
+            g.observe(f64::from(k) * 0.1, &z);
+        }
+        assert_eq!(g.episodes, 1);
     }
 
     #[test]

@@ -491,6 +491,7 @@ pub fn run(
                     speed_mps: l.sim.state.speed_mps,
                     compliant: l.behaviour == Behaviour::Compliant,
                     waiting_on_adversary: blocked.contains(l.sim.id.as_str()),
+                    held_by_signal: held_by_signal(&engine, &x, l, t),
                 })
                 .collect();
             tally.gridlock.observe(t_next, &zone);
@@ -833,6 +834,19 @@ fn finish(
         sim_speed_x: 0.0,
         trajectory: Vec::new(),
     }
+}
+
+/// Whether a vehicle stands before its stop line while its light is not green (mode `signal`).
+fn held_by_signal(engine: &Engine, x: &crate::engine::Intersection, l: &Live, t: f64) -> bool {
+    let Some(plan) = engine
+        .signal_plan()
+        .filter(|_| engine.mode() == GameMode::Signal)
+    else {
+        return false;
+    };
+    let route = &x.routes[l.sim.route];
+    l.sim.route_s_m(x) < route.cz_entry_s_m
+        && plan.aspect(route.entry_arm, t) != crate::engine::signal::Aspect::Green
 }
 
 /// The vehicles that wait on an adversary this tick: the adversaries themselves, and every
