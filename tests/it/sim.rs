@@ -401,3 +401,63 @@ fn drawn_adversaries_are_seeded_and_safe() {
     );
     assert_safe(&r1, "adversary rate 0.3");
 }
+
+/// The baselines pass the safety suite the game passes: every paper case, random traffic on
+/// perfect and on lossy links at two demands, and the adversarial set-ups, with zero collisions
+/// and zero gridlocks among compliant vehicles.
+#[test]
+fn baselines_pass_the_safety_suite() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let mut runs = 0;
+    let mut vehicles = 0;
+    for mode in [GameMode::Fcfs, GameMode::Signal] {
+        for name in paper_case_names() {
+            let r = sim(&name, mode, 0, None, Some(200.0), Vec::new());
+            assert_safe(&r, &format!("{name} {mode}"));
+            assert_eq!(
+                r.completed as usize,
+                r.vehicles.len(),
+                "{name} {mode}: all leave"
+            );
+            runs += 1;
+            vehicles += r.vehicles.len();
+        }
+        for demand in [300.0, 600.0] {
+            for seed in 0..8 {
+                for lossy in [false, true] {
+                    let sc = build("random", &x, Some(demand), seed).unwrap();
+                    let mut options = SimOptions {
+                        mode,
+                        seed,
+                        duration_s: Some(60.0),
+                        ..Default::default()
+                    };
+                    if lossy {
+                        options.report_latency_s = 0.05;
+                        options.decision_latency_s = 0.03;
+                        options.report_loss = 0.1;
+                        options.decision_loss = 0.1;
+                        options.position_noise_m = 0.05;
+                    }
+                    let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                    assert_safe(&r, &format!("{mode} {demand} seed {seed} lossy {lossy}"));
+                    runs += 1;
+                    vehicles += r.vehicles.len();
+                }
+            }
+        }
+        for (name, id, b) in [
+            ("paper-case3", "V1", Behaviour::IgnoresDecisions),
+            ("paper-case3", "V3", Behaviour::SilentAt(1.0)),
+            ("random", "R00010", Behaviour::StopsInConflictZone(8.0)),
+            ("random", "R00010", Behaviour::SilentAt(20.0)),
+        ] {
+            let r = sim(name, mode, 1, None, Some(90.0), vec![(id.to_string(), b)]);
+            assert_safe(&r, &format!("{mode} {name} {id} {b:?}"));
+            runs += 1;
+        }
+    }
+    assert_eq!(runs, 2 * (paper_case_names().len() + 32 + 4));
+    assert!(vehicles > 1000, "{vehicles} vehicles");
+}
