@@ -33,7 +33,8 @@ components:
         code:
           type: string
           enum: [malformed_json, invalid_field, invalid_vehicle_id, vehicle_mismatch, out_of_range,
-                 unknown_route, invalid_state, from_future, too_old, stale_seq, rate_limited,
+                 unknown_route, invalid_state, off_route, wrong_heading, route_changed, time_went_back,
+                 from_future, too_old, stale_seq, rate_limited,
                  too_many_vehicles, vehicle_taken, body_too_large, unsupported_media_type,
                  unauthorized, forbidden, not_found, method_not_allowed, no_decision_in_time,
                  shutting_down, too_many_monitors]
@@ -52,12 +53,19 @@ components:
           additionalProperties: false
     StateReport:
       type: object
-      description: A vehicle's state at sent_at_ms. Ranges are checked by the engine's own rules.
+      description: >-
+        A vehicle's state at sent_at_ms. Ranges are checked by the engine's own rules; the
+        position and heading must match the declared route (422 off_route, wrong_heading), a
+        route from another approach while still before the zone is refused (422 route_changed),
+        and sent_at_ms may not go back while seq rises (422 time_went_back). A speed or position
+        change the vehicle model cannot produce, or a footprint overlapping another vehicle's,
+        is accepted but flagged implausible.
       required: [seq, sent_at_ms, x_m, y_m, heading_rad, speed_mps, accel_mps2, steer_rad, route]
       properties:
         type: {const: state}
         vehicle_id: {type: string, pattern: "^[A-Za-z0-9_.-]{1,64}$", description: "optional over HTTP (must equal the URL's), required over WS"}
-        seq: {type: integer, minimum: 0, description: increasing per vehicle; a duplicate or older one is refused (409)}
+        session: {type: [integer, "null"], minimum: 0, maximum: 9007199254740992, description: "the vehicle's session (a restart or a new trip); a new value restarts seq"}
+        seq: {type: integer, minimum: 0, maximum: 9007199254740992, description: "increasing per vehicle within a session; a duplicate or older one is refused (409). A number with a zero fraction (2.0) is taken as an integer"}
         sent_at_ms: {type: integer, minimum: 0, description: "the vehicle's clock, Unix ms"}
         x_m: {type: number, minimum: -10000, maximum: 10000}
         y_m: {type: number, minimum: -10000, maximum: 10000}

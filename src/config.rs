@@ -686,6 +686,9 @@ pub struct ServerConfig {
     pub tick_budget_ms: u32,
     pub implausible_jump_m: f64,
     pub implausible_hold_ms: u32,
+    pub max_lateral_offset_m: f64,
+    pub max_heading_error_deg: f64,
+    pub unproven_ghost_keep_ms: u32,
     pub long_poll_timeout_ms: u32,
     pub monitor_queue_frames: u32,
     pub max_consecutive_errors: u32,
@@ -778,6 +781,24 @@ impl ServerConfig {
             self.implausible_hold_ms,
             0,
             600_000,
+        )?;
+        check_f(
+            "server.max_lateral_offset_m",
+            self.max_lateral_offset_m,
+            0.5,
+            50.0,
+        )?;
+        check_f(
+            "server.max_heading_error_deg",
+            self.max_heading_error_deg,
+            5.0,
+            180.0,
+        )?;
+        check_u(
+            "server.unproven_ghost_keep_ms",
+            self.unproven_ghost_keep_ms,
+            0,
+            86_400_000,
         )?;
         check_u(
             "server.long_poll_timeout_ms",

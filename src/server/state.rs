@@ -10,6 +10,8 @@ use super::metrics::Metrics;
 use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
+use crate::engine::geometry::footprint::rects_overlap;
+use crate::engine::geometry::{wrap_angle, Vec2};
 use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
 use crate::engine::{reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot};
 use axum::extract::ws::Utf8Bytes;
@@ -49,6 +51,10 @@ struct Entry {
     tokens: f64,
     tokens_at_ms: u64,
     implausible_until_ms: u64,
+    /// Where its first report put it, and whether a plausible report has since shown it
+    /// at least `PROVEN_MOVE_M` away (only then may it be kept as a long-lived ghost).
+    origin: (f64, f64),
+    proven: bool,
     /// The vehicle WebSocket this vehicle is bound to, while it is open.
     socket: Option<u64>,
     decisions: watch::Sender<Option<Arc<DecisionMsg>>>,
@@ -229,6 +235,7 @@ impl Shared {
             )
             .with_field("sent_at_ms"));
         }
+        self.map_match(&r)?;
         let mut table = lock(&self.table);
         let max_vehicles = self.config.tick.max_vehicles as usize;
         if !table.contains_key(&r.vehicle_id) && table.len() >= max_vehicles {
@@ -252,6 +259,8 @@ impl Shared {
                     tokens: burst,
                     tokens_at_ms: now_ms,
                     implausible_until_ms: 0,
+                    origin: (r.report.x_m, r.report.y_m),
+                    proven: false,
                     socket: None,
                     decisions: tx,
                     decision_seq: 0,
@@ -264,7 +273,9 @@ impl Shared {
             (Owner::Http, Some(_)) => return Err(taken(&r.vehicle_id)),
             _ => {}
         }
-        if !fresh && r.seq <= e.latest.seq {
+        // A new session (a restart, a new trip) starts its sequence anew.
+        let new_session = r.session.is_some() && r.session != e.latest.session;
+        if !fresh && !new_session && r.seq <= e.latest.seq {
             return Err(Rejection::new(
                 StatusCode::CONFLICT,
                 "stale_seq",
@@ -274,6 +285,28 @@ impl Shared {
                 ),
             )
             .with_field("seq"));
+        }
+        if !fresh && !new_session && r.sent_at_ms < e.latest.sent_at_ms {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "time_went_back",
+                format!(
+                    "sent_at_ms {} is before the previous report's {} although seq rose",
+                    r.sent_at_ms, e.latest.sent_at_ms
+                ),
+            )
+            .with_field("sent_at_ms"));
+        }
+        if !fresh && !new_session && self.changed_approach(&e.latest, &r) {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "route_changed",
+                format!(
+                    "route {} starts on another approach than {}, which the vehicle is still on",
+                    r.report.route, e.latest.report.route
+                ),
+            )
+            .with_field("route"));
         }
         let elapsed_s = now_ms.saturating_sub(e.tokens_at_ms) as f64 / 1000.0;
         let tokens = (e.tokens + elapsed_s * s.max_reports_per_s).min(burst);
@@ -294,7 +327,15 @@ impl Shared {
         }
         e.tokens = tokens - 1.0;
         e.tokens_at_ms = now_ms;
-        let implausible = !fresh && self.jump(&e.latest, &r);
+        let implausible = !fresh && !new_session && self.jump(&e.latest, &r);
+        let implausible = implausible || overlaps_another(&table, &r, &self.config);
+        // `table` is borrowed again for the entry (the overlap check read the others).
+        let e = table.get_mut(&r.vehicle_id).expect("inserted above");
+        if !implausible
+            && (r.report.x_m - e.origin.0).hypot(r.report.y_m - e.origin.1) >= PROVEN_MOVE_M
+        {
+            e.proven = true;
+        }
         if implausible {
             e.implausible_until_ms = now_ms + u64::from(s.implausible_hold_ms);
         }
@@ -323,7 +364,74 @@ impl Shared {
             + (next.report.y_m - predicted.y_m).powi(2))
         .sqrt();
         let a = self.config.limits.accel_max_mps2;
-        d > self.config.server.implausible_jump_m + 0.5 * a * dt_s * dt_s
+        let speed_jump =
+            (next.report.speed_mps - prev.report.speed_mps).abs() > a * dt_s + SPEED_TOLERANCE_MPS;
+        speed_jump || d > self.config.server.implausible_jump_m + 0.5 * a * dt_s * dt_s
+    }
+
+    /// Map matching: the report must lie on its declared route (sideways within
+    /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`, and not
+    /// far beyond either end of the route).
+    fn map_match(&self, r: &StateReport) -> Result<(), Rejection> {
+        let s = &self.config.server;
+        let x = &self.intersection;
+        let Some(route) = x.route_index(&r.report.route).map(|i| &x.routes[i]) else {
+            return Ok(()); // parsing resolved the route; nothing to match against otherwise
+        };
+        let p = route.path.project(Vec2::new(r.report.x_m, r.report.y_m));
+        let reach = 2.0 * x.decision_zone_radius_m;
+        if p.lateral_m.abs() > s.max_lateral_offset_m
+            || p.s_m < -reach
+            || p.s_m > route.path.length_m + reach
+        {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "off_route",
+                format!(
+                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m \
+                     beside, within {reach:.0} m of its ends)",
+                    p.lateral_m.abs(),
+                    route.id,
+                    p.s_m,
+                    s.max_lateral_offset_m
+                ),
+            )
+            .with_field("x_m"));
+        }
+        let err_deg = wrap_angle(r.report.heading_rad - p.heading_rad)
+            .abs()
+            .to_degrees();
+        if err_deg > s.max_heading_error_deg {
+            return Err(Rejection::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "wrong_heading",
+                format!(
+                    "the heading is {err_deg:.0}° off route {} there (at most {}°)",
+                    route.id, s.max_heading_error_deg
+                ),
+            )
+            .with_field("heading_rad"));
+        }
+        Ok(())
+    }
+
+    /// Whether `next` declares a route from another approach while `prev` was still before
+    /// the conflict zone on its own.
+    fn changed_approach(&self, prev: &StateReport, next: &StateReport) -> bool {
+        let x = &self.intersection;
+        let (Some(a), Some(b)) = (
+            x.route_index(&prev.report.route),
+            x.route_index(&next.report.route),
+        ) else {
+            return false;
+        };
+        let (ra, rb) = (&x.routes[a], &x.routes[b]);
+        let before_zone = ra
+            .path
+            .project(Vec2::new(prev.report.x_m, prev.report.y_m))
+            .s_m
+            < ra.cz_entry_s_m;
+        ra.entry_arm != rb.entry_arm && before_zone
     }
 
     /// Unbinds a vehicle from a closing socket (the vehicle stays until it expires).
@@ -437,6 +545,14 @@ impl Shared {
                 &self.config,
             ) {
                 Retention::Remove => return false,
+                Retention::Ghost(_)
+                    if !e.proven
+                        && silent_ms
+                            > f64::from(t.drop_after_ms)
+                                + f64::from(self.config.server.unproven_ghost_keep_ms) =>
+                {
+                    return false
+                }
                 Retention::Ghost(g) => {
                     vehicles.push(g);
                     refs.push(report_ref(false));
@@ -573,6 +689,36 @@ impl Shared {
             Some(_) => Ok(()),
         }
     }
+}
+
+/// How far a vehicle must have been seen to move before it may become a long-lived ghost.
+const PROVEN_MOVE_M: f64 = 1.0;
+/// Speed change beyond `limits.accel_max_mps2 × dt` that still counts as measurement noise.
+const SPEED_TOLERANCE_MPS: f64 = 1.0;
+/// Footprints are shrunk by this factor for the overlap check, so that queued vehicles whose
+/// reports carry a little noise are not flagged.
+const OVERLAP_SHRINK: f64 = 0.8;
+
+/// Whether `r`'s footprint overlaps another vehicle's latest report sent at about the same
+/// time (two vehicles cannot stand in one place: at least one report is false).
+fn overlaps_another(table: &BTreeMap<String, Entry>, r: &StateReport, config: &Config) -> bool {
+    let v = &config.vehicle;
+    let footprint = |s: &StateReport| {
+        (
+            Vec2::new(s.report.x_m, s.report.y_m),
+            s.report.heading_rad,
+            OVERLAP_SHRINK * s.report.length_m.unwrap_or(v.length_m),
+            OVERLAP_SHRINK * s.report.width_m.unwrap_or(v.width_m),
+        )
+    };
+    let mine = footprint(r);
+    let window_ms = u64::from(config.tick.stale_after_ms);
+    table.values().any(|e| {
+        e.latest.vehicle_id != r.vehicle_id
+            && e.latest.sent_at_ms.abs_diff(r.sent_at_ms) <= window_ms
+            && mine.0.dist(footprint(&e.latest).0) < 15.0
+            && rects_overlap(mine, footprint(&e.latest))
+    })
 }
 
 fn taken(id: &str) -> Rejection {

@@ -16,8 +16,9 @@ use serde_json::{Map, Value};
 pub const PROTOCOL: &str = "rsu-v1";
 
 /// Fields a `state` message may have.
-const STATE_FIELDS: [&str; 14] = [
+const STATE_FIELDS: [&str; 15] = [
     "type",
+    "session",
     "vehicle_id",
     "seq",
     "sent_at_ms",
@@ -37,6 +38,8 @@ const STATE_FIELDS: [&str; 14] = [
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateReport {
     pub vehicle_id: String,
+    /// The vehicle's session (a restart, a new trip): a new session restarts `seq`.
+    pub session: Option<u64>,
     pub seq: u64,
     pub sent_at_ms: u64,
     /// The engine's view of the state at `sent_at_ms` (`report_age_ms` 0).
@@ -50,9 +53,68 @@ pub enum ClientMessage {
     Bye,
 }
 
-/// Parses JSON text (malformed JSON is its own rejection).
+/// Parses JSON text (malformed JSON is its own rejection). An object with the same key twice
+/// is refused: parsers disagree on which one wins, so such a message means different things to
+/// different readers (`"type":"bye","type":"state"`).
 pub fn parse_json(bytes: &[u8]) -> Result<Value, Rejection> {
-    serde_json::from_slice(bytes).map_err(|e| Rejection::malformed(format!("not valid JSON: {e}")))
+    let v: Value = serde_json::from_slice(bytes)
+        .map_err(|e| Rejection::malformed(format!("not valid JSON: {e}")))?;
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    serde::de::Deserializer::deserialize_any(&mut de, NoDuplicateKeys)
+        .map_err(|e| Rejection::malformed(format!("{e}")))?;
+    Ok(v)
+}
+
+/// Walks a JSON document and fails on the first object that repeats a key.
+struct NoDuplicateKeys;
+
+impl<'de> serde::de::Visitor<'de> for NoDuplicateKeys {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("any JSON value")
+    }
+    fn visit_bool<E>(self, _: bool) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_str<E>(self, _: &str) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_unit<E>(self) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+        while seq.next_element_seed(NoDuplicateKeys)?.is_some() {}
+        Ok(())
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+        let mut seen = std::collections::BTreeSet::new();
+        while let Some(k) = map.next_key::<String>()? {
+            if !seen.insert(k.clone()) {
+                return Err(serde::de::Error::custom(format!(
+                    "key {:?} appears twice in one object",
+                    short(&k)
+                )));
+            }
+            map.next_value_seed(NoDuplicateKeys)?;
+        }
+        Ok(())
+    }
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for NoDuplicateKeys {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        d.deserialize_any(self)
+    }
 }
 
 fn object(v: &Value) -> Result<&Map<String, Value>, Rejection> {
@@ -115,6 +177,7 @@ pub fn parse_state(
         (None, None) => return Err(Rejection::field("vehicle_id", "missing")),
     };
     check_id(vehicle_id)?;
+    let session = opt_uint(m, "session")?;
     let seq = uint(m, "seq")?;
     let sent_at_ms = uint(m, "sent_at_ms")?;
     let route = route(m, x)?;
@@ -136,6 +199,7 @@ pub fn parse_state(
     report.validate().map_err(snapshot_rejection)?;
     Ok(StateReport {
         vehicle_id: vehicle_id.to_string(),
+        session,
         seq,
         sent_at_ms,
         report,
@@ -203,13 +267,23 @@ fn opt_num(m: &Map<String, Value>, k: &str) -> Result<Option<f64>, Rejection> {
     }
 }
 
+/// A non-negative integer. JSON Schema counts `2.0` as the integer 2, so a number with a zero
+/// fraction is taken as well, up to 2^53 (beyond it a float is no longer exact).
 fn uint(m: &Map<String, Value>, k: &str) -> Result<u64, Rejection> {
+    opt_uint(m, k)?.ok_or_else(|| Rejection::field(k, "missing"))
+}
+
+fn opt_uint(m: &Map<String, Value>, k: &str) -> Result<Option<u64>, Rejection> {
+    const EXACT_MAX: f64 = 9_007_199_254_740_992.0;
+    let bad = || Rejection::field(k, "must be a non-negative integer");
     match m.get(k) {
-        None | Some(Value::Null) => Err(Rejection::field(k, "missing")),
-        Some(Value::Number(n)) => n
-            .as_u64()
-            .ok_or_else(|| Rejection::field(k, "must be a non-negative integer")),
-        Some(_) => Err(Rejection::field(k, "must be a non-negative integer")),
+        None | Some(Value::Null) => Ok(None),
+        Some(Value::Number(n)) => match (n.as_u64(), n.as_f64()) {
+            (Some(u), _) => Ok(Some(u)),
+            (None, Some(f)) if f >= 0.0 && f.fract() == 0.0 && f <= EXACT_MAX => Ok(Some(f as u64)),
+            _ => Err(bad()),
+        },
+        Some(_) => Err(bad()),
     }
 }
 

@@ -36,7 +36,8 @@ pub const QUEUE_SPEED_MPS: f64 = 2.0;
 pub const LOS_SIGNALISED_S: [f64; 5] = [10.0, 20.0, 35.0, 55.0, 80.0];
 /// The same for unsignalised (two-way and all-way stop) intersections.
 pub const LOS_UNSIGNALISED_S: [f64; 5] = [10.0, 15.0, 25.0, 35.0, 50.0];
-/// More than this share of the arrivals still waiting to enter at the end is v/c > 1: level F.
+/// More than this share of the demand left unserved (1 − throughput / arrival rate) is v/c > 1:
+/// level F.
 pub const LOS_F_WAITING_SHARE: f64 = 0.05;
 
 /// The nearest-rank quantile `q` ∈ [0, 1] of an ascending, non-empty sample: the one rank rule

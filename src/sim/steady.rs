@@ -62,8 +62,10 @@ pub(crate) fn steady_state(
             .iter()
             .filter(|v| v.arrival_time_s >= warmup_s)
             .count();
-    let waiting_share = if arrived > 0 {
-        waiting as f64 / arrived as f64
+    // The share of the demand the intersection did not serve: 1 − throughput / arrival rate.
+    // Above LOS_F_WAITING_SHARE the demand exceeds capacity (v/c > 1), which is level F.
+    let waiting_share = if arrived > 0 && measured_h > 0.0 {
+        (1.0 - throughput_vph / (arrived as f64 / measured_h)).max(0.0)
     } else {
         0.0
     };

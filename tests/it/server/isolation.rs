@@ -34,15 +34,14 @@ async fn an_out_of_bounds_vehicle_is_isolated_and_the_others_are_decided() {
     let mut seq = 0;
     while started.elapsed() < Duration::from_millis(1500) {
         seq += 1;
-        for id in ["FAR", "SPIN"] {
-            let r = s.post_state(id, &bad(id, seq), false, None).await;
-            assert_eq!(
-                r.status, 200,
-                "{id}: acceptance lets it through: {}",
-                r.body
-            );
-            bad_reports += 1;
-        }
+        // 10 km out is refused by map matching (not on its route); the spinning one is on
+        // its route, with a heading that wraps to within the limit, and is accepted.
+        let r = s.post_state("FAR", &bad("FAR", seq), false, None).await;
+        assert_eq!(r.status, 422, "{}", r.body);
+        assert_eq!(r.body["code"], "off_route", "{}", r.body);
+        let r = s.post_state("SPIN", &bad("SPIN", seq), false, None).await;
+        assert_eq!(r.status, 200, "acceptance lets it through: {}", r.body);
+        bad_reports += 2;
         ws.send(&good.state()).await;
         let d = ws.recv_type("decision").await;
         good.apply(&d, v_max);
@@ -61,7 +60,7 @@ async fn an_out_of_bounds_vehicle_is_isolated_and_the_others_are_decided() {
     assert_eq!(ready.status, 200, "{}", ready.body);
     // The isolated vehicle hears why.
     seq += 1;
-    let r = s.post_state("FAR", &bad("FAR", seq), true, None).await;
+    let r = s.post_state("SPIN", &bad("SPIN", seq), true, None).await;
     assert_eq!(r.status, 200, "{}", r.body);
     let d = &r.body["decision"];
     assert_eq!(d["implausible"], true, "{d}");

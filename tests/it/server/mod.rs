@@ -7,6 +7,7 @@ mod case1;
 mod contract;
 mod isolation;
 mod lifecycle;
+mod plausibility;
 mod vehicle;
 
 use contract::{check_http, check_ws};
