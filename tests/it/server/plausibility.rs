@@ -36,7 +36,7 @@ async fn reports_must_match_their_route() {
         ),
         (
             "heading 90° off",
-            report(1, -30.0, -2.0, 1.5708, 5.0, r1),
+            report(1, -30.0, -2.0, std::f64::consts::FRAC_PI_2, 5.0, r1),
             "wrong_heading",
         ),
     ];
