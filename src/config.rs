@@ -75,6 +75,7 @@ pub struct Config {
 pub struct ScheduleConfig {
     pub comfort_accel_mps2: f64,
     pub comfort_brake_mps2: f64,
+    pub game_slots: bool,
 }
 
 /// The fixed-time traffic light of mode `signal` (`engine::signal`).

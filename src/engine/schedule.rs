@@ -221,9 +221,15 @@ impl Context<'_> {
 /// `fcfs`: updates the request order, times every granted vehicle and proposes the
 /// accelerations that meet the times.
 pub fn fcfs(cx: &Context, state: &mut ScheduleState) -> Proposal {
+    let order = committed_first(cx, update_requests(cx, state));
+    commands(cx, order)
+}
+
+/// The accelerations that meet the forward pass's times for `order`, with the vehicles not in
+/// it after (nearest the zone first).
+fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
     let n = cx.agents.len();
     let r = Rates::from_config(cx.config);
-    let order = committed_first(cx, update_requests(cx, state));
     let slots = time_slots(cx, &order, r);
     let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
     let mut planned = vec![None; n];
@@ -240,13 +246,158 @@ pub fn fcfs(cx: &Context, state: &mut ScheduleState) -> Proposal {
             }
         };
     }
-    // Vehicles without a grant come after the granted ones, nearest the zone first.
-    let mut full = order.clone();
-    full.extend(ungranted(cx, &order));
+    let mut full = order;
+    let rest = ungranted(cx, &full);
+    full.extend(rest);
     Proposal {
         accel_mps2: accel,
         order: full,
         planned_arrival_s: planned,
+    }
+}
+
+/// How the game's modes weigh a passing order (`schedule.game_slots`, an experiment; see
+/// docs/BASELINES.md): each vehicle's plan cost is its aggressiveness-weighted delay,
+/// J_i = k_e(κ_i)·(T_i − T_i^min) + k_s(κ_i)·(v_i − v_i^arr)⁺² / (2·b_c), the time it gives up
+/// and the speed it must shed to meet its slot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OrderObjective {
+    /// Each vehicle claims by its own earliest arrival (ties: the more efficiency-minded).
+    Claim,
+    /// The sum of the plan costs, weighted by each vehicle's participation.
+    Weighted,
+}
+
+/// Improvements smaller than this (s) or than 2 % of the cost never reorder (no chattering).
+const REORDER_EPS: f64 = 0.05;
+/// The uncommitted vehicles, from the front, whose order the search may change.
+const REORDER_WINDOW: usize = 12;
+/// Passes of adjacent swaps over the window (a deterministic budget: no clock in the engine).
+const REORDER_PASSES: usize = 3;
+
+/// The game's modes with planned slots: the order is each vehicle's claim (noncooperative) or
+/// the claim improved by adjacent swaps that lower Σ p_i·J_i (fuzzy, grand), with lane order
+/// and committed vehicles fixed; then the same slot timing and profiles as `fcfs`.
+pub fn game_slots(
+    cx: &Context,
+    state: &mut ScheduleState,
+    objective: OrderObjective,
+    participation: &[f64],
+) -> Proposal {
+    let r = Rates::from_config(cx.config);
+    let granted = update_requests(cx, state);
+    let mut order = claim_order(cx, granted, r);
+    if objective == OrderObjective::Weighted {
+        improve_order(cx, &mut order, r, participation);
+    }
+    commands(cx, order)
+}
+
+/// Committed vehicles first; the rest by earliest possible arrival at the zone (ties: larger
+/// k_e, then id), a follower never before its lane leader.
+fn claim_order(cx: &Context, granted: Vec<usize>, r: Rates) -> Vec<usize> {
+    let (mut first, mut rest): (Vec<usize>, Vec<usize>) =
+        granted.into_iter().partition(|&i| !cx.approaching(i));
+    let earliest = |i: usize| {
+        approach(
+            cx.to_entry_m(i),
+            cx.agents[i].state.speed_mps,
+            r.v_max_mps,
+            r,
+        )
+        .arrive_s
+    };
+    rest.sort_by(|&a, &b| {
+        earliest(a)
+            .total_cmp(&earliest(b))
+            .then(cx.agents[b].k_e.total_cmp(&cx.agents[a].k_e))
+            .then(cx.ids[a].cmp(cx.ids[b]))
+    });
+    lane_fifo(cx, &mut rest);
+    first.extend(rest);
+    first
+}
+
+/// Moves every follower after its lane leader (a stable fix-up of an order).
+fn lane_fifo(cx: &Context, order: &mut Vec<usize>) {
+    let mut k = 0;
+    while k < order.len() {
+        let i = order[k];
+        let leader_after = cx.agents[i]
+            .leader
+            .and_then(|l| order[k + 1..].iter().position(|&j| j == l.agent));
+        if let Some(off) = leader_after {
+            let l = order.remove(k + 1 + off);
+            order.insert(k, l);
+        } else {
+            k += 1;
+        }
+    }
+}
+
+/// The plan cost of every vehicle in `order` (s-weighted, see [`OrderObjective`]).
+fn plan_costs(cx: &Context, order: &[usize], r: Rates) -> Vec<f64> {
+    time_slots(cx, order, r)
+        .iter()
+        .zip(order)
+        .map(|(t, &i)| {
+            let a = &cx.agents[i];
+            let Some((target, v_arr)) = t.arrival else {
+                return 0.0;
+            };
+            let v = a.state.speed_mps;
+            let earliest = approach(cx.to_entry_m(i), v, r.v_max_mps, r).arrive_s;
+            let shed = (v - v_arr).max(0.0);
+            a.k_e * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
+        })
+        .collect()
+}
+
+/// Adjacent swaps in the window that lower Σ p_i·J_i, each kept only if it is individually
+/// rational in the fuzzy sense: no vehicle loses more against its claim-order cost than its
+/// participation's share of the coalition's gains, J_i − J_i^claim ≤ p_i·G⁺ with
+/// G⁺ = Σ_j max(0, J_j^claim − J_j) (so p ≡ 0 keeps the claim order, p ≡ 1 the sum optimum).
+fn improve_order(cx: &Context, order: &mut [usize], r: Rates, p: &[f64]) {
+    let n = cx.agents.len();
+    let per_agent = |o: &[usize]| -> Vec<f64> {
+        let mut c = vec![0.0; n];
+        for (cost, &i) in plan_costs(cx, o, r).iter().zip(o) {
+            c[i] = *cost;
+        }
+        c
+    };
+    let claim = per_agent(order);
+    let rational = |c: &[f64]| {
+        let gains: f64 = (0..n).map(|j| (claim[j] - c[j]).max(0.0)).sum();
+        (0..n).all(|i| c[i] - claim[i] <= p[i] * gains + 1e-9)
+    };
+    let weighted = |c: &[f64]| -> f64 { (0..n).map(|i| p[i] * c[i]).sum() };
+    let start = order
+        .iter()
+        .position(|&i| cx.approaching(i))
+        .unwrap_or(order.len());
+    let end = (start + REORDER_WINDOW).min(order.len());
+    let mut best = weighted(&claim);
+    for _ in 0..REORDER_PASSES {
+        let mut improved = false;
+        for k in start..end.saturating_sub(1) {
+            let (a, b) = (order[k], order[k + 1]);
+            if cx.agents[b].leader.is_some_and(|l| l.agent == a) {
+                continue; // lane order is fixed
+            }
+            order.swap(k, k + 1);
+            let c = per_agent(order);
+            let w = weighted(&c);
+            if w < best - REORDER_EPS.max(0.02 * best) && rational(&c) {
+                best = w;
+                improved = true;
+            } else {
+                order.swap(k, k + 1);
+            }
+        }
+        if !improved {
+            break;
+        }
     }
 }
 

@@ -13,7 +13,7 @@ use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, Solv
 use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent};
 use super::safe_command::{lane_keeping_steer, safe_accel};
-use super::schedule::{fcfs, Context, Proposal, ScheduleState};
+use super::schedule::{fcfs, game_slots, Context, OrderObjective, Proposal, ScheduleState};
 use super::signal::{signal_commands, SignalPlan};
 use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
 use super::supervisor::{
@@ -618,6 +618,40 @@ impl Engine {
             }
         }
 
+        // Experiment (`schedule.game_slots`): the game's modes plan conflict-area slots in an
+        // order their objective prefers; a vehicle that must wait is held to its slot's profile
+        // and the supervisor keeps that order.
+        let planned = (mode.is_game() && config.schedule.game_slots).then(|| {
+            let objective = if mode == GameMode::Noncooperative {
+                OrderObjective::Claim
+            } else {
+                OrderObjective::Weighted
+            };
+            let ids: Vec<&str> = (0..n).map(id_of).collect();
+            let cx = Context {
+                config,
+                x,
+                agents: &agents,
+                ids: &ids,
+                held: &held,
+                in_zone: &in_zone,
+            };
+            game_slots(&cx, &mut self.schedule, objective, &p)
+        });
+        if let Some(plan) = &planned {
+            for i in 0..n {
+                if plan.planned_arrival_s[i].is_some() && fallback[i] != Fallback::SafeStop {
+                    let a = &agents[i];
+                    let slot = plan.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
+                    u[i][0] = u[i][0].min(slot);
+                }
+            }
+        }
+        let policy_order = policy
+            .as_ref()
+            .or(planned.as_ref())
+            .map(|pr| pr.order.as_slice());
+
         // The safety supervisor disposes of what the game proposed.
         let mut supervision = None;
         let mut safety = SupervisorReport::default();
@@ -643,7 +677,7 @@ impl Engine {
                 reported_accel_mps2: &reported,
                 now_s: snapshot.tick as f64 * config.tick.period_s(),
                 participation: &p,
-                order: policy.as_ref().map(|pr| pr.order.as_slice()),
+                order: policy_order,
             };
             let (sup, rep) = supervise(config, x, &input, &accel, &mut self.supervisor);
             for i in 0..n {

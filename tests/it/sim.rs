@@ -461,3 +461,45 @@ fn baselines_pass_the_safety_suite() {
     assert_eq!(runs, 2 * (paper_case_names().len() + 32 + 4));
     assert!(vehicles > 1000, "{vehicles} vehicles");
 }
+
+/// The game-ordered slot experiment (`schedule.game_slots`) is safe where the game is: random
+/// traffic on perfect and lossy links and Case 3, in every game mode.
+#[test]
+fn game_ordered_slots_are_safe() {
+    let mut cfg = Config::default();
+    cfg.schedule.game_slots = true;
+    let x = Intersection::from_config(&cfg).unwrap();
+    let mut runs = 0;
+    for mode in GameMode::ALL {
+        for seed in 0..3 {
+            for lossy in [false, true] {
+                let sc = build("random", &x, Some(300.0), seed).unwrap();
+                let mut options = SimOptions {
+                    mode,
+                    seed,
+                    duration_s: Some(60.0),
+                    ..Default::default()
+                };
+                if lossy {
+                    options.report_latency_s = 0.05;
+                    options.decision_latency_s = 0.03;
+                    options.report_loss = 0.1;
+                    options.decision_loss = 0.1;
+                    options.position_noise_m = 0.05;
+                }
+                let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                assert_safe(&r, &format!("slots {mode} seed {seed} lossy {lossy}"));
+                runs += 1;
+            }
+        }
+        let sc = build("paper-case3", &x, None, 0).unwrap();
+        let options = SimOptions {
+            mode,
+            ..Default::default()
+        };
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        assert_safe(&r, &format!("slots {mode} paper-case3"));
+        runs += 1;
+    }
+    assert_eq!(runs, 21);
+}
