@@ -93,7 +93,7 @@ pub struct SignalConfig {
     pub max_cycle_s: f64,
 }
 
-/// Layout of the intersection (model.md §2).
+/// Layout of the intersection (docs/MODEL.md §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IntersectionConfig {
@@ -125,7 +125,7 @@ impl Movement {
     }
 }
 
-/// Default vehicle parameters (model.md §3).
+/// Default vehicle parameters (docs/MODEL.md §3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleConfig {
@@ -163,7 +163,7 @@ impl LimitsConfig {
     }
 }
 
-/// Risk field and weight gates (model.md §4).
+/// Risk field and weight gates (docs/MODEL.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RiskConfig {
@@ -177,7 +177,7 @@ pub struct RiskConfig {
     pub gate_enabled: bool,
 }
 
-/// Cost terms (model.md §5).
+/// Cost terms (docs/MODEL.md §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CostConfig {
@@ -193,7 +193,7 @@ pub struct CostConfig {
     pub speed_floor_mps: f64,
 }
 
-/// Control mode: one of the game's three modes (model.md §6), or a baseline policy that shares
+/// Control mode: one of the game's three modes (docs/MODEL.md §6), or a baseline policy that shares
 /// the vehicle model, the geometry, the protocol and the supervisor with them
 /// (docs/BASELINES.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -290,7 +290,7 @@ pub struct GameConfig {
     pub verification_tolerance: f64,
 }
 
-/// The safety layer's own commands (model.md §8).
+/// The safety layer's own commands (docs/MODEL.md §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
@@ -311,7 +311,7 @@ pub struct SafetyConfig {
     pub standstill_gap_m: f64,
 }
 
-/// Tick timing (model.md §7).
+/// Tick timing (docs/MODEL.md §7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TickConfig {

@@ -1,4 +1,4 @@
-//! The paper's test cases (../shared/spec/scenarios.md) as data: initial states of the
+//! The paper's test cases (docs/MODEL.md, Appendix A) as data: initial states of the
 //! vehicles, by scenario name, and the snapshot they make at t = 0.
 
 use crate::config::GameMode;

@@ -151,7 +151,7 @@ impl SimVehicle {
     }
 
     /// The command the vehicle applies at `now_s`: its decision while valid, otherwise the rule
-    /// every client follows (interfaces.md): brake to stop before the conflict zone, or, if
+    /// every client follows (docs/MODEL.md §8.6): brake to stop before the conflict zone, or, if
     /// already inside it (or too close to stop), keep speed and leave. The choice is made once,
     /// when the decision runs out: a vehicle that chose to stop keeps braking to its stop line
     /// (harder than `brake_max_mps2` if rounding asks for it), rather than giving up short of

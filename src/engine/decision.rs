@@ -8,7 +8,7 @@ use super::supervisor::{OverrideReason, SupervisorReport};
 use crate::config::GameMode;
 use serde::Serialize;
 
-/// Which step of the fallback chain (Algorithm 1 and model.md §6) produced a decision.
+/// Which step of the fallback chain (Algorithm 1 and docs/MODEL.md §6) produced a decision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Fallback {

@@ -1,7 +1,7 @@
 //! The equilibrium of the fuzzy coalitional game (eqs. 26–32) by Gauss–Seidel best responses.
 //!
 //! Player i's objective is J_i = p_i·V^{S_g} + (1 − p_i)·V^i with V^{S_g} = Σ_j p_j·V^j
-//! (model.md §6). Dropping the terms u_i cannot move, that is
+//! (docs/MODEL.md §6). Dropping the terms u_i cannot move, that is
 //! J_i = (p_i² + 1 − p_i)·V^i + Σ_{k ∈ dep(i)} p_i·p_k·V^k, where dep(i) are the players whose
 //! cost reads i's prediction (i is their leader, or their selected NV). p ≡ 0 gives the
 //! noncooperative game (31), p ≡ 1 block-coordinate descent on Σ V^i (32), and the same code

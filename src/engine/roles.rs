@@ -1,4 +1,4 @@
-//! Step 2 of a tick (model.md §7): from validated reports to agents with frozen roles.
+//! Step 2 of a tick (docs/MODEL.md §7): from validated reports to agents with frozen roles.
 //!
 //! Classifies each vehicle RV/PV/OV, finds its leading vehicle (LV) on a shared lane and its
 //! neighbour conflict vehicles (NV) at conflict points neither has passed, evaluates the risk

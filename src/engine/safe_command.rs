@@ -1,9 +1,9 @@
-//! The commands the engine falls back on when the game offers none it can use (model.md §6,
+//! The commands the engine falls back on when the game offers none it can use (docs/MODEL.md §6,
 //! last step of the fallback chain): stop before the conflict zone if that is still possible,
 //! otherwise keep speed and leave; brake when the leader is too close. Steering keeps the lane.
 //!
 //! These commands respect the same hard boxes as the game's decisions (acceleration, jerk,
-//! steering with the side-slip bound). The safety supervisor of model.md §8 is a separate layer.
+//! steering with the side-slip bound). The safety supervisor of docs/MODEL.md §8 is a separate layer.
 
 use super::best_response::Violation;
 use super::cost::Agent;

@@ -234,7 +234,7 @@ impl VehicleReport {
     }
 
     /// What the roadside unit keeps of a vehicle whose last report is this one once it has
-    /// been silent for longer than `tick.drop_after_ms` (model.md §8; our choice).
+    /// been silent for longer than `tick.drop_after_ms` (docs/MODEL.md §8; our choice).
     ///
     /// A vehicle without a valid decision brakes to stop before the conflict zone if it can
     /// (at most `safety.brake_mps2`, `safety.stop_margin_m` before the zone) and otherwise

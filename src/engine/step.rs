@@ -1,4 +1,4 @@
-//! [`Engine::step`]: one decision round (model.md §7, steps 2–4) as a pure function of the
+//! [`Engine::step`]: one decision round (docs/MODEL.md §7, steps 2–4) as a pure function of the
 //! snapshot, the engine's persistent state (warm starts and previous commands) and the
 //! configuration.
 

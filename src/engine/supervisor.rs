@@ -1,4 +1,4 @@
-//! The safety supervisor (model.md §8): after the game, every tick, it checks each decision and
+//! The safety supervisor (docs/MODEL.md §8): after the game, every tick, it checks each decision and
 //! overrides it where needed. The game proposes, the supervisor disposes.
 //!
 //! Invariants it keeps:

@@ -519,7 +519,7 @@ impl Shared {
         lock(&self.table).len()
     }
 
-    /// Step 1 of a tick (model.md §7): forgets vehicles silent for `tick.drop_after_ms` unless
+    /// Step 1 of a tick (docs/MODEL.md §7): forgets vehicles silent for `tick.drop_after_ms` unless
     /// the expiry rule leaves them standing (kept as ghosts, `tick.ghost_keep_ms`) or passing
     /// through the zone (`engine::retention`), then dead-reckons every latest report to
     /// `now_ms`. A vehicle flagged implausible is passed as stale (the engine then holds it:

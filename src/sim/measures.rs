@@ -1,4 +1,4 @@
-//! The measures of model.md §9, accumulated while a simulation runs: per vehicle (speed,
+//! The measures of docs/MODEL.md §9, accumulated while a simulation runs: per vehicle (speed,
 //! acceleration and jerk, max and RMS; travel time and delay), per conflicting pair (minimum
 //! distance, SSAM's path-based time to collision, post-encroachment time), collisions,
 //! gridlocks and long stops.

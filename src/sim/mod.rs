@@ -113,7 +113,7 @@ pub struct TrajectoryRow {
     pub reasons: String,
 }
 
-/// The result of a run (the JSON of interfaces.md, plus more; every field in docs/OUTPUTS.md).
+/// The result of a run (every field in docs/OUTPUTS.md).
 #[derive(Debug, Clone, Serialize)]
 pub struct SimResult {
     pub scenario: String,

@@ -60,7 +60,7 @@ fn every_paper_case_in_every_mode_is_safe_and_completes() {
     }
 }
 
-/// The paper's Case 1 behaviour (scenarios.md), with the supervisor on: the system velocity
+/// The paper's Case 1 behaviour (docs/MODEL.md, Appendix A), with the supervisor on: the system velocity
 /// ranks F > D > C > B > A > E, V1 gets faster as κ1 rises (A < B < C), and every system
 /// velocity lies within ±25 % of the paper's.
 #[test]

@@ -1,4 +1,4 @@
-//! Geometry checks against the paper's cases (model.md §2, scenarios.md).
+//! Geometry checks against the paper's cases (docs/MODEL.md §2, docs/MODEL.md Appendix A).
 
 use super::*;
 use crate::config::Config;
