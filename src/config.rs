@@ -67,6 +67,7 @@ pub struct Config {
     pub signal: SignalConfig,
     pub tick: TickConfig,
     pub server: ServerConfig,
+    pub recorder: RecorderConfig,
 }
 
 /// Speed profiles that meet conflict-area time slots (`engine::schedule`).
@@ -569,6 +570,7 @@ impl Config {
             });
         }
         self.server.validate(&self.tick)?;
+        self.recorder.validate()?;
         Ok(())
     }
 }
@@ -811,6 +813,39 @@ impl ServerConfig {
             600_000,
         )?;
         Ok(())
+    }
+}
+
+/// The daemon's flight recorder (`[recorder]`, `crate::recorder`): where segments go and the
+/// bounds of its disk use and writer queue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderConfig {
+    pub enabled: bool,
+    pub dir: String,
+    pub segment_bytes: u64,
+    pub keep_segments: u32,
+    pub queue_records: u32,
+}
+
+impl RecorderConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.enabled && self.dir.trim().is_empty() {
+            return Err(ConfigError::OutOfRange {
+                key: "recorder.dir",
+                value: "\"\"".into(),
+                expected: "a directory path".into(),
+            });
+        }
+        if !(65_536..=1 << 40).contains(&self.segment_bytes) {
+            return Err(ConfigError::OutOfRange {
+                key: "recorder.segment_bytes",
+                value: self.segment_bytes.to_string(),
+                expected: "must be in [65536, 2^40]".into(),
+            });
+        }
+        check_u("recorder.keep_segments", self.keep_segments, 1, 1_000_000)?;
+        check_u("recorder.queue_records", self.queue_records, 1, 100_000)
     }
 }
 

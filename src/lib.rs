@@ -19,6 +19,7 @@ pub mod bench;
 pub mod config;
 pub mod engine;
 pub mod load;
+pub mod recorder;
 pub mod scenarios;
 pub mod server;
 pub mod sim;

@@ -7,12 +7,18 @@
 //! and the schedule does not drift. The engine never runs on the async worker threads: it lives
 //! on a dedicated thread (`rsu-engine`) that owns it, one job per tick. On shutdown the tick in
 //! progress finishes and is published before the loop ends.
+//!
+//! After publishing, the tick's snapshot and output are moved (not copied) into the flight
+//! recorder's bounded queue (`crate::recorder`, `[recorder]`); serialising and writing happen on
+//! the recorder's own thread, and a full queue drops the record and counts it, so recording
+//! never delays a tick.
 
 use super::state::{now_ms, Shared};
 use super::wire::MonitorFrame;
 use crate::bench::TimeSummary;
 use crate::config::GameMode;
 use crate::engine::{Budget, Engine, Snapshot, SnapshotError, SolveStatus, TickOutput};
+use crate::recorder::{Recorder, Source, TickEntry};
 use axum::extract::ws::Utf8Bytes;
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -46,6 +52,8 @@ struct Done {
     output: Result<TickOutput, String>,
     mode: GameMode,
     solve: Duration,
+    /// The engine was rebuilt after this job (a caught panic).
+    reset: bool,
 }
 
 /// The engine's thread: one job at a time until the job channel closes. A panic inside a step
@@ -67,6 +75,7 @@ fn engine_thread(mut engine: Engine, jobs: mpsc::Receiver<Job>) {
             engine.step(&job.snapshot, &mut budget)
         }));
         let solve = start.elapsed();
+        let mut reset = false;
         let output = match result {
             Ok(Ok(out)) => Ok(out),
             Ok(Err(e)) => Err(snapshot_error(&e)),
@@ -76,6 +85,7 @@ fn engine_thread(mut engine: Engine, jobs: mpsc::Receiver<Job>) {
                 c.game.mode = mode;
                 if let Ok(fresh) = Engine::new(c) {
                     engine = fresh;
+                    reset = true;
                 }
                 Err("the engine panicked; its state was reset".to_string())
             }
@@ -85,6 +95,7 @@ fn engine_thread(mut engine: Engine, jobs: mpsc::Receiver<Job>) {
             output,
             mode: engine.mode(),
             solve,
+            reset,
         });
     }
 }
@@ -116,6 +127,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
     interval.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut last_at: Option<tokio::time::Instant> = None;
     let mut tick = 0u64;
+    let recorder = start_recorder(&shared);
     loop {
         let at = tokio::select! {
             biased;
@@ -134,9 +146,10 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         let started = Instant::now();
         let (snapshot, refs) = shared.take_snapshot(tick, now_ms());
         let (reply_tx, reply_rx) = oneshot::channel();
+        let mode_request = shared.take_mode_request();
         let job = Job {
             snapshot,
-            mode: shared.take_mode_request(),
+            mode: mode_request,
             budget,
             reply: reply_tx,
         };
@@ -157,6 +170,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             output,
             mode,
             solve,
+            reset,
         } = done;
         shared.set_mode_in_force(mode);
         let issued_at_ms = now_ms();
@@ -179,8 +193,21 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
                     &snapshot,
                     &[],
                     None,
-                    Some(e),
+                    Some(e.clone()),
                 );
+                if let Some(r) = &recorder {
+                    r.tick(TickEntry {
+                        tick,
+                        at_ms: issued_at_ms,
+                        mode_request,
+                        mode,
+                        solve_ms: solve.as_secs_f64() * 1e3,
+                        engine_reset: reset,
+                        snapshot,
+                        result: Err(e),
+                    });
+                    recorder_metrics(&shared, r);
+                }
                 continue;
             }
         };
@@ -206,8 +233,34 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             period,
             window,
         );
+        if let Some(r) = &recorder {
+            r.tick(TickEntry {
+                tick,
+                at_ms: issued_at_ms,
+                mode_request,
+                mode,
+                solve_ms: solve.as_secs_f64() * 1e3,
+                engine_reset: reset,
+                snapshot,
+                result: Ok(out),
+            });
+            recorder_metrics(&shared, r);
+        }
     }
     drop(jobs_tx);
+    if let Some(r) = recorder {
+        // Writes what is queued (bounded by recorder.queue_records) before the daemon ends.
+        match tokio::task::spawn_blocking(move || r.finish()).await {
+            Ok(Ok(s)) => tracing::info!(
+                records = s.records,
+                bytes = s.bytes,
+                dropped = s.dropped,
+                "recorder closed"
+            ),
+            Ok(Err(e)) => error!(error = %e, "recorder"),
+            Err(e) => error!(error = %e, "recorder thread"),
+        }
+    }
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
 }
 
@@ -327,4 +380,64 @@ fn record(
 pub fn summary(samples: &std::collections::VecDeque<f64>) -> TimeSummary {
     let v: Vec<f64> = samples.iter().copied().collect();
     TimeSummary::of(&v)
+}
+
+/// The daemon's recorder, or None (disabled, or its directory cannot be created: the daemon
+/// then runs without recording, since vehicles need decisions more than the RSU needs a
+/// record; the error is logged and `rsu_recorder_active` is 0).
+fn start_recorder(shared: &Shared) -> Option<Recorder> {
+    let cfg = &shared.config;
+    let rc = &cfg.recorder;
+    let recorder = if rc.enabled {
+        let budget = cfg.server.tick_budget_ms(&cfg.tick);
+        match Recorder::to_dir(rc, cfg, Source::Serve, Some(budget)) {
+            Ok(r) => {
+                tracing::info!(dir = %rc.dir, "recording");
+                Some(r)
+            }
+            Err(e) => {
+                error!(error = %e, "running without the flight recorder");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    shared.metrics.with(|| {
+        use metrics::{describe_counter, describe_gauge, gauge};
+        describe_gauge!(
+            "rsu_recorder_active",
+            "1 when the flight recorder is writing, 0 when disabled or it could not start"
+        );
+        describe_counter!(
+            "rsu_recorder_dropped_records_total",
+            "records the flight recorder dropped (queue full, or no segment could be opened)"
+        );
+        describe_counter!(
+            "rsu_recorder_bytes_total",
+            "bytes the flight recorder wrote"
+        );
+        describe_counter!(
+            "rsu_recorder_segments_total",
+            "segment files the flight recorder opened"
+        );
+        describe_counter!(
+            "rsu_recorder_write_errors_total",
+            "failed writes or segment opens of the flight recorder"
+        );
+        gauge!("rsu_recorder_active").set(if recorder.is_some() { 1.0 } else { 0.0 });
+    });
+    recorder
+}
+
+/// The recorder's counters as Prometheus counters (absolute values: the recorder counts).
+fn recorder_metrics(shared: &Shared, r: &Recorder) {
+    let s = r.stats();
+    shared.metrics.with(|| {
+        use metrics::counter;
+        counter!("rsu_recorder_dropped_records_total").absolute(s.dropped);
+        counter!("rsu_recorder_bytes_total").absolute(s.bytes);
+        counter!("rsu_recorder_segments_total").absolute(s.segments);
+        counter!("rsu_recorder_write_errors_total").absolute(s.write_errors);
+    });
 }

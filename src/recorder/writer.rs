@@ -1,0 +1,541 @@
+//! The writer: a bounded queue in front of one thread that serialises records and appends them
+//! to segment files.
+//!
+//! The tick path only moves owned values into the queue (`try_send`); serialisation and IO
+//! happen on the `rsu-recorder` thread. A full queue drops the record and counts it (the daemon
+//! must never wait for a disk); the simulator uses the blocking mode instead, since it has no
+//! deadline and a recording with holes cannot be verified. Every tick record is followed by a
+//! flush to the OS, so a killed process loses at most the tick being written (an fsync per
+//! tick would bound a power loss too, but costs a disk round trip per tick; not done).
+
+use super::{config_hash, redacted, Header, RecorderError, PROGRAM, SCHEMA_VERSION};
+use crate::config::{Config, GameMode, RecorderConfig};
+use crate::engine::{Decision, Snapshot, TickOutput, TickReport};
+use serde::Serialize;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use tracing::{error, info};
+
+/// Where a recording comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    Serve,
+    Sim,
+}
+
+impl Source {
+    fn as_str(self) -> &'static str {
+        match self {
+            Source::Serve => "serve",
+            Source::Sim => "sim",
+        }
+    }
+}
+
+/// One tick, owned, as handed to the writer.
+#[derive(Debug)]
+pub struct TickEntry {
+    pub tick: u64,
+    /// The daemon: Unix time of the decisions (ms); the simulator: simulated time (ms).
+    pub at_ms: u64,
+    /// The mode change applied before this tick's step, if one was requested.
+    pub mode_request: Option<GameMode>,
+    /// The mode in force after the step.
+    pub mode: GameMode,
+    pub solve_ms: f64,
+    /// The engine was rebuilt from the configuration after this tick (a caught panic).
+    pub engine_reset: bool,
+    pub snapshot: Snapshot,
+    pub result: Result<TickOutput, String>,
+}
+
+/// Something that happened between ticks, for the record; replay does not need it.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Event {
+    /// A state report, accepted or refused with its reason code.
+    Report {
+        vehicle_id: String,
+        accepted: bool,
+        reason: Option<String>,
+        at_ms: u64,
+    },
+    Connect {
+        connection: u64,
+        at_ms: u64,
+    },
+    Disconnect {
+        connection: u64,
+        vehicle_id: Option<String>,
+        at_ms: u64,
+    },
+}
+
+enum Msg {
+    Tick(Box<TickEntry>),
+    Event(Event),
+}
+
+#[derive(Debug, Default)]
+struct Stats {
+    dropped: AtomicU64,
+    records: AtomicU64,
+    bytes: AtomicU64,
+    segments: AtomicU64,
+    write_errors: AtomicU64,
+}
+
+/// The recorder's counters (Prometheus `rsu_recorder_*`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct StatsSnapshot {
+    /// Records dropped because the queue was full (or no segment could be opened).
+    pub dropped: u64,
+    pub records: u64,
+    pub bytes: u64,
+    pub segments: u64,
+    pub write_errors: u64,
+}
+
+/// The handle the tick loop (or the simulator) records through. Cloning it is cheap; the
+/// writer thread ends when every clone is dropped, after writing what is queued.
+#[derive(Clone)]
+pub struct Recorder {
+    tx: SyncSender<Msg>,
+    stats: Arc<Stats>,
+    blocking: bool,
+    thread: Arc<Mutex<Option<JoinHandle<Option<RecorderError>>>>>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder")
+            .field("blocking", &self.blocking)
+            .field("stats", &self.stats())
+            .finish()
+    }
+}
+
+enum Sink {
+    /// Rotating segments `rsu-<run>-<segment>.jsonl` in a directory.
+    Dir {
+        dir: PathBuf,
+        segment_bytes: u64,
+        keep_segments: usize,
+    },
+    /// One file, no rotation (`rsu sim --record FILE`).
+    File(PathBuf),
+}
+
+struct Segment {
+    path: PathBuf,
+    out: BufWriter<File>,
+    bytes: u64,
+}
+
+/// Runs of this process, so two servers started in the same millisecond get distinct ids.
+static RUNS: AtomicU64 = AtomicU64::new(0);
+
+fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+impl Recorder {
+    /// The daemon's recorder: segments in `rc.dir` (created if missing), at most `queue_records`
+    /// waiting, dropping when full.
+    pub fn to_dir(
+        rc: &RecorderConfig,
+        config: &Config,
+        source: Source,
+        tick_budget_ms: Option<u32>,
+    ) -> Result<Recorder, RecorderError> {
+        let dir = PathBuf::from(&rc.dir);
+        std::fs::create_dir_all(&dir).map_err(|source| RecorderError::CreateDir {
+            path: dir.clone(),
+            source,
+        })?;
+        let sink = Sink::Dir {
+            dir,
+            segment_bytes: rc.segment_bytes,
+            keep_segments: rc.keep_segments as usize,
+        };
+        Recorder::start(
+            sink,
+            config,
+            source,
+            tick_budget_ms,
+            rc.queue_records as usize,
+            false,
+        )
+    }
+
+    /// One file, created (or truncated) now; blocking: nothing is ever dropped.
+    pub fn to_file(
+        path: &Path,
+        config: &Config,
+        source: Source,
+        tick_budget_ms: Option<u32>,
+    ) -> Result<Recorder, RecorderError> {
+        File::create(path).map_err(|source| RecorderError::Write {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Recorder::start(
+            Sink::File(path.to_path_buf()),
+            config,
+            source,
+            tick_budget_ms,
+            config.recorder.queue_records as usize,
+            true,
+        )
+    }
+
+    fn start(
+        sink: Sink,
+        config: &Config,
+        source: Source,
+        tick_budget_ms: Option<u32>,
+        queue: usize,
+        blocking: bool,
+    ) -> Result<Recorder, RecorderError> {
+        let config = redacted(config);
+        let started_at_ms = now_ms();
+        let header = Header {
+            type_: "header".into(),
+            schema: SCHEMA_VERSION,
+            program: PROGRAM.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            source: source.as_str().into(),
+            run_id: format!(
+                "{started_at_ms}-{}-{}",
+                std::process::id(),
+                RUNS.fetch_add(1, Ordering::Relaxed)
+            ),
+            segment: 0,
+            first_tick: 0,
+            started_at_ms,
+            tick_period_ms: config.tick.period_ms,
+            tick_budget_ms,
+            config_hash: config_hash(&config),
+            config,
+        };
+        let (tx, rx) = mpsc::sync_channel::<Msg>(queue.max(1));
+        let stats = Arc::new(Stats::default());
+        let st = stats.clone();
+        let thread = std::thread::Builder::new()
+            .name("rsu-recorder".into())
+            .spawn(move || write_loop(rx, sink, header, &st))
+            .map_err(RecorderError::Thread)?;
+        Ok(Recorder {
+            tx,
+            stats,
+            blocking,
+            thread: Arc::new(Mutex::new(Some(thread))),
+        })
+    }
+
+    fn send(&self, msg: Msg) -> bool {
+        let ok = if self.blocking {
+            self.tx.send(msg).is_ok()
+        } else {
+            match self.tx.try_send(msg) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => false,
+            }
+        };
+        if !ok {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        ok
+    }
+
+    /// Queues one tick; false if it was dropped (queue full).
+    pub fn tick(&self, entry: TickEntry) -> bool {
+        self.send(Msg::Tick(Box::new(entry)))
+    }
+
+    /// Records a state report, accepted or refused (`reason`: the refusal's code). Meant for
+    /// the one place reports are judged, `server::state::Shared::accept`.
+    pub fn report(&self, vehicle_id: &str, accepted: bool, reason: Option<&str>, at_ms: u64) {
+        self.send(Msg::Event(Event::Report {
+            vehicle_id: vehicle_id.to_string(),
+            accepted,
+            reason: reason.map(str::to_string),
+            at_ms,
+        }));
+    }
+
+    /// Records a vehicle socket opening.
+    pub fn connect(&self, connection: u64, at_ms: u64) {
+        self.send(Msg::Event(Event::Connect { connection, at_ms }));
+    }
+
+    /// Records a vehicle socket closing (and the vehicle it was bound to, if any).
+    pub fn disconnect(&self, connection: u64, vehicle_id: Option<&str>, at_ms: u64) {
+        self.send(Msg::Event(Event::Disconnect {
+            connection,
+            vehicle_id: vehicle_id.map(str::to_string),
+            at_ms,
+        }));
+    }
+
+    pub fn stats(&self) -> StatsSnapshot {
+        let s = &self.stats;
+        StatsSnapshot {
+            dropped: s.dropped.load(Ordering::Relaxed),
+            records: s.records.load(Ordering::Relaxed),
+            bytes: s.bytes.load(Ordering::Relaxed),
+            segments: s.segments.load(Ordering::Relaxed),
+            write_errors: s.write_errors.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Closes this handle and, if it is the last one, waits for the writer to write everything
+    /// queued; returns the first write error, if any.
+    pub fn finish(self) -> Result<StatsSnapshot, RecorderError> {
+        let Recorder { tx, stats, thread, .. } = self;
+        drop(tx);
+        let handle = thread.lock().ok().and_then(|mut t| t.take());
+        let mut first_error = None;
+        if let Some(h) = handle {
+            match h.join() {
+                Ok(e) => first_error = e,
+                Err(_) => first_error = Some(RecorderError::Panicked),
+            }
+        }
+        let s = &stats;
+        let snap = StatsSnapshot {
+            dropped: s.dropped.load(Ordering::Relaxed),
+            records: s.records.load(Ordering::Relaxed),
+            bytes: s.bytes.load(Ordering::Relaxed),
+            segments: s.segments.load(Ordering::Relaxed),
+            write_errors: s.write_errors.load(Ordering::Relaxed),
+        };
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(snap),
+        }
+    }
+}
+
+/// A tick line, borrowing the entry.
+#[derive(Serialize)]
+struct TickLine<'a> {
+    #[serde(rename = "type")]
+    type_: &'static str,
+    tick: u64,
+    at_ms: u64,
+    mode_request: Option<GameMode>,
+    mode: GameMode,
+    solve_ms: f64,
+    engine_reset: bool,
+    snapshot: &'a Snapshot,
+    decisions: &'a [Decision],
+    report: Option<&'a TickReport>,
+    error: Option<&'a str>,
+}
+
+#[derive(Serialize)]
+struct EventLine<'a> {
+    #[serde(rename = "type")]
+    type_: &'static str,
+    #[serde(flatten)]
+    event: &'a Event,
+}
+
+fn serialise(msg: &Msg, buf: &mut Vec<u8>) -> serde_json::Result<()> {
+    match msg {
+        Msg::Tick(t) => {
+            let (decisions, report, error): (&[Decision], _, _) = match &t.result {
+                Ok(out) => (&out.decisions, Some(&out.report), None),
+                Err(e) => (&[], None, Some(e.as_str())),
+            };
+            serde_json::to_writer(
+                &mut *buf,
+                &TickLine {
+                    type_: "tick",
+                    tick: t.tick,
+                    at_ms: t.at_ms,
+                    mode_request: t.mode_request,
+                    mode: t.mode,
+                    solve_ms: t.solve_ms,
+                    engine_reset: t.engine_reset,
+                    snapshot: &t.snapshot,
+                    decisions,
+                    report,
+                    error,
+                },
+            )
+        }
+        Msg::Event(e) => serde_json::to_writer(
+            &mut *buf,
+            &EventLine {
+                type_: "event",
+                event: e,
+            },
+        ),
+    }
+}
+
+/// The writer thread. Returns the first write error (logged when it happened too).
+fn write_loop(
+    rx: mpsc::Receiver<Msg>,
+    sink: Sink,
+    mut header: Header,
+    stats: &Stats,
+) -> Option<RecorderError> {
+    let mut segment: Option<Segment> = None;
+    let mut next_segment = 0u32;
+    let mut last_tick = 0u64;
+    let mut buf = Vec::with_capacity(1 << 16);
+    let mut first_error: Option<RecorderError> = None;
+    let mut failing = false;
+    while let Ok(msg) = rx.recv() {
+        buf.clear();
+        if let Err(e) = serialise(&msg, &mut buf) {
+            error!(error = %e, "recorder: cannot serialise a record; dropped");
+            stats.dropped.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
+        buf.push(b'\n');
+        let tick = match &msg {
+            Msg::Tick(t) => Some(t.tick),
+            Msg::Event(_) => None,
+        };
+        if let (Some(s), Sink::Dir { segment_bytes, .. }) = (&segment, &sink) {
+            if s.bytes + buf.len() as u64 > *segment_bytes && tick.is_some() {
+                segment = None; // closed (flushed on every tick already)
+            }
+        }
+        if segment.is_none() {
+            header.segment = next_segment;
+            header.first_tick = tick.unwrap_or(last_tick + 1);
+            match open_segment(&sink, &header, stats) {
+                Ok(s) => {
+                    next_segment += 1;
+                    if failing {
+                        info!(path = %s.path.display(), "recorder: writing again");
+                        failing = false;
+                    }
+                    segment = Some(s);
+                }
+                Err(e) => {
+                    if !failing {
+                        error!(error = %e, "recorder: cannot open a segment; records are dropped until one opens");
+                        failing = true;
+                    }
+                    stats.write_errors.fetch_add(1, Ordering::Relaxed);
+                    stats.dropped.fetch_add(1, Ordering::Relaxed);
+                    first_error.get_or_insert(e);
+                    continue;
+                }
+            }
+        }
+        let Some(s) = segment.as_mut() else { continue };
+        let written = s.out.write_all(&buf).and_then(|()| {
+            if tick.is_some() {
+                s.out.flush()
+            } else {
+                Ok(())
+            }
+        });
+        match written {
+            Ok(()) => {
+                s.bytes += buf.len() as u64;
+                stats.records.fetch_add(1, Ordering::Relaxed);
+                stats.bytes.fetch_add(buf.len() as u64, Ordering::Relaxed);
+                if let Some(t) = tick {
+                    last_tick = t;
+                }
+            }
+            Err(source) => {
+                let e = RecorderError::Write {
+                    path: s.path.clone(),
+                    source,
+                };
+                if !failing {
+                    error!(error = %e, "recorder: write failed; starting a new segment");
+                    failing = true;
+                }
+                stats.write_errors.fetch_add(1, Ordering::Relaxed);
+                stats.dropped.fetch_add(1, Ordering::Relaxed);
+                first_error.get_or_insert(e);
+                segment = None;
+            }
+        }
+    }
+    if let Some(mut s) = segment {
+        if let Err(source) = s.out.flush() {
+            first_error.get_or_insert(RecorderError::Write {
+                path: s.path,
+                source,
+            });
+        }
+    }
+    first_error
+}
+
+fn open_segment(sink: &Sink, header: &Header, stats: &Stats) -> Result<Segment, RecorderError> {
+    let path = match sink {
+        Sink::Dir { dir, .. } => dir.join(format!(
+            "rsu-{}-{:05}.jsonl",
+            header.run_id, header.segment
+        )),
+        Sink::File(p) => p.clone(),
+    };
+    let werr = |source| RecorderError::Write {
+        path: path.clone(),
+        source,
+    };
+    let file = File::create(&path).map_err(werr)?;
+    let mut out = BufWriter::with_capacity(1 << 16, file);
+    let mut line = serde_json::to_vec(header)
+        .map_err(|e| werr(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
+    line.push(b'\n');
+    out.write_all(&line).and_then(|()| out.flush()).map_err(werr)?;
+    stats.segments.fetch_add(1, Ordering::Relaxed);
+    stats.bytes.fetch_add(line.len() as u64, Ordering::Relaxed);
+    if let Sink::Dir {
+        dir, keep_segments, ..
+    } = sink
+    {
+        prune(dir, *keep_segments, &path);
+    }
+    Ok(Segment {
+        path,
+        out,
+        bytes: line.len() as u64,
+    })
+}
+
+/// Deletes the oldest segment files of `dir` (any run) beyond `keep`, never `current`.
+fn prune(dir: &Path, keep: usize, current: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| is_segment_name(p))
+        .collect();
+    files.sort();
+    let excess = files.len().saturating_sub(keep);
+    for p in files.into_iter().filter(|p| p != current).take(excess) {
+        if let Err(e) = std::fs::remove_file(&p) {
+            error!(path = %p.display(), error = %e, "recorder: cannot delete an old segment");
+        }
+    }
+}
+
+/// Whether a path is named like a segment (`rsu-….jsonl`).
+pub(crate) fn is_segment_name(p: &Path) -> bool {
+    p.file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.starts_with("rsu-") && n.ends_with(".jsonl"))
+}
