@@ -138,11 +138,31 @@ enum Command {
         /// Write trajectories.csv and SVG plots here.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write every tick to FILE in the flight recorder's format (`rsu replay`, `rsu export`).
+        #[arg(long, value_name = "FILE")]
+        record: Option<PathBuf>,
         /// A configuration file merged over the embedded default.
         #[arg(long)]
         config: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "table")]
         format: Format,
+    },
+    /// Read a flight recording (a segment file or a directory of them); with --verify, re-run
+    /// the engine on it and check every decision is bit-identical (non-zero exit on the first
+    /// mismatch, gap or unreadable line).
+    Replay {
+        path: PathBuf,
+        #[arg(long)]
+        verify: bool,
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+    },
+    /// Export a flight recording to CSV: one row per vehicle per tick (SUMO FCD column names
+    /// where they mean the same).
+    Export {
+        path: PathBuf,
+        #[arg(long, value_name = "OUT")]
+        csv: PathBuf,
     },
     /// Run the roadside daemon: vehicles over WebSocket and HTTP, a fixed-tick decision loop,
     /// REST status and Prometheus metrics. Stops cleanly on SIGINT or SIGTERM.
@@ -471,6 +491,7 @@ fn run(cli: Cli) -> Result<()> {
             position_noise_m,
             steady,
             out,
+            record,
             config,
             format,
         } => {
@@ -520,9 +541,36 @@ fn run(cli: Cli) -> Result<()> {
                     let _ = std::io::stderr().flush();
                 }
             };
-            let r = intersection_manager::sim::run(&cfg, &sc, &options, &mut progress)?;
+            let recorder = match &record {
+                Some(path) => Some(
+                    intersection_manager::recorder::Recorder::to_file(
+                        path,
+                        &intersection_manager::sim::effective_config(&cfg, &sc, &options),
+                        intersection_manager::recorder::Source::Sim,
+                        None,
+                    )
+                    .with_context(|| format!("--record {}", path.display()))?,
+                ),
+                None => None,
+            };
+            let r = intersection_manager::sim::run_recorded(
+                &cfg,
+                &sc,
+                &options,
+                &mut progress,
+                recorder.as_ref(),
+            )?;
             if tty {
                 eprintln!();
+            }
+            if let Some(rec) = recorder {
+                let s = rec
+                    .finish()
+                    .with_context(|| format!("--record {}", record.unwrap_or_default().display()))?;
+                eprintln!(
+                    "sim: recorded {} records, {} bytes",
+                    s.records, s.bytes
+                );
             }
             if let Some(dir) = &out {
                 intersection_manager::sim::output::write_outputs(dir, &r, &x)
@@ -546,6 +594,22 @@ fn run(cli: Cli) -> Result<()> {
             listen,
             insecure,
         } => serve(config, listen, insecure),
+        Command::Replay {
+            path,
+            verify,
+            format,
+        } => replay(&path, verify, format),
+        Command::Export { path, csv } => {
+            let s = intersection_manager::recorder::export::export_csv(&path, &csv)?;
+            eprintln!(
+                "export: {} rows from {} ticks ({} refused ticks) to {}",
+                s.rows,
+                s.ticks,
+                s.refused_ticks,
+                csv.display()
+            );
+            Ok(())
+        }
         Command::Healthcheck {
             addr,
             config,
@@ -797,6 +861,92 @@ async fn wait_for_signal() {
     }
     #[cfg(not(unix))]
     ctrl_c.await;
+}
+
+/// `rsu replay`: a summary of the recording, or (--verify) of its verification.
+fn replay(path: &std::path::Path, verify: bool, format: Format) -> Result<()> {
+    use intersection_manager::recorder::replay::{self, Line, SegmentReader};
+    if verify {
+        let s = replay::verify(path)?;
+        match format {
+            Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+            Format::Table => {
+                println!(
+                    "verified: {} ticks ({} decisions) bit-identical in {} run(s), {} segment(s)",
+                    s.ticks_verified, s.decisions_verified, s.runs, s.segments
+                );
+                println!(
+                    "  of which {} had exhausted the wall-clock budget (replayed with the recorded \
+                     number of best responses), {} were refused snapshots",
+                    s.budget_exhausted_verified, s.refused_verified
+                );
+                if s.truncated_bytes > 0 {
+                    println!(
+                        "  a truncated last line ({} bytes) was ignored",
+                        s.truncated_bytes
+                    );
+                }
+            }
+        }
+        return Ok(());
+    }
+    #[derive(serde::Serialize, Default)]
+    struct Summary {
+        runs: usize,
+        segments: usize,
+        ticks: u64,
+        first_tick: Option<u64>,
+        last_tick: Option<u64>,
+        vehicle_ticks: u64,
+        refused_ticks: u64,
+        mode_changes: u64,
+        events: u64,
+        truncated_bytes: usize,
+    }
+    let mut s = Summary::default();
+    for run in replay::runs(path)? {
+        s.runs += 1;
+        for f in run {
+            s.segments += 1;
+            let mut r = SegmentReader::open(&f)?;
+            while let Some(line) = r.next_line()? {
+                match line {
+                    Line::Event(_) => s.events += 1,
+                    Line::Tick(t) => {
+                        s.ticks += 1;
+                        s.first_tick.get_or_insert(t.tick);
+                        s.last_tick = Some(t.tick);
+                        s.vehicle_ticks += t.decisions.len() as u64;
+                        s.refused_ticks += u64::from(t.error.is_some());
+                        s.mode_changes += u64::from(t.mode_request.is_some());
+                    }
+                }
+            }
+            s.truncated_bytes += r.truncated_bytes.unwrap_or(0);
+        }
+    }
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+        Format::Table => println!(
+            "{} run(s), {} segment(s), {} ticks ({:?}..{:?}), {} vehicle-ticks, {} refused, \
+             {} mode requests, {} events{}",
+            s.runs,
+            s.segments,
+            s.ticks,
+            s.first_tick,
+            s.last_tick,
+            s.vehicle_ticks,
+            s.refused_ticks,
+            s.mode_changes,
+            s.events,
+            if s.truncated_bytes > 0 {
+                format!(", truncated last line of {} bytes ignored", s.truncated_bytes)
+            } else {
+                String::new()
+            }
+        ),
+    }
+    Ok(())
 }
 
 fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {

@@ -227,13 +227,32 @@ pub fn run(
     options: &SimOptions,
     progress: &mut dyn FnMut(f64, f64, usize),
 ) -> Result<SimResult, ConfigError> {
-    let wall = Instant::now();
+    run_recorded(config, scenario, options, progress, None)
+}
+
+/// The configuration the engine of a run is built from: the mode of `options`, and the signal
+/// timed for the scenario's demand.
+pub fn effective_config(config: &Config, scenario: &Scenario, options: &SimOptions) -> Config {
     let mut cfg = config.clone();
     cfg.game.mode = options.mode;
-    // The signal is timed for the demand it serves.
     if let Some(r) = &scenario.random {
         cfg.signal.design_demand_vph = r.demand_vph;
     }
+    cfg
+}
+
+/// [`run`], also writing every tick to a flight recorder (`rsu sim --record`), which must have
+/// been started on [`effective_config`]: the same format as the daemon's, so `rsu replay` and
+/// `rsu export` read both.
+pub fn run_recorded(
+    config: &Config,
+    scenario: &Scenario,
+    options: &SimOptions,
+    progress: &mut dyn FnMut(f64, f64, usize),
+    recorder: Option<&crate::recorder::Recorder>,
+) -> Result<SimResult, ConfigError> {
+    let wall = Instant::now();
+    let cfg = effective_config(config, scenario, options);
     let mut engine = Engine::new(cfg.clone())?;
     let x = engine.intersection().clone();
     let params = scenario::default_params(&cfg);
@@ -410,6 +429,18 @@ pub fn run(
                 .step(&snapshot, &mut Unlimited)
                 .expect("the simulator builds valid snapshots");
             tally.solve_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            if let Some(rec) = recorder {
+                rec.tick(crate::recorder::TickEntry {
+                    tick: snapshot.tick,
+                    at_ms: (t * 1000.0).round() as u64,
+                    mode_request: None,
+                    mode: engine.mode(),
+                    solve_ms: start.elapsed().as_secs_f64() * 1e3,
+                    engine_reset: false,
+                    snapshot: snapshot.clone(),
+                    result: Ok(out.clone()),
+                });
+            }
             tally.ticks += 1;
             let r = &out.report;
             tally.fallbacks +=
