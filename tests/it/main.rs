@@ -3,5 +3,6 @@
 mod cli;
 mod engine;
 mod load;
+mod recorder;
 mod server;
 mod sim;

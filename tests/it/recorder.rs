@@ -1,0 +1,340 @@
+//! The flight recorder end to end: a daemon under `rsu load` records into a temporary
+//! directory, `rsu replay --verify` re-runs the engine on it bit for bit, `rsu export --csv`
+//! gives one row per vehicle per tick; a one-bit change or a missing tick fails verification;
+//! a daemon killed with SIGKILL loses at most its last tick.
+
+use crate::server::TestServer;
+use intersection_manager::load::{self, LoadOptions, Protocol};
+use intersection_manager::recorder::replay::{runs, Line, SegmentReader, TickRecord};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn rsu() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_rsu"))
+}
+
+/// A fresh directory under the system temp dir, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!("rsu-it-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn load_options(url: String, vehicles: usize, duration_s: f64) -> LoadOptions {
+    LoadOptions {
+        url,
+        vehicles,
+        duration_s,
+        protocol: Protocol::Ws,
+        report_hz: 10.0,
+        demand_vph: None,
+        seed: 11,
+        token: None,
+    }
+}
+
+/// Every tick record of a recording (file or directory), in order.
+fn ticks(path: &Path) -> (Vec<TickRecord>, usize) {
+    let mut out = Vec::new();
+    let mut truncated = 0;
+    for run in runs(path).expect("readable recording") {
+        for f in run {
+            let mut r = SegmentReader::open(&f).unwrap();
+            while let Some(l) = r.next_line().unwrap() {
+                if let Line::Tick(t) = l {
+                    out.push(*t);
+                }
+            }
+            truncated += r.truncated_bytes.unwrap_or(0);
+        }
+    }
+    (out, truncated)
+}
+
+fn only_segment(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    files[0].clone()
+}
+
+/// Records a short loaded run with a mode change in the middle.
+async fn record_run(dir: &Path) {
+    let extra = format!(
+        "[recorder]\ndir = {:?}\n[tick]\ndrop_after_ms = 60000\n",
+        dir.display().to_string()
+    );
+    let s = TestServer::start(&extra).await;
+    let url = format!("http://{}", s.addr);
+    let opts = load_options(url, 30, 2.5);
+    let cfg = s.config.clone();
+    let run = tokio::spawn(async move { load::run(&cfg, &opts, &|_| {}).await });
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let r = s
+        .call(
+            "PUT",
+            "/v1/mode",
+            "/v1/mode",
+            None,
+            Some(&serde_json::json!({"mode": "grand"})),
+        )
+        .await;
+    assert_eq!(r.status, 200, "{}", r.body);
+    let summary = run.await.unwrap().expect("load runs");
+    assert_eq!(summary.errors, 0, "{summary:#?}");
+    let metrics = s.metrics().await;
+    assert!(
+        metrics.contains("rsu_recorder_active 1"),
+        "recorder not active:\n{metrics}"
+    );
+    assert!(metrics.contains("rsu_recorder_dropped_records_total 0"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn loaded_run_replays_bit_for_bit_and_exports_one_row_per_vehicle_tick() {
+    let tmp = TempDir::new("replay");
+    let dir = tmp.0.join("rec");
+    record_run(&dir).await;
+
+    let (recorded, truncated) = ticks(&dir);
+    assert_eq!(truncated, 0, "a clean stop leaves no partial line");
+    assert!(recorded.len() > 50, "{} ticks", recorded.len());
+    for w in recorded.windows(2) {
+        assert_eq!(w[1].tick, w[0].tick + 1, "ticks are contiguous");
+    }
+    let vehicle_ticks: usize = recorded.iter().map(|t| t.decisions.len()).sum();
+    assert!(vehicle_ticks > 200, "{vehicle_ticks} vehicle-ticks");
+    for t in &recorded {
+        assert_eq!(t.decisions.len(), t.snapshot.vehicles.len(), "tick {}", t.tick);
+    }
+    let modes: Vec<_> = recorded.iter().filter_map(|t| t.mode_request).collect();
+    assert_eq!(modes.len(), 1, "one mode request recorded: {modes:?}");
+
+    let out = rsu()
+        .args(["replay", "--verify", "--format", "json"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "verify failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["ticks_verified"], recorded.len() as u64);
+    assert_eq!(v["decisions_verified"], vehicle_ticks as u64);
+
+    let csv_path = tmp.0.join("out.csv");
+    let out = rsu()
+        .arg("export")
+        .arg(&dir)
+        .arg("--csv")
+        .arg(&csv_path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut rd = csv::Reader::from_path(&csv_path).unwrap();
+    let headers: Vec<String> = rd.headers().unwrap().iter().map(str::to_string).collect();
+    for h in [
+        "time",
+        "id",
+        "x",
+        "y",
+        "angle",
+        "speed",
+        "class",
+        "accel_cmd_mps2",
+        "steer_cmd_rad",
+        "priority",
+        "participation",
+        "fallback",
+        "override_rule",
+    ] {
+        assert!(headers.iter().any(|x| x == h), "column {h} missing: {headers:?}");
+    }
+    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
+    let (tick_c, id_c, angle_c) = (col("tick"), col("id"), col("angle"));
+    let mut rows = 0usize;
+    let mut per_tick: std::collections::BTreeMap<u64, usize> = Default::default();
+    for rec in rd.records() {
+        let rec = rec.unwrap();
+        rows += 1;
+        *per_tick.entry(rec[tick_c].parse().unwrap()).or_default() += 1;
+        assert!(!rec[id_c].is_empty());
+        let a: f64 = rec[angle_c].parse().unwrap();
+        assert!((0.0..360.0).contains(&a), "angle {a}");
+    }
+    assert_eq!(rows, vehicle_ticks, "one row per vehicle per tick");
+    for t in &recorded {
+        let n = per_tick.get(&t.tick).copied().unwrap_or(0);
+        assert_eq!(n, t.decisions.len(), "rows of tick {}", t.tick);
+    }
+}
+
+/// Flips the lowest bit of the first fraction digit of a vehicle's `x_m` in the middle tick
+/// that has vehicles (a digit stays a digit, so the line still parses).
+fn flip_one_bit(text: &mut [u8]) -> u64 {
+    let s = String::from_utf8_lossy(text).into_owned();
+    let mut offset = 0;
+    let lines: Vec<&str> = s.split_inclusive('\n').collect();
+    let candidates: Vec<usize> = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.starts_with("{\"type\":\"tick\"") && l.contains("\"x_m\":"))
+        .map(|(i, _)| i)
+        .collect();
+    assert!(!candidates.is_empty());
+    let target = candidates[candidates.len() / 2];
+    for l in &lines[..target] {
+        offset += l.len();
+    }
+    let line = lines[target];
+    let tick: serde_json::Value = serde_json::from_str(line).unwrap();
+    let at = line.find("\"x_m\":").unwrap() + "\"x_m\":".len();
+    let dot = at + line[at..].find('.').unwrap();
+    let i = offset + dot + 1;
+    assert!(text[i].is_ascii_digit());
+    text[i] ^= 1;
+    assert!(text[i].is_ascii_digit());
+    tick["tick"].as_u64().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_flipped_bit_or_a_missing_tick_fails_verification() {
+    let tmp = TempDir::new("flip");
+    let dir = tmp.0.join("rec");
+    record_run(&dir).await;
+    let seg = only_segment(&dir);
+    let original = std::fs::read(&seg).unwrap();
+
+    let mut flipped = original.clone();
+    let tick = flip_one_bit(&mut flipped);
+    let bad = tmp.0.join("flipped.jsonl");
+    std::fs::write(&bad, &flipped).unwrap();
+    let out = rsu()
+        .args(["replay", "--verify"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(out.status.code(), Some(0), "a flipped bit verified");
+    assert!(
+        err.contains(&format!("mismatch at tick {tick}")) && err.contains("vehicle"),
+        "names tick {tick} and a vehicle: {err}"
+    );
+
+    // Drop one tick line from the middle.
+    let text = String::from_utf8(original.clone()).unwrap();
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let mid = lines.len() / 2;
+    assert!(lines[mid].starts_with("{\"type\":\"tick\""));
+    let gap: String = lines
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != mid)
+        .map(|(_, l)| *l)
+        .collect();
+    let gapped = tmp.0.join("gap.jsonl");
+    std::fs::write(&gapped, gap).unwrap();
+    let out = rsu()
+        .args(["replay", "--verify"])
+        .arg(&gapped)
+        .output()
+        .unwrap();
+    assert_ne!(out.status.code(), Some(0), "a missing tick verified");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not contiguous"));
+
+    // And the untouched copy still verifies (the failures above are the edits').
+    let out = rsu()
+        .args(["replay", "--verify"])
+        .arg(&seg)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_under_load_loses_at_most_the_last_tick() {
+    let tmp = TempDir::new("kill");
+    let dir = tmp.0.join("rec");
+    let mut child = rsu()
+        .args(["serve", "--listen", "127.0.0.1:0"])
+        .env("RSU_TICK_PERIOD_MS", "20")
+        .env("RSU_RECORDER_DIR", &dir)
+        .env("RSU_LOG", "info")
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let addr = loop {
+        let line = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("a listening line");
+        if let Some(rest) = line.split("addr=").nth(1) {
+            break rest.split_whitespace().next().unwrap().to_string();
+        }
+    };
+    let cfg = intersection_manager::config::Config::from_toml_str(
+        "[tick]\nperiod_ms = 20\n[server]\nlisten = \"127.0.0.1:0\"\n",
+    )
+    .unwrap();
+    let opts = load_options(format!("http://{addr}"), 40, 4.0);
+    let load = tokio::spawn(async move { load::run(&cfg, &opts, &|_| {}).await });
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let http = reqwest::Client::new();
+    let status: serde_json::Value = http
+        .get(format!("http://{addr}/v1/status"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let ticks_before_kill = status["ticks_run"].as_u64().unwrap();
+    assert!(ticks_before_kill > 20, "{status}");
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let _ = load.await; // the clients see the server vanish; errors are expected
+
+    let started = Instant::now();
+    let (recorded, _truncated) = ticks(&dir);
+    assert!(started.elapsed() < Duration::from_secs(10));
+    let last = recorded.last().expect("some ticks recorded").tick;
+    assert!(
+        last + 1 >= ticks_before_kill,
+        "recorded up to tick {last}, but {ticks_before_kill} ticks had run before the kill"
+    );
+    for w in recorded.windows(2) {
+        assert_eq!(w[1].tick, w[0].tick + 1);
+    }
+    assert!(recorded.iter().any(|t| !t.decisions.is_empty()));
+    // What was written is a valid recording up to its last complete line.
+    let out = rsu()
+        .args(["replay", "--verify", "--format", "json"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["ticks_verified"], recorded.len() as u64);
+}
