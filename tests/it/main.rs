@@ -6,3 +6,4 @@ mod load;
 mod recorder;
 mod server;
 mod sim;
+mod vehicle_py;
