@@ -564,13 +564,10 @@ fn run(cli: Cli) -> Result<()> {
                 eprintln!();
             }
             if let Some(rec) = recorder {
-                let s = rec
-                    .finish()
-                    .with_context(|| format!("--record {}", record.unwrap_or_default().display()))?;
-                eprintln!(
-                    "sim: recorded {} records, {} bytes",
-                    s.records, s.bytes
-                );
+                let s = rec.finish().with_context(|| {
+                    format!("--record {}", record.unwrap_or_default().display())
+                })?;
+                eprintln!("sim: recorded {} records, {} bytes", s.records, s.bytes);
             }
             if let Some(dir) = &out {
                 intersection_manager::sim::output::write_outputs(dir, &r, &x)
@@ -940,7 +937,10 @@ fn replay(path: &std::path::Path, verify: bool, format: Format) -> Result<()> {
             s.mode_changes,
             s.events,
             if s.truncated_bytes > 0 {
-                format!(", truncated last line of {} bytes ignored", s.truncated_bytes)
+                format!(
+                    ", truncated last line of {} bytes ignored",
+                    s.truncated_bytes
+                )
             } else {
                 String::new()
             }

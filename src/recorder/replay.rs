@@ -260,8 +260,7 @@ pub fn verify(path: &Path) -> Result<VerifySummary, ReplayError> {
 fn verify_run(files: &[PathBuf], sum: &mut VerifySummary) -> Result<(), ReplayError> {
     let mut engine: Option<Engine> = None;
     let mut prev_tick: Option<u64> = None;
-    let mut expected_segment = 0u32;
-    for f in files {
+    for (expected_segment, f) in (0u32..).zip(files) {
         let mut r = SegmentReader::open(f)?;
         sum.segments += 1;
         let h = r.header.clone();
@@ -280,12 +279,13 @@ fn verify_run(files: &[PathBuf], sum: &mut VerifySummary) -> Result<(), ReplayEr
                 }
             });
         }
-        expected_segment += 1;
         if engine.is_none() {
-            engine = Some(Engine::new(h.config.clone()).map_err(|e| ReplayError::Engine {
-                path: f.clone(),
-                reason: e.to_string(),
-            })?);
+            engine = Some(
+                Engine::new(h.config.clone()).map_err(|e| ReplayError::Engine {
+                    path: f.clone(),
+                    reason: e.to_string(),
+                })?,
+            );
         }
         let engine = engine.as_mut().expect("built above");
         while let Some(line) = r.next_line()? {

@@ -299,7 +299,9 @@ impl Recorder {
     /// Closes this handle and, if it is the last one, waits for the writer to write everything
     /// queued; returns the first write error, if any.
     pub fn finish(self) -> Result<StatsSnapshot, RecorderError> {
-        let Recorder { tx, stats, thread, .. } = self;
+        let Recorder {
+            tx, stats, thread, ..
+        } = self;
         drop(tx);
         let handle = thread.lock().ok().and_then(|mut t| t.take());
         let mut first_error = None;
@@ -483,10 +485,9 @@ fn write_loop(
 
 fn open_segment(sink: &Sink, header: &Header, stats: &Stats) -> Result<Segment, RecorderError> {
     let path = match sink {
-        Sink::Dir { dir, .. } => dir.join(format!(
-            "rsu-{}-{:05}.jsonl",
-            header.run_id, header.segment
-        )),
+        Sink::Dir { dir, .. } => {
+            dir.join(format!("rsu-{}-{:05}.jsonl", header.run_id, header.segment))
+        }
         Sink::File(p) => p.clone(),
     };
     let werr = |source| RecorderError::Write {
@@ -498,7 +499,9 @@ fn open_segment(sink: &Sink, header: &Header, stats: &Stats) -> Result<Segment, 
     let mut line = serde_json::to_vec(header)
         .map_err(|e| werr(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
     line.push(b'\n');
-    out.write_all(&line).and_then(|()| out.flush()).map_err(werr)?;
+    out.write_all(&line)
+        .and_then(|()| out.flush())
+        .map_err(werr)?;
     stats.segments.fetch_add(1, Ordering::Relaxed);
     stats.bytes.fetch_add(line.len() as u64, Ordering::Relaxed);
     if let Sink::Dir {

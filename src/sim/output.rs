@@ -145,31 +145,8 @@ pub fn table(r: &SimResult) -> String {
 /// Writes `trajectories.csv` and the three plots into `dir`.
 pub fn write_outputs(dir: &Path, r: &SimResult, x: &Intersection) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
-    let mut csv = String::from(
-        "time_s,id,x_m,y_m,heading_rad,speed_mps,accel_mps2,steer_rad,route_s_m,class,participation,fallback,overridden,priority,reasons\n",
-    );
-    for t in &r.trajectory {
-        let _ = writeln!(
-            csv,
-            "{:.2},{},{:.4},{:.4},{:.5},{:.4},{:.4},{:.5},{:.3},{},{:.4},{},{},{},\"{}\"",
-            t.time_s,
-            t.id,
-            t.x_m,
-            t.y_m,
-            t.heading_rad,
-            t.speed_mps,
-            t.accel_mps2,
-            t.steer_rad,
-            t.route_s_m,
-            t.class,
-            t.participation,
-            t.fallback,
-            t.overridden,
-            t.priority.map_or(String::new(), |p| p.to_string()),
-            t.reasons.replace('"', "'")
-        );
-    }
-    std::fs::write(dir.join("trajectories.csv"), csv)?;
+    let file = std::fs::File::create(dir.join("trajectories.csv"))?;
+    write_trajectories(std::io::BufWriter::new(file), &r.trajectory)?;
     let by_id = group(&r.trajectory);
     std::fs::write(dir.join("paths.svg"), paths_svg(&by_id, x, &r.scenario))?;
     std::fs::write(
@@ -185,6 +162,17 @@ pub fn write_outputs(dir: &Path, r: &SimResult, x: &Intersection) -> std::io::Re
             &r.scenario,
         ),
     )?;
+    Ok(())
+}
+
+/// `trajectories.csv`: one row per vehicle per tick, the fields of [`TrajectoryRow`] as columns
+/// (full precision; quoting by the `csv` crate, so reasons may hold commas and quotes).
+pub fn write_trajectories<W: std::io::Write>(out: W, rows: &[TrajectoryRow]) -> csv::Result<()> {
+    let mut w = csv::Writer::from_writer(out);
+    for t in rows {
+        w.serialize(t)?;
+    }
+    w.flush()?;
     Ok(())
 }
 
@@ -488,4 +476,43 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
         );
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectories_csv_quotes_what_needs_quoting_and_keeps_every_digit() {
+        let row = |id: &str, reasons: &str| TrajectoryRow {
+            time_s: 0.1,
+            id: id.into(),
+            x_m: -12.345678901234567,
+            y_m: 2.0,
+            heading_rad: 0.0,
+            speed_mps: 5.5,
+            accel_mps2: -0.25,
+            steer_rad: 1e-9,
+            route_s_m: 3.0,
+            class: "RV",
+            participation: 0.5,
+            fallback: "none",
+            overridden: true,
+            priority: None,
+            reasons: reasons.into(),
+        };
+        let rows = [row("A", "yield:B; gap:\"C\", with a comma"), row("B,2", "")];
+        let mut buf = Vec::new();
+        write_trajectories(&mut buf, &rows).unwrap();
+        let mut rd = csv::Reader::from_reader(buf.as_slice());
+        let headers: Vec<String> = rd.headers().unwrap().iter().map(String::from).collect();
+        assert_eq!(headers[0], "time_s");
+        assert_eq!(headers.len(), 15);
+        let back: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
+        assert_eq!(back.len(), 2);
+        assert_eq!(&back[0][14], "yield:B; gap:\"C\", with a comma");
+        assert_eq!(&back[1][1], "B,2");
+        assert_eq!(back[0][2].parse::<f64>().unwrap(), -12.345678901234567);
+        assert_eq!(&back[0][13], "", "no priority is an empty cell");
+    }
 }

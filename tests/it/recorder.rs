@@ -121,7 +121,12 @@ async fn loaded_run_replays_bit_for_bit_and_exports_one_row_per_vehicle_tick() {
     let vehicle_ticks: usize = recorded.iter().map(|t| t.decisions.len()).sum();
     assert!(vehicle_ticks > 200, "{vehicle_ticks} vehicle-ticks");
     for t in &recorded {
-        assert_eq!(t.decisions.len(), t.snapshot.vehicles.len(), "tick {}", t.tick);
+        assert_eq!(
+            t.decisions.len(),
+            t.snapshot.vehicles.len(),
+            "tick {}",
+            t.tick
+        );
     }
     let modes: Vec<_> = recorded.iter().filter_map(|t| t.mode_request).collect();
     assert_eq!(modes.len(), 1, "one mode request recorded: {modes:?}");
@@ -145,7 +150,11 @@ async fn loaded_run_replays_bit_for_bit_and_exports_one_row_per_vehicle_tick() {
         .arg(&csv_path)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let mut rd = csv::Reader::from_path(&csv_path).unwrap();
     let headers: Vec<String> = rd.headers().unwrap().iter().map(str::to_string).collect();
     for h in [
@@ -163,7 +172,10 @@ async fn loaded_run_replays_bit_for_bit_and_exports_one_row_per_vehicle_tick() {
         "fallback",
         "override_rule",
     ] {
-        assert!(headers.iter().any(|x| x == h), "column {h} missing: {headers:?}");
+        assert!(
+            headers.iter().any(|x| x == h),
+            "column {h} missing: {headers:?}"
+        );
     }
     let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
     let (tick_c, id_c, angle_c) = (col("tick"), col("id"), col("angle"));
@@ -263,7 +275,11 @@ async fn one_flipped_bit_or_a_missing_tick_fails_verification() {
         .arg(&seg)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -334,7 +350,11 @@ async fn sigkill_under_load_loses_at_most_the_last_tick() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["ticks_verified"], recorded.len() as u64);
 }

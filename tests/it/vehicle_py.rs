@@ -26,7 +26,10 @@ async fn python_vehicle_crosses_the_zone_on_the_daemons_decisions() {
     .expect("python3 runs (install python3 and `pip install websockets`)");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "vehicle.py failed:\n{stdout}\n{stderr}");
+    assert!(
+        out.status.success(),
+        "vehicle.py failed:\n{stdout}\n{stderr}"
+    );
     let last = stdout.lines().last().expect("a final JSON line");
     let v: serde_json::Value = serde_json::from_str(last).expect("final line is JSON");
     let applied = v["decisions_applied"].as_u64().unwrap();
