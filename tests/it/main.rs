@@ -3,5 +3,7 @@
 mod cli;
 mod engine;
 mod load;
+mod recorder;
 mod server;
 mod sim;
+mod vehicle_py;
