@@ -14,6 +14,7 @@ use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{wrap_angle, Vec2};
 use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
 use crate::engine::{reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot};
+use crate::recorder::Recorder;
 use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
 use serde::Serialize;
@@ -142,6 +143,8 @@ pub struct Shared {
     status: Mutex<TickStatus>,
     mode: Mutex<(GameMode, Option<GameMode>)>,
     next_conn: AtomicU64,
+    /// The flight recorder's handle while the tick loop runs one (reports, connections).
+    recorder: Mutex<Option<Recorder>>,
 }
 
 /// Locks a mutex; a poisoned one (a panic elsewhere while holding it) is still usable, as every
@@ -175,7 +178,18 @@ impl Shared {
             status: Mutex::new(TickStatus::default()),
             mode: Mutex::new((mode, None)),
             next_conn: AtomicU64::new(1),
+            recorder: Mutex::new(None),
         })
+    }
+
+    /// Installs (or, with None, removes) the recorder that reports and connections go to.
+    pub fn set_recorder(&self, r: Option<Recorder>) {
+        *lock(&self.recorder) = r;
+    }
+
+    /// The recorder, if one runs.
+    pub fn recorder(&self) -> Option<Recorder> {
+        lock(&self.recorder).clone()
     }
 
     pub fn next_conn_id(&self) -> u64 {
@@ -185,7 +199,12 @@ impl Shared {
     /// Checks a parsed report against time, sequence, rate, capacity and ownership, and stores
     /// it. On refusal nothing changes (and the refusal is counted by its code).
     pub fn accept(&self, r: StateReport, owner: Owner, now_ms: u64) -> Result<Accepted, Rejection> {
+        let id = r.vehicle_id.clone();
         let out = self.accept_inner(r, owner, now_ms);
+        if let Some(rec) = lock(&self.recorder).as_ref() {
+            let code = out.as_ref().err().map(|e| e.code);
+            rec.report(&id, code.is_none(), code, now_ms);
+        }
         match &out {
             Ok(a) => {
                 self.metrics.count("rsu_reports_accepted_total", 1);

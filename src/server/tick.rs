@@ -128,6 +128,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
     let mut last_at: Option<tokio::time::Instant> = None;
     let mut tick = 0u64;
     let recorder = start_recorder(&shared);
+    shared.set_recorder(recorder.clone());
     loop {
         let at = tokio::select! {
             biased;
@@ -248,6 +249,8 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         }
     }
     drop(jobs_tx);
+    // The shared handle goes first: the writer ends when the last handle is dropped.
+    shared.set_recorder(None);
     if let Some(r) = recorder {
         // Writes what is queued (bounded by recorder.queue_records) before the daemon ends.
         match tokio::task::spawn_blocking(move || r.finish()).await {

@@ -251,8 +251,16 @@ async fn one_flipped_bit_or_a_missing_tick_fails_verification() {
     // Drop one tick line from the middle.
     let text = String::from_utf8(original.clone()).unwrap();
     let lines: Vec<&str> = text.split_inclusive('\n').collect();
-    let mid = lines.len() / 2;
-    assert!(lines[mid].starts_with("{\"type\":\"tick\""));
+    // Reports and connections are recorded between the ticks: take the middle tick line.
+    let ticks: Vec<usize> = (0..lines.len())
+        .filter(|&i| lines[i].starts_with("{\"type\":\"tick\""))
+        .collect();
+    let mid = ticks[ticks.len() / 2];
+    let reports = lines
+        .iter()
+        .filter(|l| l.contains("\"kind\":\"report\"") && l.contains("\"accepted\":true"))
+        .count();
+    assert!(reports > 0, "accepted reports are recorded");
     let gap: String = lines
         .iter()
         .enumerate()
