@@ -22,6 +22,10 @@ use std::collections::{BTreeSet, VecDeque};
 const QUEUE_GAP_M: f64 = 1.5;
 /// Distance of the head of a queue behind the decision-zone edge (m).
 const QUEUE_HEAD_M: f64 = 1.0;
+/// How fast a queued car gathers speed as the queue moves up (m/s²).
+const QUEUE_ACCEL_MPS2: f64 = 2.0;
+/// How long a queue head waits for the daemon's first decision before it leaves (s).
+const UNADMITTED_LEAVE_S: f64 = 2.0;
 /// Fastest a queued vehicle moves up (m/s).
 const QUEUE_CREEP_MPS: f64 = 3.0;
 
@@ -38,6 +42,8 @@ pub struct Car {
     /// Past the far edge: the client says goodbye and frees the slot.
     pub done: bool,
     expired: bool,
+    /// Since when it has stood at the head of its queue without a decision.
+    waiting_at_head_since_s: Option<f64>,
 }
 
 /// A report to send: the state and its seq.
@@ -67,6 +73,7 @@ pub struct World {
     pub collisions: u32,
     pub completed: u32,
     pub entered: u32,
+    left_unadmitted: u64,
     pub expiry_rule_applied: u64,
     /// Seconds since the run started at the last step.
     t_s: f64,
@@ -101,6 +108,7 @@ impl World {
             collisions: 0,
             completed: 0,
             entered: 0,
+            left_unadmitted: 0,
             expiry_rule_applied: 0,
             t_s: 0.0,
         }
@@ -188,6 +196,7 @@ impl World {
             seq: 0,
             done: false,
             expired: false,
+            waiting_at_head_since_s: None,
         });
     }
 
@@ -202,7 +211,7 @@ impl World {
         self.t_s = t_s;
         self.assign(t_s);
         self.move_queues(dt);
-        self.enter();
+        self.enter(t_s);
         let (x, rule, v_max) = (&self.x, self.rule, self.speed_max_mps);
         for c in self.slots.iter_mut().flatten() {
             if c.queued_behind_m.is_some() || c.done {
@@ -269,7 +278,13 @@ impl World {
                 let Some(behind) = c.queued_behind_m else {
                     continue;
                 };
-                let moved = (behind - target).clamp(0.0, QUEUE_CREEP_MPS * dt_s);
+                // Speeds change as a car's can (the daemon checks reports against physics):
+                // gather speed at QUEUE_ACCEL_MPS2 and brake as hard to stop at the place.
+                let room = (behind - target).max(0.0);
+                let v = QUEUE_CREEP_MPS
+                    .min(c.sim.state.speed_mps + QUEUE_ACCEL_MPS2 * dt_s)
+                    .min((2.0 * QUEUE_ACCEL_MPS2 * room).sqrt());
+                let moved = (v * dt_s).min(room);
                 let now = behind - moved;
                 let path = &self.x.routes[c.sim.route].path;
                 let h = path.heading_at(0.0);
@@ -284,16 +299,21 @@ impl World {
     }
 
     /// The head of each queue enters when the entry is clear (as in `sim::run`): the last
-    /// vehicle in the zone on its lane is far enough in.
-    fn enter(&mut self) {
+    /// vehicle in the zone on its lane is far enough in, and the daemon knows the head.
+    fn enter(&mut self, t_s: f64) {
         for lane in 0..self.queues.len() {
             let Some(&head) = self.queues[lane].front() else {
                 continue;
             };
-            let ready = self.slots[head]
-                .as_ref()
-                .and_then(|c| c.queued_behind_m)
-                .is_some_and(|b| b <= QUEUE_HEAD_M + 1e-6);
+            if self.leaves_unadmitted(head, t_s) {
+                continue;
+            }
+            // The head enters once it is at the front and the daemon has decided for it at
+            // least once: a vehicle the daemon refuses (a full table, say) waits here instead of
+            // driving into the zone undecided, unseen by everyone else.
+            let ready = self.slots[head].as_ref().is_some_and(|c| {
+                c.held.is_some() && c.queued_behind_m.is_some_and(|b| b <= QUEUE_HEAD_M + 1e-6)
+            });
             if !ready {
                 continue;
             }
@@ -311,10 +331,11 @@ impl World {
                 continue;
             }
             self.queues[lane].pop_front();
-            let speed = last.map_or(entry_speed, |(_, v)| entry_speed.min(v + 1.0));
             let Some(c) = self.slots[head].as_mut() else {
                 continue;
             };
+            // It goes on at the speed it had in the queue: a report may not jump in speed.
+            let speed = c.sim.state.speed_mps;
             let sim = SimVehicle::on_route(
                 c.sim.id.clone(),
                 &self.x,
@@ -328,6 +349,32 @@ impl World {
             c.queued_behind_m = None;
             self.entered += 1;
         }
+    }
+
+    /// A queue head the daemon has not decided for within `UNADMITTED_LEAVE_S` (it refuses the
+    /// vehicle: a full table, say) leaves instead of blocking its lane for ever: the client says
+    /// goodbye and the slot takes the next arrival.
+    fn leaves_unadmitted(&mut self, head: usize, t_s: f64) -> bool {
+        let Some(c) = self.slots[head].as_mut() else {
+            return false;
+        };
+        let at_front = c.queued_behind_m.is_some_and(|b| b <= QUEUE_HEAD_M + 1e-6);
+        if !at_front || c.held.is_some() || c.done {
+            c.waiting_at_head_since_s = None;
+            return false;
+        }
+        let since = *c.waiting_at_head_since_s.get_or_insert(t_s);
+        if t_s - since < UNADMITTED_LEAVE_S {
+            return false;
+        }
+        c.done = true;
+        self.left_unadmitted += 1;
+        true
+    }
+
+    /// Queue heads that left because the daemon never decided for them.
+    pub fn left_unadmitted(&self) -> u64 {
+        self.left_unadmitted
     }
 
     fn stream_entry_speed(&self) -> f64 {

@@ -389,26 +389,23 @@ impl Shared {
     }
 
     /// Map matching: the report must lie on its declared route (sideways within
-    /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`, and not
-    /// far beyond either end of the route).
+    /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`).
     fn map_match(&self, r: &StateReport) -> Result<(), Rejection> {
         let s = &self.config.server;
         let x = &self.intersection;
         let Some(route) = x.route_index(&r.report.route).map(|i| &x.routes[i]) else {
             return Ok(()); // parsing resolved the route; nothing to match against otherwise
         };
+        // The projection extends the route's first and last lines, so a vehicle queued far
+        // back on its approach (or driving away after it) still matches; what is beside the
+        // route, anywhere, does not.
         let p = route.path.project(Vec2::new(r.report.x_m, r.report.y_m));
-        let reach = 2.0 * x.decision_zone_radius_m;
-        if p.lateral_m.abs() > s.max_lateral_offset_m
-            || p.s_m < -reach
-            || p.s_m > route.path.length_m + reach
-        {
+        if p.lateral_m.abs() > s.max_lateral_offset_m {
             return Err(Rejection::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "off_route",
                 format!(
-                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m \
-                     beside, within {reach:.0} m of its ends)",
+                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m)",
                     p.lateral_m.abs(),
                     route.id,
                     p.s_m,
