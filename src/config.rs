@@ -692,6 +692,19 @@ pub struct ServerConfig {
     pub status_window_ticks: u32,
     pub ready_late_ticks: u32,
     pub shutdown_grace_ms: u32,
+    // Connection hardening and credentials (`server::app`, `server::ws`, `server::auth`).
+    pub max_connections_per_peer: u32,
+    pub reserved_connections: u32,
+    pub header_read_timeout_ms: u32,
+    pub idle_timeout_ms: u32,
+    pub max_header_bytes: u32,
+    pub ws_send_timeout_ms: u32,
+    pub ws_ping_interval_ms: u32,
+    pub ws_pong_timeout_ms: u32,
+    pub vehicle_jwt_public_key_file: String,
+    pub vehicle_jwt_audience: String,
+    pub tls_cert_file: String,
+    pub tls_key_file: String,
 }
 
 impl ServerConfig {
@@ -810,6 +823,38 @@ impl ServerConfig {
             0,
             600_000,
         )?;
+        self.validate_hardening()
+    }
+
+    /// Whether the listener serves TLS (`tls_cert_file` and `tls_key_file`).
+    pub fn tls(&self) -> bool {
+        !self.tls_cert_file.is_empty()
+    }
+
+    fn validate_hardening(&self) -> Result<(), ConfigError> {
+        let mc = self.max_connections;
+        check_u("server.max_connections_per_peer", self.max_connections_per_peer, 1, mc)?;
+        check_u("server.reserved_connections", self.reserved_connections, 0, mc - 1)?;
+        check_u("server.header_read_timeout_ms", self.header_read_timeout_ms, 10, 600_000)?;
+        check_u("server.idle_timeout_ms", self.idle_timeout_ms, 10, 3_600_000)?;
+        check_u("server.max_header_bytes", self.max_header_bytes, 1024, 1 << 20)?;
+        check_u("server.ws_send_timeout_ms", self.ws_send_timeout_ms, 10, 600_000)?;
+        check_u("server.ws_ping_interval_ms", self.ws_ping_interval_ms, 10, 600_000)?;
+        check_u("server.ws_pong_timeout_ms", self.ws_pong_timeout_ms, 10, 600_000)?;
+        if self.tls_cert_file.is_empty() != self.tls_key_file.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                key: "server.tls_key_file",
+                value: format!("{:?}", self.tls_key_file),
+                expected: "set together with server.tls_cert_file (both or neither)".into(),
+            });
+        }
+        if !self.vehicle_jwt_audience.is_empty() && self.vehicle_jwt_public_key_file.is_empty() {
+            return Err(ConfigError::OutOfRange {
+                key: "server.vehicle_jwt_audience",
+                value: format!("{:?}", self.vehicle_jwt_audience),
+                expected: "empty unless server.vehicle_jwt_public_key_file is set".into(),
+            });
+        }
         Ok(())
     }
 }

@@ -153,7 +153,7 @@ enum Command {
         /// Address to listen on (overrides server.listen), e.g. 127.0.0.1:8080; port 0 picks one.
         #[arg(long)]
         listen: Option<String>,
-        /// Allow a non-loopback address without vehicle and admin tokens.
+        /// Allow a non-loopback address without TLS and authentication.
         #[arg(long)]
         insecure: bool,
     },
@@ -196,6 +196,13 @@ enum Command {
         /// Vehicle bearer token, if the server wants one.
         #[arg(long, env = "RSU_LOAD_TOKEN")]
         token: Option<String>,
+        /// The fleet operator's Ed25519 private key (PKCS#8 PEM): each vehicle presents its own
+        /// JWT (sub = its id, exp = end of the run + 5 min) instead of --token.
+        #[arg(long)]
+        jwt_key: Option<PathBuf>,
+        /// A CA certificate (PEM) to trust for an https:// or wss:// --url.
+        #[arg(long)]
+        ca: Option<PathBuf>,
         /// Exit non-zero when more errors than this occur (any collision always fails).
         #[arg(long, default_value_t = 5)]
         max_errors: u64,
@@ -577,6 +584,8 @@ fn run(cli: Cli) -> Result<()> {
             demand_vph,
             seed,
             token,
+            jwt_key,
+            ca,
             max_errors,
             config,
             format,
@@ -618,7 +627,8 @@ fn run(cli: Cli) -> Result<()> {
                 .thread_name("rsu-load")
                 .build()
                 .context("cannot start the async runtime")?;
-            let s = runtime.block_on(load::run(&cfg, &opts, &progress))?;
+            let security = load::Security { jwt_key, ca };
+            let s = runtime.block_on(load::run_secure(&cfg, &opts, &security, &progress))?;
             if tty {
                 eprintln!();
             }

@@ -13,7 +13,11 @@ use serde_json::{json, Value};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use super::LoadError;
+use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::time::{Instant, MissedTickBehavior};
+use tokio_rustls::rustls::pki_types::ServerName;
+use tokio_tungstenite::WebSocketStream;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_util::sync::CancellationToken;
@@ -40,6 +44,12 @@ pub struct Ctx {
     pub stop: CancellationToken,
     pub http_base: String,
     pub ws_url: String,
+    /// `host:port` of the WebSocket's TCP connection.
+    pub ws_host: String,
+    /// TLS for `wss://` (and the name the certificate must carry).
+    pub tls: Option<(tokio_rustls::TlsConnector, ServerName<'static>)>,
+    /// Mints each vehicle's JWT; `None`: [`Ctx::token`] (or nothing) for every vehicle.
+    pub jwt: Option<Minter>,
     pub token: Option<String>,
     pub http: reqwest::Client,
     pub report_period: Duration,
@@ -50,6 +60,78 @@ pub struct Ctx {
 impl Ctx {
     pub fn world(&self) -> std::sync::MutexGuard<'_, World> {
         self.world.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The bearer token vehicle `id` presents: its own JWT, or the fleet token.
+    pub fn bearer(&self, id: &str) -> Option<String> {
+        match &self.jwt {
+            Some(m) => match m.token(id) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot mint a vehicle token");
+                    None
+                }
+            },
+            None => self.token.clone(),
+        }
+    }
+
+    /// Opens a WebSocket to the server (over TLS for `wss://`).
+    async fn connect_ws(
+        &self,
+        req: tokio_tungstenite::tungstenite::handshake::client::Request,
+    ) -> Result<WebSocketStream<Box<dyn Io>>, String> {
+        let tcp = tokio::net::TcpStream::connect(&self.ws_host)
+            .await
+            .map_err(|e| e.to_string())?;
+        let _ = tcp.set_nodelay(true);
+        let io: Box<dyn Io> = match &self.tls {
+            None => Box::new(tcp),
+            Some((connector, name)) => Box::new(
+                connector
+                    .connect(name.clone(), tcp)
+                    .await
+                    .map_err(|e| e.to_string())?,
+            ),
+        };
+        let (ws, _) = tokio_tungstenite::client_async(req, io)
+            .await
+            .map_err(|e| e.to_string())?;
+        Ok(ws)
+    }
+}
+
+/// A byte stream a WebSocket can run over (TCP or TLS).
+pub trait Io: AsyncRead + AsyncWrite + Unpin + Send {}
+impl<T: AsyncRead + AsyncWrite + Unpin + Send> Io for T {}
+
+/// Signs per-vehicle JWTs (EdDSA) with the fleet operator's key.
+pub struct Minter {
+    key: jsonwebtoken::EncodingKey,
+    exp: u64,
+}
+
+impl Minter {
+    /// From a PKCS#8 PEM Ed25519 private key; every token expires at `exp` (seconds).
+    pub fn from_file(path: &std::path::Path, exp: u64) -> Result<Minter, LoadError> {
+        let bad = |reason: String| LoadError::File {
+            what: "--jwt-key",
+            path: path.display().to_string(),
+            reason,
+        };
+        let pem = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+        let key = jsonwebtoken::EncodingKey::from_ed_pem(&pem).map_err(|e| bad(e.to_string()))?;
+        Ok(Minter { key, exp })
+    }
+
+    pub fn token(&self, id: &str) -> Result<String, LoadError> {
+        let claims = json!({ "sub": id, "exp": self.exp, "iat": unix_ms() as u64 / 1000 });
+        jsonwebtoken::encode(
+            &jsonwebtoken::Header::new(jsonwebtoken::Algorithm::EdDSA),
+            &claims,
+            &self.key,
+        )
+        .map_err(|e| LoadError::Options(format!("--jwt-key: cannot sign: {e}")))
     }
 }
 
@@ -217,17 +299,17 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
             ctx.stats.error("connect");
             return End::Failed;
         };
-        if let Some(t) = &ctx.token {
+        if let Some(t) = ctx.bearer(&s.id) {
             if let Ok(h) = format!("Bearer {t}").parse() {
                 req.headers_mut().insert("authorization", h);
             }
         }
         let r = tokio::select! {
             _ = ctx.stop.cancelled() => return End::Done,
-            r = tokio::time::timeout(CONNECT_TIMEOUT, tokio_tungstenite::connect_async(req)) => r,
+            r = tokio::time::timeout(CONNECT_TIMEOUT, ctx.connect_ws(req)) => r,
         };
         match r {
-            Ok(Ok((ws, _))) => {
+            Ok(Ok(ws)) => {
                 stream = Some(ws);
                 break;
             }
@@ -304,6 +386,7 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
 
 async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) -> End {
     let url = format!("{}/v1/vehicles/{}/state?wait=next", ctx.http_base, s.id);
+    let bearer = ctx.bearer(&s.id);
     let mut ticker = schedule(ctx.report_period, phase);
     let mut connect_failures = 0u32;
     loop {
@@ -324,7 +407,7 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
             .post(&url)
             .timeout(ctx.request_timeout)
             .json(&state_json(&out, false));
-        if let Some(t) = &ctx.token {
+        if let Some(t) = &bearer {
             req = req.bearer_auth(t);
         }
         ctx.stats.report_sent();
@@ -391,7 +474,7 @@ async fn leave_http(ctx: &Ctx, id: &str) {
         .http
         .delete(format!("{}/v1/vehicles/{id}", ctx.http_base))
         .timeout(Duration::from_secs(2));
-    if let Some(t) = &ctx.token {
+    if let Some(t) = ctx.bearer(id) {
         req = req.bearer_auth(t);
     }
     let _ = req.send().await;

@@ -13,6 +13,11 @@
 //! reports per second per vehicle; a client gives up after a few failed connection attempts;
 //! the run stops itself at the end of its duration and waits at most [`STOP_GRACE`] for the
 //! clients to say goodbye.
+//!
+//! Credentials and TLS ([`Security`]): a static `--token` for the whole fleet, or `--jwt-key`,
+//! the fleet operator's Ed25519 private key (PEM), from which each vehicle gets its own EdDSA
+//! JWT (`sub` = its id, `exp` = the end of the run plus [`JWT_MARGIN_S`]); `--ca` trusts a CA
+//! (PEM) for `https://` / `wss://` URLs (rustls, `ring`).
 
 pub mod client;
 pub mod fleet;
@@ -26,9 +31,23 @@ use client::Ctx;
 use fleet::World;
 use stats::{Stats, Summary, SummaryHead, WorldCounts};
 use std::sync::atomic::Ordering;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use tokio_rustls::rustls;
 use tokio_util::sync::CancellationToken;
+
+/// How long a minted vehicle JWT outlives the run.
+pub const JWT_MARGIN_S: u64 = 300;
+
+/// What `rsu load` presents and trusts beyond [`LoadOptions::token`].
+#[derive(Debug, Clone, Default)]
+pub struct Security {
+    /// The fleet operator's Ed25519 private key (PKCS#8 PEM): one JWT per vehicle.
+    pub jwt_key: Option<PathBuf>,
+    /// A CA certificate (PEM) to trust for TLS; needed for `https://` / `wss://` URLs.
+    pub ca: Option<PathBuf>,
+}
 
 pub const MAX_VEHICLES: usize = 5000;
 pub const MAX_DURATION_S: f64 = 3600.0;
@@ -94,11 +113,26 @@ pub enum LoadError {
     GeometryMismatch,
     #[error("configuration: {0}")]
     Config(#[from] crate::config::ConfigError),
+    #[error("{what} {path}: {reason}")]
+    File {
+        what: &'static str,
+        path: String,
+        reason: String,
+    },
+}
+
+/// The URLs of a run.
+struct Target {
+    http_base: String,
+    ws_url: String,
+    /// `host:port`, for the TCP connection of a WebSocket.
+    host: String,
+    tls: bool,
 }
 
 impl LoadOptions {
-    /// Checks the bounds; returns (http base, ws url).
-    fn check(&self) -> Result<(String, String), LoadError> {
+    /// Checks the bounds and the URL.
+    fn check(&self) -> Result<Target, LoadError> {
         let bad = |m: String| Err(LoadError::Options(m));
         if self.vehicles == 0 || self.vehicles > MAX_VEHICLES {
             return bad(format!("--vehicles must be in [1, {MAX_VEHICLES}]"));
@@ -119,35 +153,116 @@ impl LoadOptions {
             }
         }
         let url = self.url.trim_end_matches('/');
-        let host = if let Some(h) = url.strip_prefix("http://") {
-            h
+        let (host, tls) = if let Some(h) = url.strip_prefix("http://") {
+            (h, false)
         } else if let Some(h) = url.strip_prefix("ws://") {
-            h
+            (h, false)
+        } else if let Some(h) = url.strip_prefix("https://") {
+            (h, true)
+        } else if let Some(h) = url.strip_prefix("wss://") {
+            (h, true)
         } else {
             return bad(format!(
-                "--url {url:?}: expected http://HOST:PORT or ws://HOST:PORT (no TLS)"
+                "--url {url:?}: expected http(s)://HOST:PORT or ws(s)://HOST:PORT"
             ));
         };
         if host.is_empty() || host.contains('/') {
             return bad(format!("--url {url:?}: expected http://HOST:PORT, no path"));
         }
-        Ok((format!("http://{host}"), format!("ws://{host}/v1/ws")))
+        let (h, w) = if tls { ("https", "wss") } else { ("http", "ws") };
+        Ok(Target {
+            http_base: format!("{h}://{host}"),
+            ws_url: format!("{w}://{host}/v1/ws"),
+            host: host.to_string(),
+            tls,
+        })
     }
 }
 
-/// Runs the load; `progress` is called about once a second.
+/// The TLS client configuration trusting the CA in `path` (rustls with `ring`).
+pub fn tls_client_config(path: &std::path::Path) -> Result<rustls::ClientConfig, LoadError> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::CertificateDer;
+    let bad = |reason: String| LoadError::File {
+        what: "--ca",
+        path: path.display().to_string(),
+        reason,
+    };
+    let mut roots = rustls::RootCertStore::empty();
+    for cert in CertificateDer::pem_file_iter(path).map_err(|e| bad(e.to_string()))? {
+        roots
+            .add(cert.map_err(|e| bad(e.to_string()))?)
+            .map_err(|e| bad(e.to_string()))?;
+    }
+    if roots.is_empty() {
+        return Err(bad("no certificate in the file".into()));
+    }
+    let provider = Arc::new(crate::server::app::crypto_provider());
+    Ok(rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| bad(e.to_string()))?
+        .with_root_certificates(roots)
+        .with_no_client_auth())
+}
+
+/// Runs the load with a static token or none, over plain TCP; `progress` is called about once
+/// a second.
 pub async fn run(
     config: &Config,
     opts: &LoadOptions,
     progress: &(dyn Fn(&Progress) + Sync),
 ) -> Result<Summary, LoadError> {
-    let (http_base, ws_url) = opts.check()?;
+    run_secure(config, opts, &Security::default(), progress).await
+}
+
+/// Runs the load with per-vehicle JWTs and/or TLS ([`Security`]).
+pub async fn run_secure(
+    config: &Config,
+    opts: &LoadOptions,
+    security: &Security,
+    progress: &(dyn Fn(&Progress) + Sync),
+) -> Result<Summary, LoadError> {
+    crate::server::app::install_crypto_provider();
+    let target = opts.check()?;
     let x = Intersection::from_config(config)?;
-    let http = reqwest::Client::builder()
-        .pool_max_idle_per_host(opts.vehicles.min(1024))
+    let mut http = reqwest::Client::builder().pool_max_idle_per_host(opts.vehicles.min(1024));
+    let tls = match (&security.ca, target.tls) {
+        (Some(ca), true) => {
+            let cfg = tls_client_config(ca)?;
+            http = http.tls_backend_preconfigured(cfg.clone());
+            let name = target
+                .host
+                .rsplit_once(':')
+                .map_or(target.host.as_str(), |(h, _)| h)
+                .trim_start_matches('[')
+                .trim_end_matches(']')
+                .to_string();
+            let name = rustls::pki_types::ServerName::try_from(name)
+                .map_err(|e| LoadError::Options(format!("--url: {e}")))?;
+            Some((tokio_rustls::TlsConnector::from(Arc::new(cfg)), name))
+        }
+        (None, true) => {
+            return Err(LoadError::Options(
+                "an https:// or wss:// --url needs --ca PEM (the CA to trust)".into(),
+            ))
+        }
+        (_, false) => None,
+    };
+    let http = http
         .build()
         .map_err(|e| LoadError::Options(format!("HTTP client: {e}")))?;
-    check_server(&http, &http_base, &x, opts.token.as_deref()).await?;
+    let jwt = match &security.jwt_key {
+        None => None,
+        Some(path) => Some(client::Minter::from_file(
+            path,
+            client::unix_ms() as u64 / 1000 + opts.duration_s.ceil() as u64 + JWT_MARGIN_S,
+        )?),
+    };
+    let check_token = match &jwt {
+        Some(m) => Some(m.token("load-check")?),
+        None => opts.token.clone(),
+    };
+    check_server(&http, &target.http_base, &x, check_token.as_deref()).await?;
 
     let mut rng = SplitMix64::new(opts.seed ^ 0x10AD_10AD);
     let stream = ArrivalStream::new(
@@ -181,8 +296,11 @@ pub async fn run(
         world: Mutex::new(world),
         stats: Stats::default(),
         stop: CancellationToken::new(),
-        http_base,
-        ws_url,
+        http_base: target.http_base,
+        ws_url: target.ws_url,
+        ws_host: target.host,
+        tls,
+        jwt,
         token: opts.token.clone(),
         http,
         report_period: period,

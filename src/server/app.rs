@@ -1,18 +1,48 @@
-//! The router (every route of `api/openapi.yaml`) and the listener that bounds connections.
+//! The router (every route of `api/openapi.yaml`) and the accept loop that admits connections.
+//!
+//! Admission (README "Operations"), every bound a `[server]` key:
+//! - at most `max_connections_per_peer` connections from one IP address: one more is closed
+//!   at once (`rsu_connections_refused_total{reason="per_peer"}`);
+//! - at most `max_connections` in all: when full, the connection idle the longest (no request
+//!   in progress, not a WebSocket) is closed to admit the new one
+//!   (`rsu_connections_closed_total{reason="evicted"}`); with none idle, the new one is closed at
+//!   once (`reason="full"`);
+//! - WebSockets may hold at most `max_connections - reserved_connections` of them (an upgrade
+//!   beyond is 503 `over_capacity`), so short requests (`/healthz`, `/readyz`, `/metrics`,
+//!   REST) always find a connection that is idle or free;
+//! - each connection must send a request's whole header within `header_read_timeout_ms`, at
+//!   most `max_header_bytes` of it (431 otherwise), and is closed after `idle_timeout_ms`
+//!   without a request in progress; a TLS handshake must finish within the header timeout.
+//!
+//! HTTP/1.1 only (hyper's connection builder, with upgrades for WebSockets), over TCP or TLS
+//! (`tls_cert_file`, `tls_key_file`; rustls with the `ring` provider).
 
 use super::http::{self, AppState};
 use super::ws;
+use crate::config::ServerConfig;
+use axum::body::Body;
+use axum::http::{Request, Response, StatusCode};
 use axum::routing::{get, post, put};
 use axum::Router;
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use std::collections::HashMap;
+use std::convert::Infallible;
 use std::io;
-use std::net::SocketAddr;
+use std::net::IpAddr;
 use std::pin::Pin;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-use tracing::warn;
+use tokio_rustls::rustls;
+use tokio_rustls::TlsAcceptor;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tower::ServiceExt;
+use tracing::{debug, warn};
 
 /// The whole HTTP surface. A plain function of the state, so tests can drive it too.
 pub fn router(state: AppState) -> Router {
@@ -37,78 +67,432 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// A TCP listener that holds at most `max` connections open: one more is accepted and closed
-/// at once (counted), so a flood cannot exhaust file descriptors or memory.
-pub struct LimitedListener {
-    inner: TcpListener,
-    permits: Arc<Semaphore>,
-    max: usize,
-    shared: AppState,
+/// Why the TLS configuration could not be used (at start).
+#[derive(Debug, thiserror::Error)]
+pub enum TlsError {
+    #[error("{key} {path}: {reason}")]
+    File {
+        key: &'static str,
+        path: String,
+        reason: String,
+    },
+    #[error("TLS certificate and key: {0}")]
+    Rustls(#[from] rustls::Error),
 }
 
-impl LimitedListener {
-    pub fn new(inner: TcpListener, max: usize, shared: AppState) -> LimitedListener {
-        LimitedListener {
-            inner,
-            permits: Arc::new(Semaphore::new(max)),
-            max,
-            shared,
+/// Makes rustls' `ring` provider the process default (once; later calls do nothing), for the
+/// HTTP client (reqwest is built without a provider of its own) and anything else that asks
+/// rustls for the default.
+pub fn install_crypto_provider() {
+    let _ = crypto_provider().install_default();
+}
+
+/// rustls' `ring` provider: pure Rust plus a little C, no cmake. Deprecated upstream for having
+/// no post-quantum key exchange (aws-lc-rs has one, but its C build is far heavier); the
+/// classical suites it offers are rustls' defaults.
+#[allow(deprecated)]
+pub fn crypto_provider() -> rustls::crypto::CryptoProvider {
+    rustls::crypto::ring::default_provider()
+}
+
+/// The TLS acceptor for `tls_cert_file` / `tls_key_file`, or `None` when TLS is off.
+pub fn tls_acceptor(cfg: &ServerConfig) -> Result<Option<TlsAcceptor>, TlsError> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::{CertificateDer, PrivateKeyDer};
+    if !cfg.tls() {
+        return Ok(None);
+    }
+    let file = |key: &'static str, path: &str, reason: String| TlsError::File {
+        key,
+        path: path.to_string(),
+        reason,
+    };
+    let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_file_iter(&cfg.tls_cert_file)
+        .map_err(|e| file("server.tls_cert_file", &cfg.tls_cert_file, e.to_string()))?
+        .collect::<Result<_, _>>()
+        .map_err(|e| file("server.tls_cert_file", &cfg.tls_cert_file, e.to_string()))?;
+    if certs.is_empty() {
+        return Err(file(
+            "server.tls_cert_file",
+            &cfg.tls_cert_file,
+            "no certificate in the file".into(),
+        ));
+    }
+    let key = PrivateKeyDer::from_pem_file(&cfg.tls_key_file)
+        .map_err(|e| file("server.tls_key_file", &cfg.tls_key_file, e.to_string()))?;
+    let provider = Arc::new(crypto_provider());
+    let mut config = rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)?;
+    config.alpn_protocols = vec![b"http/1.1".to_vec()];
+    Ok(Some(TlsAcceptor::from(Arc::new(config))))
+}
+
+/// Why a connection was not admitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Refused {
+    PerPeer,
+    Full,
+}
+
+struct Entry {
+    peer: IpAddr,
+    /// Requests in progress.
+    busy: u32,
+    upgraded: bool,
+    idle_since: Instant,
+    kill: CancellationToken,
+}
+
+#[derive(Default)]
+struct Table {
+    next: u64,
+    conns: HashMap<u64, Entry>,
+    peers: HashMap<IpAddr, u32>,
+}
+
+impl Table {
+    fn remove(&mut self, id: u64) -> Option<Entry> {
+        let e = self.conns.remove(&id)?;
+        if let Some(n) = self.peers.get_mut(&e.peer) {
+            *n -= 1;
+            if *n == 0 {
+                self.peers.remove(&e.peer);
+            }
+        }
+        Some(e)
+    }
+}
+
+/// Every open connection and what it is doing: the admission rules of this module.
+pub struct Admission {
+    max: usize,
+    per_peer: u32,
+    table: Mutex<Table>,
+    websockets: Arc<Semaphore>,
+}
+
+impl Admission {
+    pub fn new(cfg: &ServerConfig) -> Arc<Admission> {
+        let ws = cfg.max_connections.saturating_sub(cfg.reserved_connections) as usize;
+        Arc::new(Admission {
+            max: cfg.max_connections as usize,
+            per_peer: cfg.max_connections_per_peer,
+            table: Mutex::new(Table::default()),
+            websockets: Arc::new(Semaphore::new(ws)),
+        })
+    }
+
+    fn table(&self) -> std::sync::MutexGuard<'_, Table> {
+        self.table.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Admits a connection from `peer`, closing the longest-idle one if that is needed to
+    /// make room; returns whether one was evicted.
+    fn admit(self: &Arc<Self>, peer: IpAddr) -> Result<(Slot, CancellationToken, bool), Refused> {
+        let mut t = self.table();
+        if t.peers.get(&peer).copied().unwrap_or(0) >= self.per_peer {
+            return Err(Refused::PerPeer);
+        }
+        let mut evicted = false;
+        if t.conns.len() >= self.max {
+            let victim = t
+                .conns
+                .iter()
+                .filter(|(_, e)| e.busy == 0 && !e.upgraded)
+                .min_by_key(|(_, e)| e.idle_since)
+                .map(|(id, _)| *id);
+            match victim {
+                Some(id) => {
+                    if let Some(e) = t.remove(id) {
+                        e.kill.cancel();
+                    }
+                    evicted = true;
+                }
+                None => return Err(Refused::Full),
+            }
+        }
+        t.next += 1;
+        let id = t.next;
+        let kill = CancellationToken::new();
+        t.conns.insert(
+            id,
+            Entry {
+                peer,
+                busy: 0,
+                upgraded: false,
+                idle_since: Instant::now(),
+                kill: kill.clone(),
+            },
+        );
+        *t.peers.entry(peer).or_insert(0) += 1;
+        Ok((
+            Slot {
+                adm: self.clone(),
+                id,
+            },
+            kill,
+            evicted,
+        ))
+    }
+
+    /// When connection `id` has been idle for `timeout`; `None` while it is busy or upgraded.
+    fn idle_deadline(&self, id: u64, timeout: Duration) -> Option<Instant> {
+        let t = self.table();
+        let e = t.conns.get(&id)?;
+        (e.busy == 0 && !e.upgraded).then(|| e.idle_since + timeout)
+    }
+
+    fn is_busy(&self, id: u64) -> bool {
+        self.table()
+            .conns
+            .get(&id)
+            .is_some_and(|e| e.busy > 0 || e.upgraded)
+    }
+
+    /// Open connections (for tests and the log).
+    pub fn open(&self) -> usize {
+        self.table().conns.len()
+    }
+}
+
+/// A connection's place in the [`Admission`] table, released when the connection's stream is
+/// dropped (after an upgrade, when the WebSocket ends).
+pub struct Slot {
+    adm: Arc<Admission>,
+    id: u64,
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.adm.table().remove(self.id);
+    }
+}
+
+/// What a handler may learn about its connection (a request extension).
+#[derive(Clone)]
+pub struct ConnCtx {
+    adm: Arc<Admission>,
+    id: u64,
+}
+
+impl ConnCtx {
+    /// A place for one more WebSocket, or `None` when `max_connections - reserved_connections`
+    /// are open.
+    pub fn websocket_permit(&self) -> Option<OwnedSemaphorePermit> {
+        self.adm.websockets.clone().try_acquire_owned().ok()
+    }
+
+    fn begin(&self) -> Busy {
+        if let Some(e) = self.adm.table().conns.get_mut(&self.id) {
+            e.busy += 1;
+        }
+        Busy(self.clone())
+    }
+
+    fn upgraded(&self) {
+        if let Some(e) = self.adm.table().conns.get_mut(&self.id) {
+            e.upgraded = true;
         }
     }
 }
 
-/// A connection holding its place under the connection limit until it is dropped.
-pub struct Limited {
-    stream: TcpStream,
-    _permit: OwnedSemaphorePermit,
+/// A request in progress on a connection.
+struct Busy(ConnCtx);
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        if let Some(e) = self.0.adm.table().conns.get_mut(&self.0.id) {
+            e.busy = e.busy.saturating_sub(1);
+            e.idle_since = Instant::now();
+        }
+    }
 }
 
-impl axum::serve::Listener for LimitedListener {
-    type Io = Limited;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            let (stream, addr) = match self.inner.accept().await {
+/// Serves `app` on `listener` until `shutdown` is cancelled, then lets each connection finish
+/// its request in progress (idle ones are closed at once) and returns when all have, or after
+/// `grace`. Upgraded connections (WebSockets) are not waited for here.
+pub async fn run(
+    listener: TcpListener,
+    app: Router,
+    shared: AppState,
+    tls: Option<TlsAcceptor>,
+    shutdown: CancellationToken,
+    grace: Duration,
+) {
+    let cfg = &shared.config.server;
+    let admission = Admission::new(cfg);
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder
+        .timer(TokioTimer::new())
+        .keep_alive(true)
+        .header_read_timeout(Duration::from_millis(u64::from(cfg.header_read_timeout_ms)))
+        .max_header_size(cfg.max_header_bytes as usize)
+        .max_buf_size((cfg.max_header_bytes as usize).max(8192) + 8192);
+    let builder = Arc::new(builder);
+    let header_timeout = Duration::from_millis(u64::from(cfg.header_read_timeout_ms));
+    let idle_timeout = Duration::from_millis(u64::from(cfg.idle_timeout_ms));
+    let conns = TaskTracker::new();
+    loop {
+        let (stream, addr) = tokio::select! {
+            _ = shutdown.cancelled() => break,
+            r = listener.accept() => match r {
                 Ok(c) => c,
                 Err(e) => {
                     // Out of descriptors and similar: wait a little instead of spinning.
                     warn!(error = %e, "accept failed");
-                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                    tokio::time::sleep(Duration::from_millis(50)).await;
                     continue;
                 }
-            };
-            match self.permits.clone().try_acquire_owned() {
-                Ok(permit) => {
-                    let _ = stream.set_nodelay(true);
-                    return (
-                        Limited {
-                            stream,
-                            _permit: permit,
+            },
+        };
+        let (slot, kill, evicted) = match admission.admit(addr.ip()) {
+            Ok(a) => a,
+            Err(why) => {
+                let reason = match why {
+                    Refused::PerPeer => "per_peer",
+                    Refused::Full => "full",
+                };
+                shared
+                    .metrics
+                    .count_labelled("rsu_connections_refused_total", "reason", reason);
+                debug!(peer = %addr.ip(), reason, "connection refused");
+                drop(stream);
+                continue;
+            }
+        };
+        if evicted {
+            shared
+                .metrics
+                .count_labelled("rsu_connections_closed_total", "reason", "evicted");
+        }
+        let _ = stream.set_nodelay(true);
+        let ctx = ConnCtx {
+            adm: admission.clone(),
+            id: slot.id,
+        };
+        let conn = Connection {
+            app: app.clone(),
+            builder: builder.clone(),
+            shared: shared.clone(),
+            ctx,
+            kill,
+            shutdown: shutdown.clone(),
+            idle_timeout,
+        };
+        let tls = tls.clone();
+        conns.spawn(async move {
+            match tls {
+                None => conn.serve(Io { stream, _slot: slot }).await,
+                Some(acceptor) => {
+                    let hs = acceptor.accept(Io { stream, _slot: slot });
+                    tokio::select! {
+                        r = tokio::time::timeout(header_timeout, hs) => match r {
+                            Ok(Ok(tls)) => conn.serve(tls).await,
+                            Ok(Err(e)) => {
+                                debug!(error = %e, "TLS handshake failed");
+                                conn.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "tls_handshake");
+                            }
+                            Err(_) => conn.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "tls_handshake"),
                         },
-                        addr,
-                    );
+                        _ = conn.kill.cancelled() => {}
+                        _ = conn.shutdown.cancelled() => {}
+                    }
                 }
-                Err(_) => {
-                    self.shared
-                        .metrics
-                        .count("rsu_connections_refused_total", 1);
-                    warn!(
-                        max = self.max,
-                        "connection refused: server.max_connections reached"
-                    );
-                    drop(stream);
+            }
+        });
+    }
+    drop(listener);
+    conns.close();
+    if tokio::time::timeout(grace, conns.wait()).await.is_err() {
+        warn!(
+            grace_ms = grace.as_millis() as u64,
+            open = admission.open(),
+            "connections still open after the shutdown grace; closing"
+        );
+    }
+}
+
+/// One admitted connection's serving task.
+struct Connection {
+    app: Router,
+    builder: Arc<hyper::server::conn::http1::Builder>,
+    shared: AppState,
+    ctx: ConnCtx,
+    kill: CancellationToken,
+    shutdown: CancellationToken,
+    idle_timeout: Duration,
+}
+
+impl Connection {
+    async fn serve<S>(self, io: S)
+    where
+        S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+    {
+        let ctx = self.ctx.clone();
+        let app = self.app.clone();
+        let service = hyper::service::service_fn(move |mut req: Request<Incoming>| {
+            let busy = ctx.begin();
+            req.extensions_mut().insert(ctx.clone());
+            let app = app.clone();
+            async move {
+                let resp: Response<Body> = match app.oneshot(req.map(Body::new)).await {
+                    Ok(r) => r,
+                    Err(e) => match e {},
+                };
+                if resp.status() == StatusCode::SWITCHING_PROTOCOLS {
+                    busy.0.upgraded();
+                }
+                drop(busy);
+                Ok::<_, Infallible>(resp)
+            }
+        });
+        let conn = self
+            .builder
+            .serve_connection(TokioIo::new(io), service)
+            .with_upgrades();
+        tokio::pin!(conn);
+        let mut draining = false;
+        loop {
+            let deadline = self
+                .ctx
+                .adm
+                .idle_deadline(self.ctx.id, self.idle_timeout)
+                .unwrap_or_else(|| Instant::now() + self.idle_timeout);
+            tokio::select! {
+                r = conn.as_mut() => {
+                    if let Err(e) = r {
+                        debug!(error = %e, "connection ended with an error");
+                    }
+                    break;
+                }
+                _ = self.kill.cancelled() => break,
+                _ = self.shutdown.cancelled(), if !draining => {
+                    if !self.ctx.adm.is_busy(self.ctx.id) {
+                        break;
+                    }
+                    conn.as_mut().graceful_shutdown();
+                    draining = true;
+                }
+                _ = tokio::time::sleep_until(deadline.into()) => {
+                    if self.ctx.adm.idle_deadline(self.ctx.id, self.idle_timeout).is_some_and(|d| d <= Instant::now()) {
+                        self.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "idle_timeout");
+                        break;
+                    }
                 }
             }
         }
     }
-
-    fn local_addr(&self) -> io::Result<Self::Addr> {
-        self.inner.local_addr()
-    }
 }
 
-impl AsyncRead for Limited {
+/// A connection's stream holding its [`Slot`] until it is dropped.
+pub struct Io {
+    stream: TcpStream,
+    _slot: Slot,
+}
+
+impl AsyncRead for Io {
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -118,7 +502,7 @@ impl AsyncRead for Limited {
     }
 }
 
-impl AsyncWrite for Limited {
+impl AsyncWrite for Io {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,

@@ -116,7 +116,15 @@ impl Metrics {
             );
             describe_counter!(
                 "rsu_connections_refused_total",
-                "TCP connections closed at once: max_connections reached"
+                "TCP connections closed at once, by reason (per_peer: max_connections_per_peer; full: max_connections with none idle)"
+            );
+            describe_counter!(
+                "rsu_connections_closed_total",
+                "connections the server closed, by reason (evicted: idle, to admit a new one at max_connections; idle_timeout; tls_handshake)"
+            );
+            describe_counter!(
+                "rsu_ws_closed_total",
+                "WebSockets the server closed for a fault of the peer, by reason (send_timeout, pong_timeout, protocol, utf8)"
             );
             describe_counter!(
                 "rsu_vehicles_removed_total",

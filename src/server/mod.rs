@@ -44,10 +44,14 @@ pub enum ServerError {
     },
     #[error("server: {0}")]
     Io(#[from] std::io::Error),
+    #[error("{0}")]
+    Auth(#[from] auth::AuthError),
+    #[error("{0}")]
+    Tls(#[from] app::TlsError),
 }
 
-/// Binds the configured address (`server.listen`), refusing a non-loopback one without tokens
-/// unless `insecure`.
+/// Binds the configured address (`server.listen`), refusing a non-loopback one without TLS and
+/// authentication unless `insecure`.
 pub async fn bind(config: &Config, insecure: bool) -> Result<TcpListener, ServerError> {
     auth::check_exposure(&config.server, insecure).map_err(ServerError::Exposure)?;
     let addr = config.server.listen_addr()?;
@@ -70,31 +74,26 @@ pub async fn serve(
     let engine = Engine::new(config.clone())?;
     let intersection = engine.intersection().clone();
     let grace = Duration::from_millis(u64::from(config.server.shutdown_grace_ms));
-    let max_connections = config.server.max_connections as usize;
+    // Bad key or certificate files stop the server here, before it listens.
+    auth::load(&config.server)?;
+    app::install_crypto_provider();
+    let tls = app::tls_acceptor(&config.server)?;
     let shared = Shared::new(config, intersection, shutdown.clone());
     let addr = listener.local_addr()?;
-    if shared.config.server.vehicle_tokens.is_empty() {
+    if !auth::vehicles_authenticate(&shared.config.server) {
         warn!("no server.vehicle_tokens: anyone who can reach {addr} may report as any vehicle");
     }
     info!(
         %addr,
         tick_period_ms = shared.config.tick.period_ms,
         mode = %shared.config.game.mode,
+        tls = tls.is_some(),
         "listening"
     );
     let ticks = tokio::spawn(tick::run(shared.clone(), engine));
     let app = app::router(shared.clone());
-    let listener = app::LimitedListener::new(listener, max_connections, shared.clone());
-    let server =
-        axum::serve(listener, app).with_graceful_shutdown(shutdown.clone().cancelled_owned());
-    let deadline = async {
-        shutdown.cancelled().await;
-        tokio::time::sleep(grace).await;
-    };
-    tokio::select! {
-        r = server => r?,
-        _ = deadline => warn!(grace_ms = grace.as_millis() as u64, "connections still open after the shutdown grace; closing"),
-    }
+    // Returns after the cancellation, once open requests are done (at most `grace`).
+    app::run(listener, app, shared.clone(), tls, shutdown.clone(), grace).await;
     // The tick loop saw the cancellation too; it returns once the tick in progress is out.
     if tokio::time::timeout(grace.max(Duration::from_secs(1)), ticks)
         .await

@@ -3,6 +3,8 @@
 //! `GET /v1/ws` carries one vehicle: the first accepted `state` binds the socket to its
 //! `vehicle_id`; from then on the socket receives that vehicle's `decision` every tick, and a
 //! `state` for any other id is refused with an `error` (`vehicle_mismatch`) and changes nothing.
+//! A socket opened with a vehicle JWT may only report for the token's `sub` (`error`
+//! `wrong_vehicle`, 403), and only until the token's `exp` (`error` 401, then close 1008).
 //! The socket's only queue towards the vehicle is the vehicle's `watch` channel: a reader that
 //! falls behind gets the newest decision, never a backlog.
 //!
@@ -10,26 +12,42 @@
 //! decision), through a bounded broadcast queue: a monitor that falls more than
 //! `monitor_queue_frames` behind skips to the newest and is told how many it missed.
 //!
-//! Close codes: 1000 after `bye`, 1001 on server shutdown, 1008 after
-//! `max_consecutive_errors` invalid messages in a row, 1009 for a message over
-//! `max_frame_bytes`, 4000 when the vehicle was removed (operator, or expiry).
+//! Every send is bounded by `ws_send_timeout_ms`: a peer that does not read is dropped (a monitor
+//! is told `lagged` first, as far as its buffers take it). Every socket is pinged each
+//! `ws_ping_interval_ms`; one that sends nothing for `ws_pong_timeout_ms` after a ping is closed.
+//!
+//! Close codes: 1000 after `bye`, 1001 on server shutdown, 1002 for a protocol violation
+//! (unmasked frame, reserved opcode or bits, bad fragmentation), 1007 for a text message that is
+//! not UTF-8, 1008 after `max_consecutive_errors` invalid messages in a row, an unanswered ping
+//! or an expired token, 1009 for a message over `max_frame_bytes`, 4000 when the vehicle was
+//! removed (operator, or expiry). After a close frame the server reads on (at most
+//! `ws_send_timeout_ms`) until the peer's close, so the frame is not lost to a TCP reset.
 
-use super::auth;
+use super::app::ConnCtx;
+use super::auth::{self, Credential};
 use super::http::AppState;
 use super::problem::Rejection;
 use super::state::{now_ms, DecisionRx, Owner, Shared};
 use super::wire::{self, ClientMessage, ErrorMsg, Welcome};
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
+use axum::Extension;
 use serde_json::Value;
 use std::sync::Arc;
+use std::time::Duration;
 use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::OwnedSemaphorePermit;
+use tokio::time::Instant;
+use tokio_tungstenite::tungstenite;
 use tracing::debug;
 
 pub const CLOSE_NORMAL: u16 = 1000;
 pub const CLOSE_GOING_AWAY: u16 = 1001;
+pub const CLOSE_PROTOCOL: u16 = 1002;
+pub const CLOSE_INVALID_DATA: u16 = 1007;
 pub const CLOSE_POLICY: u16 = 1008;
 pub const CLOSE_TOO_BIG: u16 = 1009;
 pub const CLOSE_VEHICLE_REMOVED: u16 = 4000;
@@ -51,13 +69,6 @@ fn welcome(shared: &Shared, channel: &'static str) -> Message {
     ))
 }
 
-fn close(code: u16, reason: &'static str) -> Message {
-    Message::Close(Some(CloseFrame {
-        code,
-        reason: Utf8Bytes::from_static(reason),
-    }))
-}
-
 fn error_message(r: &Rejection, seq: Option<u64>) -> Message {
     Message::Text(Utf8Bytes::from(
         serde_json::to_string(&ErrorMsg::of(r, seq)).unwrap_or_default(),
@@ -69,13 +80,26 @@ fn limits(upgrade: WebSocketUpgrade, shared: &Shared) -> WebSocketUpgrade {
     upgrade.max_message_size(max).max_frame_size(max)
 }
 
-/// `GET /v1/ws`.
-pub async fn vehicle_socket(
-    State(shared): State<AppState>,
-    headers: HeaderMap,
-    upgrade: WebSocketUpgrade,
-) -> Result<Response, Rejection> {
-    auth::vehicle(&shared.config.server, &headers)?;
+/// What the two upgrade handlers check, in this order: the credential (401), that the request
+/// is a WebSocket upgrade (400, or 426 when the connection cannot be upgraded), that the server
+/// is not shutting down (503), and a place for one more WebSocket (503 `over_capacity`, see
+/// `server.reserved_connections`).
+fn admit(
+    shared: &Shared,
+    headers: &HeaderMap,
+    conn: Option<&ConnCtx>,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<(Credential, WebSocketUpgrade, Option<OwnedSemaphorePermit>), Rejection> {
+    let credential = auth::credential(&shared.config.server, headers)?;
+    let upgrade = upgrade.map_err(|r| {
+        let status = r.status();
+        let code = if status == StatusCode::UPGRADE_REQUIRED {
+            "upgrade_required"
+        } else {
+            "not_a_websocket"
+        };
+        Rejection::new(status, code, r.body_text())
+    })?;
     if shared.shutdown.is_cancelled() {
         return Err(Rejection::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -83,11 +107,152 @@ pub async fn vehicle_socket(
             "the server is shutting down",
         ));
     }
+    let permit = match conn {
+        None => None,
+        Some(c) => Some(c.websocket_permit().ok_or_else(|| {
+            Rejection::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "over_capacity",
+                format!(
+                    "{} WebSockets are open (server.max_connections - server.reserved_connections)",
+                    shared
+                        .config
+                        .server
+                        .max_connections
+                        .saturating_sub(shared.config.server.reserved_connections)
+                ),
+            )
+        })?),
+    };
+    Ok((credential, limits(upgrade, shared), permit))
+}
+
+/// A WebSocket with every send bounded by `server.ws_send_timeout_ms` and a ping/pong watch.
+struct Peer {
+    socket: WebSocket,
+    send_timeout: Duration,
+    ping_every: Duration,
+    pong_timeout: Duration,
+    next_ping: Instant,
+    /// When the unanswered ping went out; cleared by anything the peer sends.
+    awaiting: Option<Instant>,
+}
+
+/// Why a peer is given up.
+#[derive(Debug, PartialEq, Eq)]
+enum Gone {
+    /// The send did not finish within the send timeout.
+    SendTimeout,
+    /// The connection failed.
+    Broken,
+}
+
+impl Peer {
+    fn new(socket: WebSocket, shared: &Shared) -> Peer {
+        let cfg = &shared.config.server;
+        let ping_every = Duration::from_millis(u64::from(cfg.ws_ping_interval_ms));
+        Peer {
+            socket,
+            send_timeout: Duration::from_millis(u64::from(cfg.ws_send_timeout_ms)),
+            ping_every,
+            pong_timeout: Duration::from_millis(u64::from(cfg.ws_pong_timeout_ms)),
+            next_ping: Instant::now() + ping_every,
+            awaiting: None,
+        }
+    }
+
+    async fn send(&mut self, msg: Message) -> Result<(), Gone> {
+        match tokio::time::timeout(self.send_timeout, self.socket.send(msg)).await {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(_)) => Err(Gone::Broken),
+            Err(_) => Err(Gone::SendTimeout),
+        }
+    }
+
+    async fn recv(&mut self) -> Option<Result<Message, axum::Error>> {
+        let m = self.socket.recv().await;
+        self.awaiting = None;
+        m
+    }
+
+    /// The next instant the ping watch must act.
+    fn watch_deadline(&self) -> Instant {
+        match self.awaiting {
+            Some(t) => (t + self.pong_timeout).min(self.next_ping),
+            None => self.next_ping,
+        }
+    }
+
+    /// At [`Peer::watch_deadline`]: `false` when the peer has not answered a ping in time.
+    async fn watch(&mut self) -> Result<bool, Gone> {
+        let now = Instant::now();
+        if let Some(t) = self.awaiting {
+            if now >= t + self.pong_timeout {
+                return Ok(false);
+            }
+        }
+        if now >= self.next_ping {
+            self.next_ping = now + self.ping_every;
+            self.send(Message::Ping(Default::default())).await?;
+            self.awaiting.get_or_insert(now);
+        }
+        Ok(true)
+    }
+
+    /// Sends a close frame, then reads (and drops) what the peer still sends until its close
+    /// or the end of the stream, at most for the send timeout, so that unread data does not
+    /// turn the close into a TCP reset.
+    async fn close(mut self, code: u16, reason: &'static str) {
+        let frame = Message::Close(Some(CloseFrame {
+            code,
+            reason: Utf8Bytes::from_static(reason),
+        }));
+        let deadline = Instant::now() + self.send_timeout;
+        if tokio::time::timeout_at(deadline, self.socket.send(frame))
+            .await
+            .is_err()
+        {
+            return;
+        }
+        for _ in 0..1024 {
+            match tokio::time::timeout_at(deadline, self.socket.recv()).await {
+                Err(_) | Ok(None) | Ok(Some(Ok(Message::Close(_)))) => break,
+                Ok(Some(_)) => {}
+            }
+        }
+    }
+}
+
+/// The close code for a read error, when the peer broke the protocol (1002), sent text that is
+/// not UTF-8 (1007) or a message over `max_frame_bytes` (1009); `None` for a transport error
+/// (nothing can be sent).
+fn close_for(e: axum::Error) -> Option<(u16, &'static str, &'static str)> {
+    let inner = e.into_inner();
+    match inner.downcast_ref::<tungstenite::Error>()? {
+        tungstenite::Error::Utf8(_) => Some((CLOSE_INVALID_DATA, "invalid UTF-8", "utf8")),
+        tungstenite::Error::Protocol(_) => Some((CLOSE_PROTOCOL, "protocol error", "protocol")),
+        tungstenite::Error::Capacity(_) => Some((CLOSE_TOO_BIG, "message too big", "too_big")),
+        _ => None,
+    }
+}
+
+/// `GET /v1/ws`.
+pub async fn vehicle_socket(
+    State(shared): State<AppState>,
+    conn: Option<Extension<ConnCtx>>,
+    headers: HeaderMap,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<Response, Rejection> {
+    let (credential, upgrade, permit) =
+        admit(&shared, &headers, conn.as_ref().map(|c| &c.0), upgrade)?;
     let conn = shared.next_conn_id();
-    Ok(limits(upgrade, &shared)
+    Ok(upgrade
         .on_upgrade(move |socket| {
             let tracker = shared.sockets.clone();
-            tracker.track_future(vehicle_loop(shared, socket, conn))
+            tracker.track_future(async move {
+                vehicle_loop(shared, socket, conn, credential).await;
+                drop(permit);
+            })
         })
         .into_response())
 }
@@ -100,80 +265,104 @@ async fn next_decision(rx: &mut Option<DecisionRx>) -> Result<(), ()> {
     }
 }
 
-async fn vehicle_loop(shared: Arc<Shared>, mut socket: WebSocket, conn: u64) {
+/// How a socket's loop ends: with a close frame (code, reason), or without one.
+type Ending = Option<(u16, &'static str)>;
+
+async fn vehicle_loop(shared: Arc<Shared>, socket: WebSocket, conn: u64, credential: Credential) {
     shared
         .metrics
         .gauge_add("rsu_ws_connections", "channel", "vehicle", 1.0);
+    let mut peer = Peer::new(socket, &shared);
     let mut bound: Option<String> = None;
     let mut rx: Option<DecisionRx> = None;
     let mut errors = 0u32;
     let max_errors = shared.config.server.max_consecutive_errors;
-    let _ = socket.send(welcome(&shared, "vehicle")).await;
-    loop {
-        tokio::select! {
-            biased;
-            _ = shared.shutdown.cancelled() => {
-                let _ = socket.send(close(CLOSE_GOING_AWAY, "server shutting down")).await;
-                break;
-            }
-            changed = next_decision(&mut rx) => {
-                if changed.is_err() {
-                    // The vehicle was removed (operator or expiry).
-                    let _ = socket.send(close(CLOSE_VEHICLE_REMOVED, "vehicle removed")).await;
-                    break;
-                }
-                let text = rx
-                    .as_mut()
-                    .and_then(|rx| rx.borrow_and_update().as_deref().map(|d| d.to_json(now_ms())));
-                if let Some(text) = text {
-                    if socket.send(Message::Text(Utf8Bytes::from(text))).await.is_err() {
-                        break;
+    let gone = |shared: &Shared, g: Gone| {
+        if g == Gone::SendTimeout {
+            shared
+                .metrics
+                .count_labelled("rsu_ws_closed_total", "reason", "send_timeout");
+        }
+    };
+    let ending: Ending = 'run: {
+        if let Err(g) = peer.send(welcome(&shared, "vehicle")).await {
+            gone(&shared, g);
+            break 'run None;
+        }
+        loop {
+            tokio::select! {
+                biased;
+                _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
+                _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "pong_timeout");
+                        break 'run Some((CLOSE_POLICY, "no pong"));
                     }
-                    shared.metrics.count_labelled("rsu_decisions_sent_total", "transport", "ws");
-                }
-            }
-            msg = socket.recv() => {
-                let text = match msg {
-                    Some(Ok(Message::Text(t))) => t,
-                    Some(Ok(Message::Binary(_))) => {
-                        let r = Rejection::new(StatusCode::BAD_REQUEST, "unsupported_frame", "send JSON text frames, not binary");
-                        errors += 1;
-                        if socket.send(error_message(&r, None)).await.is_err() { break; }
-                        if errors >= max_errors {
-                            let _ = socket.send(close(CLOSE_POLICY, "too many invalid messages")).await;
-                            break;
+                    Err(g) => { gone(&shared, g); break 'run None; }
+                },
+                changed = next_decision(&mut rx) => {
+                    if changed.is_err() {
+                        // The vehicle was removed (operator or expiry).
+                        break 'run Some((CLOSE_VEHICLE_REMOVED, "vehicle removed"));
+                    }
+                    let text = rx
+                        .as_mut()
+                        .and_then(|rx| rx.borrow_and_update().as_deref().map(|d| d.to_json(now_ms())));
+                    if let Some(text) = text {
+                        if let Err(g) = peer.send(Message::Text(Utf8Bytes::from(text))).await {
+                            gone(&shared, g);
+                            break 'run None;
                         }
-                        continue;
+                        shared.metrics.count_labelled("rsu_decisions_sent_total", "transport", "ws");
                     }
-                    Some(Ok(Message::Close(_))) | None => break,
-                    Some(Ok(_)) => continue, // ping/pong: answered by the library
-                    Some(Err(e)) => {
-                        debug!(error = %e, "vehicle socket read error");
-                        // tungstenite's capacity errors: "Message too long", "Frame too long".
-                        let too_big = e.to_string().contains("too long");
-                        if too_big {
-                            let _ = socket.send(close(CLOSE_TOO_BIG, "message too big")).await;
+                }
+                msg = peer.recv() => {
+                    let text = match msg {
+                        Some(Ok(Message::Text(t))) => t,
+                        Some(Ok(Message::Binary(_))) => {
+                            let r = Rejection::new(StatusCode::BAD_REQUEST, "unsupported_frame", "send JSON text frames, not binary");
+                            errors += 1;
+                            if let Err(g) = peer.send(error_message(&r, None)).await { gone(&shared, g); break 'run None; }
+                            if errors >= max_errors {
+                                break 'run Some((CLOSE_POLICY, "too many invalid messages"));
+                            }
+                            continue;
                         }
-                        break;
-                    }
-                };
-                match handle_text(&shared, &text, conn, &mut bound, &mut rx) {
-                    Ok(Step::Continue) => errors = 0,
-                    Ok(Step::Bye) => {
-                        let _ = socket.send(close(CLOSE_NORMAL, "bye")).await;
-                        break;
-                    }
-                    Err((r, seq)) => {
-                        errors += 1;
-                        if socket.send(error_message(&r, seq)).await.is_err() { break; }
-                        if errors >= max_errors {
-                            let _ = socket.send(close(CLOSE_POLICY, "too many invalid messages")).await;
-                            break;
+                        // The library answers the peer's close frame itself.
+                        Some(Ok(Message::Close(_))) | None => break 'run None,
+                        Some(Ok(_)) => continue, // ping/pong: answered by the library
+                        Some(Err(e)) => {
+                            debug!(error = %e, "vehicle socket read error");
+                            match close_for(e) {
+                                Some((code, reason, metric)) => {
+                                    shared.metrics.count_labelled("rsu_ws_closed_total", "reason", metric);
+                                    break 'run Some((code, reason));
+                                }
+                                None => break 'run None,
+                            }
+                        }
+                    };
+                    match handle_text(&shared, &credential, &text, conn, &mut bound, &mut rx) {
+                        Ok(Step::Continue) => errors = 0,
+                        Ok(Step::Bye) => break 'run Some((CLOSE_NORMAL, "bye")),
+                        Err((r, seq)) => {
+                            errors += 1;
+                            if let Err(g) = peer.send(error_message(&r, seq)).await { gone(&shared, g); break 'run None; }
+                            if r.status == StatusCode::UNAUTHORIZED {
+                                break 'run Some((CLOSE_POLICY, "token expired"));
+                            }
+                            if errors >= max_errors {
+                                break 'run Some((CLOSE_POLICY, "too many invalid messages"));
+                            }
                         }
                     }
                 }
             }
         }
+    };
+    if let Some((code, reason)) = ending {
+        peer.close(code, reason).await;
     }
     if let Some(id) = bound {
         shared.release_socket(&id, conn);
@@ -190,6 +379,7 @@ enum Step {
 
 fn handle_text(
     shared: &Shared,
+    credential: &Credential,
     text: &str,
     conn: u64,
     bound: &mut Option<String>,
@@ -211,6 +401,9 @@ fn handle_text(
             Ok(Step::Bye)
         }
         ClientMessage::State(report) => {
+            credential
+                .may_report_for(&report.vehicle_id)
+                .map_err(|r| counted(r, seq))?;
             if let Some(id) = bound.as_deref() {
                 if id != report.vehicle_id {
                     return Err(counted(
@@ -242,10 +435,11 @@ fn handle_text(
 /// `GET /v1/ws/monitor`.
 pub async fn monitor_socket(
     State(shared): State<AppState>,
+    conn: Option<Extension<ConnCtx>>,
     headers: HeaderMap,
-    upgrade: WebSocketUpgrade,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, Rejection> {
-    auth::vehicle(&shared.config.server, &headers)?;
+    let (_, upgrade, ws_permit) = admit(&shared, &headers, conn.as_ref().map(|c| &c.0), upgrade)?;
     let Ok(permit) = shared.monitors.clone().try_acquire_owned() else {
         return Err(Rejection::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -256,46 +450,83 @@ pub async fn monitor_socket(
             ),
         ));
     };
-    Ok(limits(upgrade, &shared)
+    Ok(upgrade
         .on_upgrade(move |socket| {
             let tracker = shared.sockets.clone();
             tracker.track_future(async move {
                 monitor_loop(shared, socket).await;
                 drop(permit);
+                drop(ws_permit);
             })
         })
         .into_response())
 }
 
-async fn monitor_loop(shared: Arc<Shared>, mut socket: WebSocket) {
+fn lagged(skipped: u64) -> Message {
+    Message::Text(Utf8Bytes::from(format!(
+        "{{\"type\":\"lagged\",\"skipped\":{skipped}}}"
+    )))
+}
+
+/// A monitor that falls `monitor_queue_frames` behind skips to the newest frame and is told
+/// (`lagged`); one whose send does not finish within `ws_send_timeout_ms` (it is not reading) is
+/// told `lagged` (as far as its buffers take it, within the same timeout) and dropped.
+async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
     shared
         .metrics
         .gauge_add("rsu_ws_connections", "channel", "monitor", 1.0);
     let mut frames = shared.monitor_tx.subscribe();
-    let _ = socket.send(welcome(&shared, "monitor")).await;
-    loop {
-        tokio::select! {
-            biased;
-            _ = shared.shutdown.cancelled() => {
-                let _ = socket.send(close(CLOSE_GOING_AWAY, "server shutting down")).await;
-                break;
-            }
-            frame = frames.recv() => match frame {
-                Ok(text) => {
-                    if socket.send(Message::Text(text)).await.is_err() { break; }
-                }
-                Err(RecvError::Lagged(n)) => {
-                    shared.metrics.count("rsu_monitor_frames_skipped_total", n);
-                    let note = format!("{{\"type\":\"lagged\",\"skipped\":{n}}}");
-                    if socket.send(Message::Text(Utf8Bytes::from(note))).await.is_err() { break; }
-                }
-                Err(RecvError::Closed) => break,
-            },
-            msg = socket.recv() => match msg {
-                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
-                Some(Ok(_)) => {} // read-only channel: anything else is ignored
-            },
+    let mut peer = Peer::new(socket, &shared);
+    let ending: Ending = 'run: {
+        if peer.send(welcome(&shared, "monitor")).await.is_err() {
+            break 'run None;
         }
+        loop {
+            tokio::select! {
+                biased;
+                _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
+                _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "pong_timeout");
+                        break 'run Some((CLOSE_POLICY, "no pong"));
+                    }
+                    Err(_) => break 'run None,
+                },
+                frame = frames.recv() => {
+                    let sent = match frame {
+                        Ok(text) => peer.send(Message::Text(text)).await,
+                        Err(RecvError::Lagged(n)) => {
+                            shared.metrics.count("rsu_monitor_frames_skipped_total", n);
+                            peer.send(lagged(n)).await
+                        }
+                        Err(RecvError::Closed) => break 'run None,
+                    };
+                    match sent {
+                        Ok(()) => {}
+                        Err(Gone::SendTimeout) => {
+                            shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "send_timeout");
+                            let skipped = frames.len() as u64;
+                            shared.metrics.count("rsu_monitor_frames_skipped_total", skipped);
+                            let _ = peer.send(lagged(skipped)).await;
+                            break 'run None;
+                        }
+                        Err(Gone::Broken) => break 'run None,
+                    }
+                }
+                msg = peer.recv() => match msg {
+                    Some(Ok(Message::Close(_))) | None => break 'run None,
+                    Some(Err(e)) => break 'run close_for(e).map(|(code, reason, metric)| {
+                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", metric);
+                        (code, reason)
+                    }),
+                    Some(Ok(_)) => {} // read-only channel: anything else is ignored
+                },
+            }
+        }
+    };
+    if let Some((code, reason)) = ending {
+        peer.close(code, reason).await;
     }
     shared
         .metrics

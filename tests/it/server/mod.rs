@@ -55,6 +55,8 @@ pub struct Resp {
 impl TestServer {
     /// Starts a server on the default configuration with a 20 ms tick, plus `extra` TOML.
     pub async fn start(extra: &str) -> TestServer {
+        // reqwest is built without a rustls provider of its own.
+        server::app::install_crypto_provider();
         let base = "[tick]\nperiod_ms = 20\n[server]\nlisten = \"127.0.0.1:0\"\n";
         let config = Config::from_toml_str(&merge_toml(base, extra)).expect("test config");
         let listener = server::bind(&config, false).await.expect("bind");
