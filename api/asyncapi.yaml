@@ -11,10 +11,20 @@ info:
     newer one, brake to stop before the conflict zone; if already inside it, keep speed and
     leave.
 
-    Close codes: 1000 after `bye`; 1001 server shutting down; 1008 after
-    `server.max_consecutive_errors` invalid messages in a row; 1009 a message over
-    `server.max_frame_bytes`; 4000 the vehicle was removed (operator, or no report for
-    `tick.drop_after_ms`).
+    Close codes: 1000 after `bye`; 1001 server shutting down; 1002 a protocol violation
+    (unmasked frame, reserved opcode or bits, bad fragmentation); 1007 a text message that is
+    not UTF-8; 1008 after `server.max_consecutive_errors` invalid messages in a row, a ping
+    unanswered for `server.ws_pong_timeout_ms` (the server pings every
+    `server.ws_ping_interval_ms`; any frame from the peer counts as an answer), or an expired
+    vehicle JWT; 1009 a message over `server.max_frame_bytes`; 4000 the vehicle was removed
+    (operator, or no report for `tick.drop_after_ms`). After its close frame the server reads
+    on until the peer's close (at most `server.ws_send_timeout_ms`).
+
+    Slow readers: every send is bounded by `server.ws_send_timeout_ms`. A vehicle socket whose
+    send does not finish in time is dropped (no close frame: the peer is not reading). A monitor
+    is sent `lagged` when it fell `server.monitor_queue_frames` behind (it skips to the newest),
+    and when a send does not finish in time it is sent a last `lagged` (as far as its buffers
+    take it, within the same timeout) and dropped.
 servers:
   local:
     host: 127.0.0.1:8080
@@ -25,8 +35,10 @@ channels:
     description: |
       One vehicle per socket. The first accepted `state` binds the socket to its vehicle_id; a
       `state` for any other id is refused (`error`, code vehicle_mismatch) and changes nothing.
-      Authentication (when tokens are configured): `Authorization: Bearer <vehicle token>` on
-      the upgrade request.
+      Authentication (when credentials are configured): `Authorization: Bearer <token>` on the
+      upgrade request: a static vehicle token, or a vehicle JWT, whose socket may then only
+      carry `state` for the token's `sub` (`error` wrong_vehicle, status 403, otherwise) and
+      only until its `exp` (`error` unauthorized, status 401, then close 1008).
     messages:
       state: {$ref: "#/components/messages/state"}
       bye: {$ref: "#/components/messages/bye"}

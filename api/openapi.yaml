@@ -11,9 +11,20 @@ info:
     (`urn:intersection-manager:problem:<code>`), the same `code`, a human `detail`, and `field`
     when one field is at fault. 4xx are the client's mistakes; 5xx are the server's.
 
-    Authentication: when `server.vehicle_tokens` is set, vehicle endpoints need
-    `Authorization: Bearer <vehicle token>`; operator actions need the admin token. With no
-    tokens configured (loopback default) everything is open.
+    Authentication: when `server.vehicle_tokens` or `server.vehicle_jwt_public_key_file` is set,
+    vehicle endpoints need `Authorization: Bearer <token>`: a static vehicle token (the whole
+    fleet), or a vehicle JWT (EdDSA, signed by the fleet operator; `sub` is the one vehicle id it
+    may report for, `exp` required, `aud` checked when `server.vehicle_jwt_audience` is set). A
+    report for another id than the JWT's `sub` is 403 `wrong_vehicle`; a missing, badly signed
+    or expired token is 401. Operator actions need the admin token. With no credentials
+    configured (loopback default) everything is open.
+
+    Transport: HTTP/1.1, over TLS when `server.tls_cert_file`/`server.tls_key_file` are set
+    (then only TLS). A request header block over `server.max_header_bytes` is answered 431 (no
+    body) and the connection closed; a header not complete within
+    `server.header_read_timeout_ms`, or a connection idle for `server.idle_timeout_ms`, is
+    closed without an answer. Connection limits (`max_connections`, `max_connections_per_peer`,
+    `reserved_connections`) close a connection at accept, before any HTTP.
 servers:
   - url: http://127.0.0.1:8080
 components:
@@ -36,7 +47,8 @@ components:
                  unknown_route, invalid_state, from_future, too_old, stale_seq, rate_limited,
                  too_many_vehicles, vehicle_taken, body_too_large, unsupported_media_type,
                  unauthorized, forbidden, not_found, method_not_allowed, no_decision_in_time,
-                 shutting_down, too_many_monitors]
+                 shutting_down, too_many_monitors, wrong_vehicle, over_capacity, not_a_websocket,
+                 upgrade_required]
         field: {type: string}
       additionalProperties: false
     Route:
@@ -370,18 +382,28 @@ paths:
   /v1/ws:
     get:
       summary: the vehicle WebSocket (messages in asyncapi.yaml)
+      description: |
+        Checked in this order: the token (401), that the request is a WebSocket upgrade (400
+        `not_a_websocket`, e.g. no `Upgrade: websocket`; 426 `upgrade_required` when the
+        connection cannot be upgraded), shutdown (503 `shutting_down`), a place for one more
+        WebSocket (503 `over_capacity`: `max_connections - reserved_connections` are open).
       security: [{bearer: []}, {}]
       responses:
         "101": {description: switching protocols}
+        "400": {$ref: "#/components/responses/Problem"}
         "401": {$ref: "#/components/responses/Problem"}
+        "426": {$ref: "#/components/responses/Problem"}
         "503": {$ref: "#/components/responses/Problem"}
   /v1/ws/monitor:
     get:
       summary: the whole intersection each tick (messages in asyncapi.yaml)
+      description: checked as /v1/ws, then the monitor count (503 `too_many_monitors`)
       security: [{bearer: []}, {}]
       responses:
         "101": {description: switching protocols}
+        "400": {$ref: "#/components/responses/Problem"}
         "401": {$ref: "#/components/responses/Problem"}
+        "426": {$ref: "#/components/responses/Problem"}
         "503": {$ref: "#/components/responses/Problem"}
   /:
     get:

@@ -5,6 +5,7 @@
 mod bad_input;
 mod case1;
 mod contract;
+mod hardening;
 mod isolation;
 mod lifecycle;
 mod vehicle;

@@ -1,0 +1,596 @@
+//! One bad client must not take the daemon down: connection limits and timeouts (idle and
+//! slowloris sockets, header size, per-peer cap, the WebSocket reserve), slow or silent
+//! WebSocket peers (send timeout, ping/pong), protocol errors closed with their code, and the
+//! credentials: per-vehicle JWTs (EdDSA) and TLS. Keys and certificates are made inside each
+//! test; every socket is on 127.0.0.x and every wait bounded.
+
+use super::{now_ms, Driver, Got, TestServer, Ws, ADMIN_TOKEN, VEHICLE_TOKEN};
+use futures_util::{SinkExt, StreamExt};
+use intersection_manager::config::Config;
+use intersection_manager::load::{self, LoadOptions, Protocol, Security};
+use intersection_manager::server::{self, ServerError};
+use serde_json::{json, Value};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::protocol::frame::coding::{Data, OpCode};
+use tokio_tungstenite::tungstenite::protocol::frame::Frame;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_util::sync::CancellationToken;
+
+/// Reads until the peer closes (Ok(bytes read)) or `limit` passes (Err).
+async fn read_until_closed(s: &mut TcpStream, limit: Duration) -> Result<Vec<u8>, ()> {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        match tokio::time::timeout_at(deadline, s.read(&mut buf)).await {
+            Err(_) => return Err(()),
+            Ok(Ok(0)) | Ok(Err(_)) => return Ok(out),
+            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
+        }
+    }
+}
+
+fn healthz_client(local: Option<&str>) -> reqwest::Client {
+    let mut b = reqwest::Client::builder().timeout(Duration::from_secs(1));
+    if let Some(ip) = local {
+        b = b.local_address(ip.parse::<std::net::IpAddr>().unwrap());
+    }
+    b.build().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_sockets_beyond_the_cap_do_not_block_healthz() {
+    let s = TestServer::start(
+        "[server]\nmax_connections = 32\nmax_connections_per_peer = 32\nreserved_connections = 4\nmax_monitors = 4\n",
+    )
+    .await;
+    // 40 connections that never send a byte: more than the whole cap.
+    let mut idle = Vec::new();
+    for _ in 0..40 {
+        idle.push(TcpStream::connect(s.addr).await.unwrap());
+    }
+    let start = Instant::now();
+    let r = healthz_client(None)
+        .get(s.url("/healthz"))
+        .send()
+        .await
+        .expect("/healthz answers while idle sockets fill the cap");
+    assert_eq!(r.status(), 200);
+    assert!(start.elapsed() < Duration::from_secs(1));
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_connections_closed_total{reason=\"evicted\"}"),
+        "{m}"
+    );
+    drop(idle);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slowloris_socket_is_closed_after_the_header_read_timeout() {
+    let s = TestServer::start("[server]\nheader_read_timeout_ms = 300\n").await;
+    let mut c = TcpStream::connect(s.addr).await.unwrap();
+    c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
+        .await
+        .unwrap();
+    let start = Instant::now();
+    // One header byte every 50 ms, never finishing; the server must hang up.
+    let mut closed = false;
+    for _ in 0..60 {
+        if c.write_all(b"X").await.is_err() {
+            closed = true;
+            break;
+        }
+        let mut b = [0u8; 64];
+        match tokio::time::timeout(Duration::from_millis(50), c.read(&mut b)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => {
+                closed = true;
+                break;
+            }
+            _ => {}
+        }
+    }
+    let t = start.elapsed();
+    assert!(closed, "slowloris socket still open after {t:?}");
+    assert!(
+        t >= Duration::from_millis(250) && t < Duration::from_millis(1500),
+        "{t:?}"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_peer_at_its_connection_cap_is_refused_and_others_are_served() {
+    let s = TestServer::start("[server]\nmax_connections_per_peer = 4\n").await;
+    let mut held = Vec::new();
+    for _ in 0..4 {
+        held.push(TcpStream::connect(s.addr).await.unwrap());
+    }
+    // Give the accept loop time to register them.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut fifth = TcpStream::connect(s.addr).await.unwrap();
+    fifth
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .ok();
+    let got = read_until_closed(&mut fifth, Duration::from_secs(1))
+        .await
+        .expect("the fifth connection from one peer is closed at once");
+    assert!(got.is_empty(), "no answer on a refused connection");
+    // Another peer address (127.0.0.2 is loopback too) is served.
+    let r = healthz_client(Some("127.0.0.2"))
+        .get(s.url("/healthz"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    drop(held);
+    assert!(s
+        .metrics()
+        .await
+        .contains("rsu_connections_refused_total{reason=\"per_peer\"} 1"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websockets_leave_the_reserve_to_health_and_metrics() {
+    let s = TestServer::start(
+        "[server]\nmax_connections = 8\nmax_connections_per_peer = 8\nreserved_connections = 6\nmax_monitors = 2\n",
+    )
+    .await;
+    let a = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    let b = Ws::connect(&s, "/v1/ws/monitor", None).await.unwrap();
+    let third = Ws::connect(&s, "/v1/ws", None).await;
+    assert!(
+        third.as_ref().is_err_and(|e| e.contains("503")),
+        "{:?}",
+        third.err()
+    );
+    // The problem itself, through the contract.
+    let r = s
+        .call("GET", "/v1/ws", "/v1/ws", None, None)
+        .await;
+    assert_eq!(r.status, 400, "{}", r.body); // not an upgrade: checked before the capacity
+    for path in ["/healthz", "/readyz"] {
+        assert_eq!(s.get(path, path).await.status, 200);
+    }
+    assert!(s.metrics().await.contains("rsu_ws_connections"));
+    drop((a, b));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_100_kib_header_gets_431() {
+    let s = TestServer::start("").await;
+    let mut c = TcpStream::connect(s.addr).await.unwrap();
+    let big = "a".repeat(100 * 1024);
+    let req = format!("GET /healthz HTTP/1.1\r\nHost: x\r\nX-Big: {big}\r\n\r\n");
+    // The server may answer and close before taking all of it.
+    let _ = c.write_all(req.as_bytes()).await;
+    let got = read_until_closed(&mut c, Duration::from_secs(3))
+        .await
+        .expect("closed");
+    let text = String::from_utf8_lossy(&got);
+    assert!(text.starts_with("HTTP/1.1 431"), "{text}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ws_route_checks_the_token_before_the_upgrade() {
+    let s = TestServer::start(&format!(
+        "[server]\nvehicle_tokens = [\"{VEHICLE_TOKEN}\"]\nadmin_token = \"{ADMIN_TOKEN}\"\n"
+    ))
+    .await;
+    for path in ["/v1/ws", "/v1/ws/monitor"] {
+        let r = s
+            .call("GET", path, path, Some("wrong-token-0123456789"), None)
+            .await;
+        assert_eq!(r.status, 401, "{}", r.body);
+        let r = s.call("GET", path, path, None, None).await;
+        assert_eq!(r.status, 401, "{}", r.body);
+        let r = s.call("GET", path, path, Some(VEHICLE_TOKEN), None).await;
+        assert_eq!(r.status, 400, "{}", r.body);
+        assert_eq!(r.body["code"], "not_a_websocket");
+    }
+    s.stop().await;
+}
+
+/// Opens a vehicle socket and returns the raw TCP stream under it, after the welcome.
+async fn raw_ws(s: &TestServer) -> tokio_tungstenite::WebSocketStream<TcpStream> {
+    let tcp = TcpStream::connect(s.addr).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::client_async(format!("ws://{}/v1/ws", s.addr), tcp)
+        .await
+        .unwrap();
+    let m = tokio::time::timeout(Duration::from_secs(2), ws.next())
+        .await
+        .unwrap();
+    assert!(matches!(m, Some(Ok(Message::Text(_)))), "welcome: {m:?}");
+    ws
+}
+
+async fn close_code(ws: &mut tokio_tungstenite::WebSocketStream<TcpStream>) -> Option<u16> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    loop {
+        match tokio::time::timeout_at(deadline, ws.next()).await {
+            Err(_) => panic!("no close within 3 s"),
+            Ok(Some(Ok(Message::Close(f)))) => return f.map(|f| u16::from(f.code)),
+            Ok(Some(Ok(_))) => continue,
+            Ok(Some(Err(_))) | Ok(None) => return None,
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn invalid_utf8_gets_1007_and_protocol_errors_get_1002() {
+    let s = TestServer::start("").await;
+    // A text frame that is not UTF-8.
+    let mut ws = raw_ws(&s).await;
+    let frame = Frame::message(vec![0xff, 0xfe, 0x41], OpCode::Data(Data::Text), true);
+    ws.send(Message::Frame(frame)).await.unwrap();
+    assert_eq!(close_code(&mut ws).await, Some(1007));
+    // A reserved data opcode (0x3), and then an unmasked frame, written under the library.
+    for bytes in [
+        vec![0x83u8, 0x80, 1, 2, 3, 4],
+        vec![0x81u8, 0x02, b'h', b'i'],
+    ] {
+        let mut ws = raw_ws(&s).await;
+        ws.get_mut().write_all(&bytes).await.unwrap();
+        assert_eq!(close_code(&mut ws).await, Some(1002), "{bytes:?}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_peer_that_does_not_answer_pings_is_closed() {
+    let s =
+        TestServer::start("[server]\nws_ping_interval_ms = 100\nws_pong_timeout_ms = 200\n").await;
+    // One that reads (the library answers pings) stays open.
+    let mut live = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    live.recv().await;
+    // One that does not read, so never answers.
+    let mut silent = raw_ws(&s).await;
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    assert!(matches!(
+        live.next(Duration::from_millis(300)).await,
+        Got::Timeout
+    ));
+    assert_eq!(close_code(&mut silent).await, Some(1008));
+    assert!(s
+        .metrics()
+        .await
+        .contains("rsu_ws_closed_total{reason=\"pong_timeout\"} 1"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_monitor_that_does_not_read_is_dropped_and_shutdown_is_not_stretched() {
+    let s = TestServer::start(
+        "[tick]\ndrop_after_ms = 60000\nstale_after_ms = 30000\n[server]\nws_send_timeout_ms = 300\nshutdown_grace_ms = 8000\nmonitor_queue_frames = 4\nmax_report_age_ms = 30000\nws_ping_interval_ms = 600000\n",
+    )
+    .await;
+    // Vehicles standing on every route make each frame a few kB.
+    let routes: Vec<String> = s.intersection.routes.iter().map(|r| r.id.clone()).collect();
+    for (i, route) in routes.iter().enumerate() {
+        for k in 0..2 {
+            let mut d = Driver::new(&s, &format!("M{i}-{k}"), route, 30.0 + 12.0 * k as f64, 0.0);
+            let r = s.post_state(&d.sim.id.clone(), &d.state(), false, None).await;
+            assert_eq!(r.status, 200, "{}", r.body);
+        }
+    }
+    // A monitor with a tiny receive buffer that never reads.
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let tcp = sock.connect(s.addr).await.unwrap();
+    let (stuck, _) =
+        tokio_tungstenite::client_async(format!("ws://{}/v1/ws/monitor", s.addr), tcp)
+            .await
+            .unwrap();
+    let start = Instant::now();
+    loop {
+        let m = s.metrics().await;
+        if m.contains("rsu_ws_closed_total{reason=\"send_timeout\"} 1") {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the stuck monitor was never dropped: {m}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Its place is free again: a reading monitor gets frames.
+    let mut m = Ws::connect(&s, "/v1/ws/monitor", None).await.unwrap();
+    assert_eq!(m.recv().await["type"], "welcome");
+    let t = Instant::now();
+    s.stop().await;
+    assert!(
+        t.elapsed() < Duration::from_secs(3),
+        "shutdown took {:?}",
+        t.elapsed()
+    );
+    drop(stuck);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Credentials and TLS.
+
+/// A fresh directory under the system temp dir, removed by the caller's drop of the guard.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!(
+            "rsu-hardening-{tag}-{}-{}",
+            std::process::id(),
+            now_ms()
+        ));
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+    fn write(&self, name: &str, text: &str) -> String {
+        let p = self.0.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A throwaway Ed25519 key pair: (private PKCS#8 PEM, public SPKI PEM).
+fn ed25519_pair() -> (String, String) {
+    let kp = rcgen::KeyPair::generate_for(&rcgen::PKCS_ED25519).unwrap();
+    (kp.serialize_pem(), kp.public_key_pem())
+}
+
+fn jwt(private_pem: &str, claims: Value) -> String {
+    let key = jsonwebtoken::EncodingKey::from_ed_pem(private_pem.as_bytes()).unwrap();
+    jsonwebtoken::encode(
+        &jsonwebtoken::Header::new(jsonwebtoken::Algorithm::EdDSA),
+        &claims,
+        &key,
+    )
+    .unwrap()
+}
+
+fn now_s() -> u64 {
+    now_ms() / 1000
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_vehicle_jwt_reports_only_for_its_own_id_and_expires() {
+    let dir = TempDir::new("jwt");
+    let (private, public) = ed25519_pair();
+    let key_file = dir.write("fleet.pub.pem", &public);
+    let s = TestServer::start(&format!(
+        "[server]\nvehicle_jwt_public_key_file = \"{key_file}\"\nvehicle_jwt_audience = \"rsu-test\"\nadmin_token = \"{ADMIN_TOKEN}\"\n"
+    ))
+    .await;
+    let v1 = jwt(
+        &private,
+        json!({"sub": "V1", "exp": now_s() + 600, "aud": "rsu-test"}),
+    );
+    // Over WebSocket: V1 may report for V1, not for V2.
+    let mut ws = Ws::connect(&s, "/v1/ws", Some(&v1)).await.unwrap();
+    ws.recv().await;
+    let mut d1 = Driver::new(&s, "V1", "M2-inside-left", 25.0, 4.0);
+    ws.send(&d1.state()).await;
+    assert_eq!(ws.recv_type("decision").await["vehicle_id"], "V1");
+    let mut d2 = Driver::new(&s, "V2", "M1-inside-left", 25.0, 4.0);
+    ws.send(&d2.state()).await;
+    let e = ws.recv_type("error").await;
+    assert_eq!(e["code"], "wrong_vehicle", "{e}");
+    assert_eq!(e["status"], 403);
+    assert_eq!(
+        s.get("/v1/vehicles/{id}", "/v1/vehicles/V2").await.status,
+        404
+    );
+    // A fresh socket with V1's token cannot bind to V2 either.
+    let mut other = Ws::connect(&s, "/v1/ws", Some(&v1)).await.unwrap();
+    other.recv().await;
+    other.send(&d2.state()).await;
+    assert_eq!(other.recv_type("error").await["code"], "wrong_vehicle");
+    // Over HTTP: V1's token reports for V1.
+    let r = s.post_state("V1", &d1.state(), false, Some(&v1)).await;
+    assert_eq!(r.status, 200, "{}", r.body);
+    // Expired, wrong audience, another key, no `exp`: 401 on both transports.
+    let (other_private, _) = ed25519_pair();
+    for bad in [
+        jwt(&private, json!({"sub": "V1", "exp": now_s() - 120, "aud": "rsu-test"})),
+        jwt(&private, json!({"sub": "V1", "exp": now_s() + 600, "aud": "other"})),
+        jwt(&other_private, json!({"sub": "V1", "exp": now_s() + 600, "aud": "rsu-test"})),
+        jwt(&private, json!({"sub": "V1", "aud": "rsu-test"})),
+    ] {
+        let r = s.post_state("V1", &d1.state(), false, Some(&bad)).await;
+        assert_eq!(r.status, 401, "{}", r.body);
+        let e = Ws::connect(&s, "/v1/ws", Some(&bad)).await.err().unwrap();
+        assert!(e.contains("401"), "{e}");
+    }
+    drop((ws, other));
+    s.stop().await;
+}
+
+/// A TLS server on 127.0.0.1:0 with a fresh self-signed certificate; returns the CA file.
+struct TlsServer {
+    addr: SocketAddr,
+    config: Config,
+    ca_file: PathBuf,
+    shutdown: CancellationToken,
+    handle: tokio::task::JoinHandle<Result<(), ServerError>>,
+    _dir: TempDir,
+}
+
+impl TlsServer {
+    async fn start(extra: &str) -> TlsServer {
+        server::app::install_crypto_provider();
+        let dir = TempDir::new("tls");
+        let ck = rcgen::generate_simple_self_signed(vec!["127.0.0.1".into(), "localhost".into()])
+            .unwrap();
+        let cert = dir.write("cert.pem", &ck.cert.pem());
+        let key = dir.write("key.pem", &ck.signing_key.serialize_pem());
+        let toml = format!(
+            "[tick]\nperiod_ms = 20\n[server]\nlisten = \"127.0.0.1:0\"\ntls_cert_file = \"{cert}\"\ntls_key_file = \"{key}\"\n{extra}"
+        );
+        let config = Config::from_toml_str(&toml).unwrap();
+        let listener = server::bind(&config, false).await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let shutdown = CancellationToken::new();
+        let handle = tokio::spawn(server::serve(config.clone(), listener, shutdown.clone()));
+        TlsServer {
+            addr,
+            config,
+            ca_file: PathBuf::from(cert),
+            shutdown,
+            handle,
+            _dir: dir,
+        }
+    }
+
+    fn client(&self) -> reqwest::Client {
+        let tls = load::tls_client_config(&self.ca_file).unwrap();
+        reqwest::Client::builder()
+            .tls_backend_preconfigured(tls)
+            .timeout(Duration::from_secs(3))
+            .build()
+            .unwrap()
+    }
+
+    async fn ready(&self) {
+        let c = self.client();
+        for _ in 0..200 {
+            if let Ok(r) = c
+                .get(format!("https://127.0.0.1:{}/readyz", self.addr.port()))
+                .send()
+                .await
+            {
+                if r.status() == 200 {
+                    return;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        panic!("TLS server not ready within 2 s");
+    }
+
+    async fn stop(self) {
+        self.shutdown.cancel();
+        tokio::time::timeout(Duration::from_secs(5), self.handle)
+            .await
+            .expect("stops within 5 s")
+            .unwrap()
+            .unwrap();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_serves_a_client_that_trusts_the_cert_and_refuses_plain_http() {
+    let s = TlsServer::start("").await;
+    s.ready().await;
+    // A report over HTTPS (the body from a plain test server's driver, same default geometry).
+    let helper = TestServer::start("").await;
+    let mut d = Driver::new(&helper, "T1", "M2-inside-left", 25.0, 4.0);
+    let body = d.state();
+    helper.stop().await;
+    let r = s
+        .client()
+        .post(format!(
+            "https://127.0.0.1:{}/v1/vehicles/T1/state?wait=next",
+            s.addr.port()
+        ))
+        .json(&body)
+        .send()
+        .await
+        .expect("HTTPS report");
+    assert_eq!(r.status(), 200);
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(v["decision"]["vehicle_id"], "T1", "{v}");
+    // Plain HTTP to the TLS port gets no HTTP answer.
+    let plain = reqwest::Client::builder()
+        .timeout(Duration::from_secs(2))
+        .build()
+        .unwrap()
+        .get(format!("http://127.0.0.1:{}/healthz", s.addr.port()))
+        .send()
+        .await;
+    assert!(plain.is_err(), "{plain:?}");
+    // A client that does not trust the certificate fails the handshake.
+    let other_dir = TempDir::new("other-ca");
+    let other = rcgen::generate_simple_self_signed(vec!["127.0.0.1".into()]).unwrap();
+    let other_ca = PathBuf::from(other_dir.write("ca.pem", &other.cert.pem()));
+    let untrusting = reqwest::Client::builder()
+        .tls_backend_preconfigured(load::tls_client_config(&other_ca).unwrap())
+        .timeout(Duration::from_secs(2))
+        .build()
+        .unwrap()
+        .get(format!("https://127.0.0.1:{}/healthz", s.addr.port()))
+        .send()
+        .await;
+    assert!(untrusting.is_err(), "{untrusting:?}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rsu_load_drives_a_tls_server_with_per_vehicle_jwts() {
+    let dir = TempDir::new("load");
+    let (private, public) = ed25519_pair();
+    let pub_file = dir.write("fleet.pub.pem", &public);
+    let priv_file = dir.write("fleet.pem", &private);
+    let s = TlsServer::start(&format!(
+        "vehicle_jwt_public_key_file = \"{pub_file}\"\nadmin_token = \"{ADMIN_TOKEN}\"\n"
+    ))
+    .await;
+    s.ready().await;
+    for protocol in [Protocol::Ws, Protocol::Http] {
+        let opts = LoadOptions {
+            url: format!("https://127.0.0.1:{}", s.addr.port()),
+            vehicles: 4,
+            duration_s: 1.5,
+            protocol,
+            report_hz: 10.0,
+            demand_vph: None,
+            seed: 3,
+            token: None,
+        };
+        let security = Security {
+            jwt_key: Some(PathBuf::from(&priv_file)),
+            ca: Some(s.ca_file.clone()),
+        };
+        let r = load::run_secure(&s.config, &opts, &security, &|_| {})
+            .await
+            .expect("load runs");
+        assert_eq!(r.errors, 0, "{r:#?}");
+        assert!(r.rejected.is_empty(), "{r:#?}");
+        assert!(r.decisions_received >= 4, "{r:#?}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_non_loopback_address_needs_tls_and_authentication() {
+    let base = format!(
+        "[server]\nlisten = \"0.0.0.0:0\"\nvehicle_tokens = [\"{VEHICLE_TOKEN}\"]\nadmin_token = \"{ADMIN_TOKEN}\"\n"
+    );
+    let c = Config::from_toml_str(&base).unwrap();
+    match server::bind(&c, false).await {
+        Err(ServerError::Exposure(e)) => assert!(e.contains("TLS"), "{e}"),
+        other => panic!("tokens without TLS must be refused: {other:?}"),
+    }
+    let c = Config::from_toml_str(&format!(
+        "{base}tls_cert_file = \"cert.pem\"\ntls_key_file = \"key.pem\"\n"
+    ))
+    .unwrap();
+    assert!(intersection_manager::server::auth::check_exposure(&c.server, false).is_ok());
+    let c = Config::from_toml_str(
+        "[server]\nlisten = \"0.0.0.0:0\"\ntls_cert_file = \"c.pem\"\ntls_key_file = \"k.pem\"\n",
+    )
+    .unwrap();
+    let e = intersection_manager::server::auth::check_exposure(&c.server, false).unwrap_err();
+    assert!(e.contains("vehicle authentication"), "{e}");
+    assert!(intersection_manager::server::auth::check_exposure(&c.server, true).is_ok());
+}
