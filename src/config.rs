@@ -833,14 +833,54 @@ impl ServerConfig {
 
     fn validate_hardening(&self) -> Result<(), ConfigError> {
         let mc = self.max_connections;
-        check_u("server.max_connections_per_peer", self.max_connections_per_peer, 1, mc)?;
-        check_u("server.reserved_connections", self.reserved_connections, 0, mc - 1)?;
-        check_u("server.header_read_timeout_ms", self.header_read_timeout_ms, 10, 600_000)?;
-        check_u("server.idle_timeout_ms", self.idle_timeout_ms, 10, 3_600_000)?;
-        check_u("server.max_header_bytes", self.max_header_bytes, 1024, 1 << 20)?;
-        check_u("server.ws_send_timeout_ms", self.ws_send_timeout_ms, 10, 600_000)?;
-        check_u("server.ws_ping_interval_ms", self.ws_ping_interval_ms, 10, 600_000)?;
-        check_u("server.ws_pong_timeout_ms", self.ws_pong_timeout_ms, 10, 600_000)?;
+        check_u(
+            "server.max_connections_per_peer",
+            self.max_connections_per_peer,
+            1,
+            mc,
+        )?;
+        check_u(
+            "server.reserved_connections",
+            self.reserved_connections,
+            0,
+            mc - 1,
+        )?;
+        check_u(
+            "server.header_read_timeout_ms",
+            self.header_read_timeout_ms,
+            10,
+            600_000,
+        )?;
+        check_u(
+            "server.idle_timeout_ms",
+            self.idle_timeout_ms,
+            10,
+            3_600_000,
+        )?;
+        check_u(
+            "server.max_header_bytes",
+            self.max_header_bytes,
+            1024,
+            1 << 20,
+        )?;
+        check_u(
+            "server.ws_send_timeout_ms",
+            self.ws_send_timeout_ms,
+            10,
+            600_000,
+        )?;
+        check_u(
+            "server.ws_ping_interval_ms",
+            self.ws_ping_interval_ms,
+            10,
+            600_000,
+        )?;
+        check_u(
+            "server.ws_pong_timeout_ms",
+            self.ws_pong_timeout_ms,
+            10,
+            600_000,
+        )?;
         if self.tls_cert_file.is_empty() != self.tls_key_file.is_empty() {
             return Err(ConfigError::OutOfRange {
                 key: "server.tls_key_file",

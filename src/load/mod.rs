@@ -30,8 +30,8 @@ use crate::traffic::{ExpiryRule, SplitMix64};
 use client::Ctx;
 use fleet::World;
 use stats::{Stats, Summary, SummaryHead, WorldCounts};
-use std::sync::atomic::Ordering;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio_rustls::rustls;
@@ -169,7 +169,11 @@ impl LoadOptions {
         if host.is_empty() || host.contains('/') {
             return bad(format!("--url {url:?}: expected http://HOST:PORT, no path"));
         }
-        let (h, w) = if tls { ("https", "wss") } else { ("http", "ws") };
+        let (h, w) = if tls {
+            ("https", "wss")
+        } else {
+            ("http", "ws")
+        };
         Ok(Target {
             http_base: format!("{h}://{host}"),
             ws_url: format!("{w}://{host}/v1/ws"),

@@ -1,8 +1,9 @@
 //! The router (every route of `api/openapi.yaml`) and the accept loop that admits connections.
 //!
 //! Admission (README "Operations"), every bound a `[server]` key:
-//! - at most `max_connections_per_peer` connections from one IP address: one more is closed
-//!   at once (`rsu_connections_refused_total{reason="per_peer"}`);
+//! - at most `max_connections_per_peer` connections from one IP address: at the cap, that
+//!   peer's connection idle the longest is closed to admit its new one; with none of its own
+//!   idle, the new one is closed at once (`rsu_connections_refused_total{reason="per_peer"}`);
 //! - at most `max_connections` in all: when full, the connection idle the longest (no request
 //!   in progress, not a WebSocket) is closed to admit the new one
 //!   (`rsu_connections_closed_total{reason="evicted"}`); with none idle, the new one is closed at
@@ -192,26 +193,29 @@ impl Admission {
     /// make room; returns whether one was evicted.
     fn admit(self: &Arc<Self>, peer: IpAddr) -> Result<(Slot, CancellationToken, bool), Refused> {
         let mut t = self.table();
-        if t.peers.get(&peer).copied().unwrap_or(0) >= self.per_peer {
-            return Err(Refused::PerPeer);
-        }
-        let mut evicted = false;
-        if t.conns.len() >= self.max {
-            let victim = t
-                .conns
+        // The longest-idle connection (no request in progress, not upgraded), of `peer` only
+        // when `of_peer`.
+        let victim = |t: &Table, of_peer: bool| {
+            t.conns
                 .iter()
-                .filter(|(_, e)| e.busy == 0 && !e.upgraded)
+                .filter(|(_, e)| e.busy == 0 && !e.upgraded && (!of_peer || e.peer == peer))
                 .min_by_key(|(_, e)| e.idle_since)
-                .map(|(id, _)| *id);
-            match victim {
-                Some(id) => {
-                    if let Some(e) = t.remove(id) {
-                        e.kill.cancel();
-                    }
-                    evicted = true;
-                }
-                None => return Err(Refused::Full),
+                .map(|(id, _)| *id)
+        };
+        let mut evicted = false;
+        if t.peers.get(&peer).copied().unwrap_or(0) >= self.per_peer {
+            let id = victim(&t, true).ok_or(Refused::PerPeer)?;
+            if let Some(e) = t.remove(id) {
+                e.kill.cancel();
             }
+            evicted = true;
+        }
+        if t.conns.len() >= self.max {
+            let id = victim(&t, false).ok_or(Refused::Full)?;
+            if let Some(e) = t.remove(id) {
+                e.kill.cancel();
+            }
+            evicted = true;
         }
         t.next += 1;
         let id = t.next;

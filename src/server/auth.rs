@@ -96,7 +96,9 @@ pub enum AuthError {
         #[source]
         source: std::io::Error,
     },
-    #[error("server.vehicle_jwt_public_key_file {path}: not an Ed25519 public key in PEM: {reason}")]
+    #[error(
+        "server.vehicle_jwt_public_key_file {path}: not an Ed25519 public key in PEM: {reason}"
+    )]
     Key { path: String, reason: String },
 }
 
@@ -261,7 +263,9 @@ pub fn check_exposure(cfg: &ServerConfig, insecure: bool) -> Result<(), String> 
         missing.push("TLS (server.tls_cert_file, server.tls_key_file)");
     }
     if !vehicles_authenticate(cfg) {
-        missing.push("vehicle authentication (server.vehicle_jwt_public_key_file or server.vehicle_tokens)");
+        missing.push(
+            "vehicle authentication (server.vehicle_jwt_public_key_file or server.vehicle_tokens)",
+        );
     }
     if cfg.admin_token.is_empty() {
         missing.push("server.admin_token");

@@ -4,7 +4,7 @@
 //! credentials: per-vehicle JWTs (EdDSA) and TLS. Keys and certificates are made inside each
 //! test; every socket is on 127.0.0.x and every wait bounded.
 
-use super::{now_ms, Driver, Got, TestServer, Ws, ADMIN_TOKEN, VEHICLE_TOKEN};
+use super::{now_ms, Driver, TestServer, Ws, ADMIN_TOKEN, VEHICLE_TOKEN};
 use futures_util::{SinkExt, StreamExt};
 use intersection_manager::config::Config;
 use intersection_manager::load::{self, LoadOptions, Protocol, Security};
@@ -106,12 +106,14 @@ async fn a_slowloris_socket_is_closed_after_the_header_read_timeout() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_peer_at_its_connection_cap_is_refused_and_others_are_served() {
     let s = TestServer::start("[server]\nmax_connections_per_peer = 4\n").await;
+    // Four WebSockets from 127.0.0.1: busy for good, so nothing of that peer can be evicted
+    // (the test client's idle keep-alive connection is, on the way).
     let mut held = Vec::new();
     for _ in 0..4 {
-        held.push(TcpStream::connect(s.addr).await.unwrap());
+        let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+        ws.recv().await;
+        held.push(ws);
     }
-    // Give the accept loop time to register them.
-    tokio::time::sleep(Duration::from_millis(100)).await;
     let mut fifth = TcpStream::connect(s.addr).await.unwrap();
     fifth
         .write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
@@ -122,17 +124,22 @@ async fn a_peer_at_its_connection_cap_is_refused_and_others_are_served() {
         .expect("the fifth connection from one peer is closed at once");
     assert!(got.is_empty(), "no answer on a refused connection");
     // Another peer address (127.0.0.2 is loopback too) is served.
-    let r = healthz_client(Some("127.0.0.2"))
-        .get(s.url("/healthz"))
+    let other = healthz_client(Some("127.0.0.2"));
+    let r = other.get(s.url("/healthz")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    let m = other
+        .get(s.url("/metrics"))
         .send()
         .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    drop(held);
-    assert!(s
-        .metrics()
+        .unwrap()
+        .text()
         .await
-        .contains("rsu_connections_refused_total{reason=\"per_peer\"} 1"));
+        .unwrap();
+    assert!(
+        m.contains("rsu_connections_refused_total{reason=\"per_peer\"} 1"),
+        "{m}"
+    );
+    drop(held);
     s.stop().await;
 }
 
@@ -151,9 +158,7 @@ async fn websockets_leave_the_reserve_to_health_and_metrics() {
         third.err()
     );
     // The problem itself, through the contract.
-    let r = s
-        .call("GET", "/v1/ws", "/v1/ws", None, None)
-        .await;
+    let r = s.call("GET", "/v1/ws", "/v1/ws", None, None).await;
     assert_eq!(r.status, 400, "{}", r.body); // not an upgrade: checked before the capacity
     for path in ["/healthz", "/readyz"] {
         assert_eq!(s.get(path, path).await.status, 200);
@@ -249,15 +254,19 @@ async fn a_peer_that_does_not_answer_pings_is_closed() {
     let s =
         TestServer::start("[server]\nws_ping_interval_ms = 100\nws_pong_timeout_ms = 200\n").await;
     // One that reads (the library answers pings) stays open.
-    let mut live = Ws::connect(&s, "/v1/ws", None).await.unwrap();
-    live.recv().await;
+    let mut live = raw_ws(&s).await;
     // One that does not read, so never answers.
     let mut silent = raw_ws(&s).await;
-    tokio::time::sleep(Duration::from_millis(700)).await;
-    assert!(matches!(
-        live.next(Duration::from_millis(300)).await,
-        Got::Timeout
-    ));
+    // Reading for 700 ms (several ping rounds) the live one sees pings, and no close.
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(700);
+    let mut pings = 0;
+    while let Ok(m) = tokio::time::timeout_at(deadline, live.next()).await {
+        match m {
+            Some(Ok(Message::Ping(_))) => pings += 1,
+            other => panic!("the live socket got {other:?}"),
+        }
+    }
+    assert!(pings >= 3, "{pings} pings in 700 ms");
     assert_eq!(close_code(&mut silent).await, Some(1008));
     assert!(s
         .metrics()
@@ -277,7 +286,9 @@ async fn a_monitor_that_does_not_read_is_dropped_and_shutdown_is_not_stretched()
     for (i, route) in routes.iter().enumerate() {
         for k in 0..2 {
             let mut d = Driver::new(&s, &format!("M{i}-{k}"), route, 30.0 + 12.0 * k as f64, 0.0);
-            let r = s.post_state(&d.sim.id.clone(), &d.state(), false, None).await;
+            let r = s
+                .post_state(&d.sim.id.clone(), &d.state(), false, None)
+                .await;
             assert_eq!(r.status, 200, "{}", r.body);
         }
     }
@@ -285,10 +296,9 @@ async fn a_monitor_that_does_not_read_is_dropped_and_shutdown_is_not_stretched()
     let sock = tokio::net::TcpSocket::new_v4().unwrap();
     sock.set_recv_buffer_size(4096).unwrap();
     let tcp = sock.connect(s.addr).await.unwrap();
-    let (stuck, _) =
-        tokio_tungstenite::client_async(format!("ws://{}/v1/ws/monitor", s.addr), tcp)
-            .await
-            .unwrap();
+    let (stuck, _) = tokio_tungstenite::client_async(format!("ws://{}/v1/ws/monitor", s.addr), tcp)
+        .await
+        .unwrap();
     let start = Instant::now();
     loop {
         let m = s.metrics().await;
@@ -387,27 +397,47 @@ async fn a_vehicle_jwt_reports_only_for_its_own_id_and_expires() {
     let e = ws.recv_type("error").await;
     assert_eq!(e["code"], "wrong_vehicle", "{e}");
     assert_eq!(e["status"], 403);
-    assert_eq!(
-        s.get("/v1/vehicles/{id}", "/v1/vehicles/V2").await.status,
-        404
-    );
+    let r = s
+        .call(
+            "GET",
+            "/v1/vehicles/{id}",
+            "/v1/vehicles/V2",
+            Some(ADMIN_TOKEN),
+            None,
+        )
+        .await;
+    assert_eq!(r.status, 404, "{}", r.body);
     // A fresh socket with V1's token cannot bind to V2 either.
     let mut other = Ws::connect(&s, "/v1/ws", Some(&v1)).await.unwrap();
     other.recv().await;
     other.send(&d2.state()).await;
     assert_eq!(other.recv_type("error").await["code"], "wrong_vehicle");
-    // Over HTTP: V1's token reports for V1.
-    let r = s.post_state("V1", &d1.state(), false, Some(&v1)).await;
+    // Over HTTP: V3's token reports for V3.
+    let v3 = jwt(
+        &private,
+        json!({"sub": "V3", "exp": now_s() + 600, "aud": "rsu-test"}),
+    );
+    let mut d3 = Driver::new(&s, "V3", "M3-outside-straight", 25.0, 4.0);
+    let r = s.post_state("V3", &d3.state(), false, Some(&v3)).await;
     assert_eq!(r.status, 200, "{}", r.body);
     // Expired, wrong audience, another key, no `exp`: 401 on both transports.
     let (other_private, _) = ed25519_pair();
     for bad in [
-        jwt(&private, json!({"sub": "V1", "exp": now_s() - 120, "aud": "rsu-test"})),
-        jwt(&private, json!({"sub": "V1", "exp": now_s() + 600, "aud": "other"})),
-        jwt(&other_private, json!({"sub": "V1", "exp": now_s() + 600, "aud": "rsu-test"})),
-        jwt(&private, json!({"sub": "V1", "aud": "rsu-test"})),
+        jwt(
+            &private,
+            json!({"sub": "V3", "exp": now_s() - 120, "aud": "rsu-test"}),
+        ),
+        jwt(
+            &private,
+            json!({"sub": "V3", "exp": now_s() + 600, "aud": "other"}),
+        ),
+        jwt(
+            &other_private,
+            json!({"sub": "V3", "exp": now_s() + 600, "aud": "rsu-test"}),
+        ),
+        jwt(&private, json!({"sub": "V3", "aud": "rsu-test"})),
     ] {
-        let r = s.post_state("V1", &d1.state(), false, Some(&bad)).await;
+        let r = s.post_state("V3", &d3.state(), false, Some(&bad)).await;
         assert_eq!(r.status, 401, "{}", r.body);
         let e = Ws::connect(&s, "/v1/ws", Some(&bad)).await.err().unwrap();
         assert!(e.contains("401"), "{e}");
