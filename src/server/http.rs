@@ -97,8 +97,9 @@ pub async fn post_state(
         shared.reject_counted(&e);
         e
     };
-    auth::vehicle(&shared.config.server, &headers)?;
+    let credential = auth::credential(&shared.config.server, &headers)?;
     wire::check_id(&id).map_err(counted)?;
+    credential.may_report_for(&id).map_err(counted)?;
     let wait = wait_next(query.as_deref()).map_err(counted)?;
     let v = read_json(&shared, &headers, body).await.map_err(counted)?;
     let report = wire::parse_state(&v, Some(&id), &shared.intersection).map_err(counted)?;
@@ -190,8 +191,10 @@ pub async fn delete_vehicle(
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<Response, Rejection> {
-    let caller = auth::caller(&shared.config.server, &headers)?;
+    let credential = auth::credential(&shared.config.server, &headers)?;
+    let caller = credential.caller();
     wire::check_id(&id)?;
+    credential.may_report_for(&id)?;
     match shared.socket_of(&id) {
         None => return Err(Rejection::not_found(format!("no vehicle {id}"))),
         Some(Some(_)) if caller == auth::Caller::Vehicle => {
