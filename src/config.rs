@@ -691,6 +691,7 @@ pub struct ServerConfig {
     pub implausible_hold_ms: u32,
     pub max_lateral_offset_m: f64,
     pub max_heading_error_deg: f64,
+    pub max_route_distance_m: f64,
     pub unproven_ghost_keep_ms: u32,
     pub long_poll_timeout_ms: u32,
     pub monitor_queue_frames: u32,
@@ -809,6 +810,12 @@ impl ServerConfig {
             self.max_heading_error_deg,
             5.0,
             180.0,
+        )?;
+        check_f(
+            "server.max_route_distance_m",
+            self.max_route_distance_m,
+            10.0,
+            10_000.0,
         )?;
         check_u(
             "server.unproven_ghost_keep_ms",

@@ -389,7 +389,8 @@ impl Shared {
     }
 
     /// Map matching: the report must lie on its declared route (sideways within
-    /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`).
+    /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`, along it
+    /// within `server.max_route_distance_m` of either end).
     fn map_match(&self, r: &StateReport) -> Result<(), Rejection> {
         let s = &self.config.server;
         let x = &self.intersection;
@@ -400,12 +401,17 @@ impl Shared {
         // back on its approach (or driving away after it) still matches; what is beside the
         // route, anywhere, does not.
         let p = route.path.project(Vec2::new(r.report.x_m, r.report.y_m));
-        if p.lateral_m.abs() > s.max_lateral_offset_m {
+        let reach = s.max_route_distance_m;
+        if p.lateral_m.abs() > s.max_lateral_offset_m
+            || p.s_m < -reach
+            || p.s_m > route.path.length_m + reach
+        {
             return Err(Rejection::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "off_route",
                 format!(
-                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m)",
+                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m \
+                     beside, within {reach} m of its ends)",
                     p.lateral_m.abs(),
                     route.id,
                     p.s_m,
