@@ -196,19 +196,17 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
                     None,
                     Some(e.clone()),
                 );
-                if let Some(r) = &recorder {
-                    r.tick(TickEntry {
-                        tick,
-                        at_ms: issued_at_ms,
-                        mode_request,
-                        mode,
-                        solve_ms: solve.as_secs_f64() * 1e3,
-                        engine_reset: reset,
-                        snapshot,
-                        result: Err(e),
-                    });
-                    recorder_metrics(&shared, r);
-                }
+                let entry = TickEntry {
+                    tick,
+                    at_ms: issued_at_ms,
+                    mode_request,
+                    mode,
+                    solve_ms: solve.as_secs_f64() * 1e3,
+                    engine_reset: reset,
+                    snapshot,
+                    result: Err(e),
+                };
+                record_tick(&shared, recorder.as_ref(), entry);
                 continue;
             }
         };
@@ -234,19 +232,17 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             period,
             window,
         );
-        if let Some(r) = &recorder {
-            r.tick(TickEntry {
-                tick,
-                at_ms: issued_at_ms,
-                mode_request,
-                mode,
-                solve_ms: solve.as_secs_f64() * 1e3,
-                engine_reset: reset,
-                snapshot,
-                result: Ok(out),
-            });
-            recorder_metrics(&shared, r);
-        }
+        let entry = TickEntry {
+            tick,
+            at_ms: issued_at_ms,
+            mode_request,
+            mode,
+            solve_ms: solve.as_secs_f64() * 1e3,
+            engine_reset: reset,
+            snapshot,
+            result: Ok(out),
+        };
+        record_tick(&shared, recorder.as_ref(), entry);
     }
     drop(jobs_tx);
     // The shared handle goes first: the writer ends when the last handle is dropped.
@@ -383,6 +379,14 @@ fn record(
 pub fn summary(samples: &std::collections::VecDeque<f64>) -> TimeSummary {
     let v: Vec<f64> = samples.iter().copied().collect();
     TimeSummary::of(&v)
+}
+
+/// Hands a tick to the recorder, if one runs (never waits: a full queue drops it, counted).
+fn record_tick(shared: &Shared, recorder: Option<&Recorder>, entry: TickEntry) {
+    if let Some(r) = recorder {
+        r.tick(entry);
+        recorder_metrics(shared, r);
+    }
 }
 
 /// The daemon's recorder, or None (disabled, or its directory cannot be created: the daemon

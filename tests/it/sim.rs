@@ -434,11 +434,7 @@ fn baselines_pass_the_safety_suite() {
                         ..Default::default()
                     };
                     if lossy {
-                        options.report_latency_s = 0.05;
-                        options.decision_latency_s = 0.03;
-                        options.report_loss = 0.1;
-                        options.decision_loss = 0.1;
-                        options.position_noise_m = 0.05;
+                        lossy_links(&mut options);
                     }
                     let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
                     assert_safe(&r, &format!("{mode} {demand} seed {seed} lossy {lossy}"));
@@ -481,11 +477,7 @@ fn game_ordered_slots_are_safe() {
                     ..Default::default()
                 };
                 if lossy {
-                    options.report_latency_s = 0.05;
-                    options.decision_latency_s = 0.03;
-                    options.report_loss = 0.1;
-                    options.decision_loss = 0.1;
-                    options.position_noise_m = 0.05;
+                    lossy_links(&mut options);
                 }
                 let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
                 assert_safe(&r, &format!("slots {mode} seed {seed} lossy {lossy}"));
@@ -502,4 +494,13 @@ fn game_ordered_slots_are_safe() {
         runs += 1;
     }
     assert_eq!(runs, 21);
+}
+
+/// The campaign's lossy, late, noisy links (as `rsu campaign --lossy`).
+fn lossy_links(options: &mut SimOptions) {
+    options.report_latency_s = 0.05;
+    options.decision_latency_s = 0.03;
+    options.report_loss = 0.1;
+    options.decision_loss = 0.1;
+    options.position_noise_m = 0.05;
 }
