@@ -182,7 +182,14 @@ impl World {
     fn new_car(&mut self, slot: usize, a: Arrival, lane: usize) {
         let id = format!("{}{}", self.id_prefix, a.id);
         let mut sim = SimVehicle::on_route(id, &self.x, a.route, 0.0, 0.0, a.kappa, self.params);
-        let behind = QUEUE_HEAD_M + self.queues[lane].len() as f64 * self.spacing_m();
+        // At its place in the queue, or a car's spacing behind the last queued car if that one
+        // has not moved up yet.
+        let last_behind = self.queues[lane]
+            .back()
+            .and_then(|&s| self.slots[s].as_ref())
+            .and_then(|c| c.queued_behind_m);
+        let behind = (QUEUE_HEAD_M + self.queues[lane].len() as f64 * self.spacing_m())
+            .max(last_behind.map_or(0.0, |b| b + self.spacing_m()));
         let (p, h) = self.entry_pose(a.route, behind);
         sim.state.x_m = p.x;
         sim.state.y_m = p.y;
@@ -270,8 +277,18 @@ impl World {
     fn move_queues(&mut self, dt_s: f64) {
         let spacing = self.spacing_m();
         for lane in 0..self.queues.len() {
+            // The head keeps a car's spacing behind the last vehicle that entered from this
+            // lane (it may still be crawling just inside the edge): two cars never overlap.
+            let last_in_s = self
+                .slots
+                .iter()
+                .flatten()
+                .filter(|c| c.lane == lane && c.queued_behind_m.is_none() && !c.done)
+                .map(|c| c.sim.route_s_m(&self.x))
+                .fold(f64::INFINITY, f64::min);
+            let head_m = QUEUE_HEAD_M.max(spacing - last_in_s);
             for (k, &slot) in self.queues[lane].iter().enumerate() {
-                let target = QUEUE_HEAD_M + k as f64 * spacing;
+                let target = head_m + k as f64 * spacing;
                 let Some(c) = self.slots[slot].as_mut() else {
                     continue;
                 };
