@@ -3,7 +3,7 @@
 //! on its approach lane, enters the decision zone when the entry is clear, moves with the
 //! simulator's `SimVehicle` under the decisions it receives (or the expiry rule), reports at the
 //! report rate ([`client`]), leaves at the far edge and is replaced by a new vehicle with a new
-//! id. [`stats`] keeps the HDR histograms and builds the summary of interfaces.md.
+//! id. [`stats`] keeps the HDR histograms and builds the JSON summary.
 //!
 //! Geometry: the clients build the intersection from the configuration (the embedded default
 //! or `--config`) and check it against the server's `GET /v1/intersection`, which is

@@ -2,7 +2,7 @@
 //! *intended* send time, so a client that falls behind shows up as latency rather than as fewer
 //! samples) and of tick-to-delivery, counters of decisions missed, late, stale and of reports
 //! superseded, reports rejected by reason and errors by kind; and the summary of
-//! `rsu load --format json` (interfaces.md).
+//! `rsu load --format json` (its fields are in README, `rsu load`).
 
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -218,7 +218,7 @@ pub struct Short {
     pub max: f64,
 }
 
-/// `rsu load --format json`: the fields of interfaces.md first, then the rest.
+/// `rsu load --format json`: the summary fields first, then the rest.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub protocol: &'static str,

@@ -1,4 +1,4 @@
-//! The fixed-tick loop (model.md §7): every `tick.period_ms` it snapshots the latest accepted
+//! The fixed-tick loop (docs/MODEL.md §7): every `tick.period_ms` it snapshots the latest accepted
 //! reports, runs the engine on its own thread under a wall-clock [`DeadlineBudget`], and
 //! publishes one decision per vehicle.
 //!
