@@ -208,8 +208,12 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
     pooled.sort_by(f64::total_cmp);
     let arrived = sum(|g| g.arrived);
     let waiting = sum(|g| g.waiting_after_warmup);
+    // As for one run (`steady_state`): the share of the pooled demand left unserved,
+    // 1 − (vehicles that left after the warm-up) / (vehicles that arrived after it).
+    let measured_h = (spec.duration_s - spec.base.warmup_s).max(0.0) / 3600.0;
+    let left: f64 = runs.iter().map(|g| g.throughput_vph * measured_h).sum();
     let share = if arrived > 0 {
-        f64::from(waiting) / f64::from(arrived)
+        (1.0 - left / f64::from(arrived)).max(0.0)
     } else {
         0.0
     };
