@@ -519,10 +519,7 @@ fn time_one(
     }
     let mut slots = Vec::new();
     for _ in 0..6 {
-        let v_arr = match meet(d, v, target, r) {
-            Meet::Drive(p) => p.arrive_speed_mps,
-            Meet::Stop { arrive_speed_mps } => arrive_speed_mps,
-        };
+        let v_arr = arrival_speed(d, v, target, r);
         slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
         let mut need = target;
         for s in &slots {
@@ -546,12 +543,13 @@ fn time_one(
         target = need;
     }
     Timing {
-        arrival: Some((target, slots_arrival_speed(d, v, target, r))),
+        arrival: Some((target, arrival_speed(d, v, target, r))),
         slots,
     }
 }
 
-fn slots_arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
+/// The speed at the entry of the profile that meets `target` (a creep for one that stops first).
+fn arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
     match meet(d, v, target, r) {
         Meet::Drive(p) => p.arrive_speed_mps,
         Meet::Stop { arrive_speed_mps } => arrive_speed_mps,

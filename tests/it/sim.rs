@@ -426,17 +426,7 @@ fn baselines_pass_the_safety_suite() {
         for demand in [300.0, 600.0] {
             for seed in 0..8 {
                 for lossy in [false, true] {
-                    let sc = build("random", &x, Some(demand), seed).unwrap();
-                    let mut options = SimOptions {
-                        mode,
-                        seed,
-                        duration_s: Some(60.0),
-                        ..Default::default()
-                    };
-                    if lossy {
-                        lossy_links(&mut options);
-                    }
-                    let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                    let r = random_minute(&cfg, &x, mode, demand, seed, lossy);
                     assert_safe(&r, &format!("{mode} {demand} seed {seed} lossy {lossy}"));
                     runs += 1;
                     vehicles += r.vehicles.len();
@@ -469,17 +459,7 @@ fn game_ordered_slots_are_safe() {
     for mode in GameMode::ALL {
         for seed in 0..3 {
             for lossy in [false, true] {
-                let sc = build("random", &x, Some(300.0), seed).unwrap();
-                let mut options = SimOptions {
-                    mode,
-                    seed,
-                    duration_s: Some(60.0),
-                    ..Default::default()
-                };
-                if lossy {
-                    lossy_links(&mut options);
-                }
-                let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                let r = random_minute(&cfg, &x, mode, 300.0, seed, lossy);
                 assert_safe(&r, &format!("slots {mode} seed {seed} lossy {lossy}"));
                 runs += 1;
             }
@@ -494,6 +474,28 @@ fn game_ordered_slots_are_safe() {
         runs += 1;
     }
     assert_eq!(runs, 21);
+}
+
+/// One minute of random traffic under `cfg`, on perfect or lossy links.
+fn random_minute(
+    cfg: &Config,
+    x: &Intersection,
+    mode: GameMode,
+    demand: f64,
+    seed: u64,
+    lossy: bool,
+) -> SimResult {
+    let sc = build("random", x, Some(demand), seed).unwrap();
+    let mut options = SimOptions {
+        mode,
+        seed,
+        duration_s: Some(60.0),
+        ..Default::default()
+    };
+    if lossy {
+        lossy_links(&mut options);
+    }
+    run(cfg, &sc, &options, &mut |_, _, _| {}).unwrap()
 }
 
 /// The campaign's lossy, late, noisy links (as `rsu campaign --lossy`).
