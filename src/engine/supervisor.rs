@@ -252,7 +252,10 @@ fn largest(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
     Some(a)
 }
 
-/// Runs the supervisor over the decided accelerations `accel` (one per agent).
+/// Runs the supervisor over the decided accelerations `accel` (one per agent): the compliance
+/// record, the priority order, then for each vehicle in that order the caps of every rule
+/// (non-compliance, conflict-area exclusion, following distance), of which the tightest
+/// binds ([`resolve`]).
 pub fn supervise(
     config: &Config,
     x: &Intersection,
@@ -260,51 +263,116 @@ pub fn supervise(
     accel: &[f64],
     state: &mut SupervisorState,
 ) -> (Vec<Supervision>, SupervisorReport) {
+    let n = input.agents.len();
+    update_record(config, x, input, accel, state);
+    let noncompliant: Vec<bool> = (0..n)
+        .map(|i| state.vehicles[input.ids[i]].noncompliant)
+        .collect();
+    let committed: Vec<bool> = input
+        .agents
+        .iter()
+        .map(|a| is_committed(config, x, a))
+        .collect();
+    let order = priority_order(config, x, input, state, &committed);
+    state.order = order.iter().map(|&i| input.ids[i].to_string()).collect();
+    let mut rank = vec![0u32; n];
+    for (r, &i) in order.iter().enumerate() {
+        rank[i] = r as u32;
+    }
+    let mut on_route: Vec<Vec<usize>> = vec![Vec::new(); x.routes.len()];
+    for (i, a) in input.agents.iter().enumerate() {
+        on_route[a.route].push(i);
+    }
+    let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
+    let rules = Rules {
+        config,
+        sc: &config.safety,
+        x,
+        input,
+        noncompliant: &noncompliant,
+        obstacle: &obstacle,
+        committed: &committed,
+        rank: &rank,
+        on_route: &on_route,
+    };
+
+    let mut report = SupervisorReport::default();
+    let mut final_accel: Vec<f64> = accel.to_vec();
+    let mut out: Vec<Supervision> = (0..n)
+        .map(|i| Supervision {
+            accel_mps2: accel[i],
+            reasons: Vec::new(),
+            priority: rank[i],
+            committed: committed[i],
+            obstacle: obstacle[i],
+        })
+        .collect();
+    for &j in &order {
+        let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
+        caps.extend(rules.noncompliance(j));
+        rules.area_exclusion(j, &final_accel, &mut caps);
+        caps.extend(rules.following(j));
+        let (a, binding) = rules.resolve(j, accel[j], caps, &mut report);
+        final_accel[j] = a;
+        out[j].accel_mps2 = a;
+        out[j].reasons = binding;
+    }
+    for i in 0..n {
+        report.obstacles += u32::from(obstacle[i]);
+        report.noncompliant += u32::from(noncompliant[i]);
+        let e = state.vehicles.get_mut(input.ids[i]).expect("entered above");
+        e.commands = [Some(final_accel[i]), e.commands[0]];
+    }
+    (out, report)
+}
+
+/// The persistent record of each vehicle: its planned arrival (the key of the supervisor's own
+/// order) and its compliance.
+///
+/// The key is the arrival at the middle of the route's stretch through the conflict zone, as
+/// the proposal plans it (held constant; a vehicle the proposal stops first arrives never). The
+/// middle rather than the entry, because the conflict points lie inside: a fast vehicle further
+/// out can reach them before a slow one that enters sooner. A vehicle's own aggressiveness moves
+/// its key by up to `aggressiveness_priority_s`, in proportion to the share of itself it keeps
+/// out of the grand coalition (1 − p).
+///
+/// A vehicle is flagged non-compliant after `noncompliance_ticks` reports in a row whose
+/// acceleration is far from both of its last two commands, and cleared after as many matching
+/// reports in a row.
+fn update_record(
+    config: &Config,
+    x: &Intersection,
+    input: &SupervisorInput,
+    accel: &[f64],
+    state: &mut SupervisorState,
+) {
     let sc = &config.safety;
     let agents = input.agents;
-    let n = agents.len();
-    let rho = sc.response_time_s;
-    let b_safe = sc.brake_mps2;
-    let b_max = sc.rss_brake_max_mps2;
     let v_max = config.limits.speed_max_mps;
-    let period = config.tick.period_s();
-    let nominal_len = config.vehicle.length_m;
-    let mut report = SupervisorReport::default();
-
-    // Persistent facts: planned arrival and compliance.
     let present: std::collections::BTreeSet<&str> = input.ids.iter().copied().collect();
     state.vehicles.retain(|id, _| present.contains(id.as_str()));
-    // Arrival at the middle of the route's stretch through the conflict zone, as the game's
-    // proposal plans it (held constant; a vehicle the game stops first arrives never). The
-    // middle rather than the entry, because the conflict points lie inside: a fast vehicle
-    // further out can reach them before a slow one that enters sooner.
-    //
-    // A vehicle's own aggressiveness moves its key by up to `aggressiveness_priority_s`, in
-    // proportion to the share of itself it keeps out of the grand coalition (1 − p): selfish
-    // aggressive vehicles claim precedence, the grand coalition orders by arrival alone.
     let planned = |i: usize| {
         let a = &agents[i];
         let d = (x.routes[a.route].cz_mid_s_m() - a.s_m).max(0.0);
         let bias = (1.0 - input.participation[i]) * a.kappa * sc.aggressiveness_priority_s;
         input.now_s + time_to_travel(d, a.state.speed_mps, accel[i], v_max, 0.0).min(1e6) - bias
     };
-    for i in 0..n {
+    for i in 0..agents.len() {
+        let key_s = planned(i);
         let e = state
             .vehicles
             .entry(input.ids[i].to_string())
             .or_insert(Supervised {
-                key_s: planned(i),
+                key_s,
                 strikes: 0,
                 noncompliant: false,
                 overtaken: 0,
                 commands: [None, None],
             });
-        e.key_s = planned(i);
+        e.key_s = key_s;
         if let [Some(c1), Some(c2)] = e.commands {
             let rep = input.reported_accel_mps2[i];
             let tol = sc.noncompliance_tolerance_mps2;
-            // Flagged after `noncompliance_ticks` mismatches in a row; cleared after as many
-            // matching ticks in a row.
             let mismatch = !input.stale[i] && (rep - c1).abs() > tol && (rep - c2).abs() > tol;
             if mismatch == e.noncompliant {
                 e.strikes = 0;
@@ -317,231 +385,315 @@ pub fn supervise(
             }
         }
     }
+}
 
-    // Status this tick.
-    let len_extra = |i: usize| 0.5 * (agents[i].params.length_m - nominal_len).max(0.0);
-    let cz_stop = |i: usize| x.routes[agents[i].route].cz_entry_s_m - sc.stop_margin_m;
-    let noncompliant: Vec<bool> = (0..n)
-        .map(|i| state.vehicles[input.ids[i]].noncompliant)
-        .collect();
-    let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
-    let committed: Vec<bool> = agents.iter().map(|a| is_committed(config, x, a)).collect();
-    let tier = |i: usize| if committed[i] { 1 } else { 2 };
-    // The priority order persists between ticks (`own_order`), or is the baseline policy's
-    // with the committed vehicles first (`policy_order`).
-    let lane = |i: usize| {
-        let r = &x.routes[agents[i].route];
-        (r.entry_arm, r.lane)
-    };
-    let order = match input.order {
-        Some(policy) => policy_order(input, state, policy, &committed),
-        None => {
-            let keys: Vec<f64> = (0..n).map(|i| state.vehicles[input.ids[i]].key_s).collect();
-            own_order(input, state, &keys, &tier, &lane, sc)
-        }
-    };
-    state.order = order.iter().map(|&i| input.ids[i].to_string()).collect();
-    let mut rank = vec![0u32; n];
-    for (r, &i) in order.iter().enumerate() {
-        rank[i] = r as u32;
+/// The one priority order over all vehicles: a policy's, with the committed vehicles first
+/// (`policy_order`), or the supervisor's own, kept between ticks (`own_order`).
+fn priority_order(
+    config: &Config,
+    x: &Intersection,
+    input: &SupervisorInput,
+    state: &mut SupervisorState,
+    committed: &[bool],
+) -> Vec<usize> {
+    match input.order {
+        Some(policy) => policy_order(input, state, policy, committed),
+        None => own_order(config, x, input, state, committed),
     }
+}
 
-    // Vehicles by route, for the pairs at each conflict point.
-    let mut on_route: Vec<Vec<usize>> = vec![Vec::new(); x.routes.len()];
-    for (i, a) in agents.iter().enumerate() {
-        on_route[a.route].push(i);
+/// What every rule reads: the tick's facts about the vehicles.
+struct Rules<'a> {
+    config: &'a Config,
+    sc: &'a crate::config::SafetyConfig,
+    x: &'a Intersection,
+    input: &'a SupervisorInput<'a>,
+    noncompliant: &'a [bool],
+    /// Stale or non-compliant: cannot be trusted to yield.
+    obstacle: &'a [bool],
+    committed: &'a [bool],
+    rank: &'a [u32],
+    /// Vehicles by route, for the pairs at each conflict point.
+    on_route: &'a [Vec<usize>],
+}
+
+impl Rules<'_> {
+    fn agent(&self, i: usize) -> &Agent {
+        &self.input.agents[i]
     }
-
-    let mut final_accel: Vec<f64> = accel.to_vec();
-    let mut out: Vec<Supervision> = (0..n)
-        .map(|i| Supervision {
-            accel_mps2: accel[i],
-            reasons: Vec::new(),
-            priority: rank[i],
-            committed: committed[i],
-            obstacle: obstacle[i],
-        })
-        .collect();
-    let floor_of = |i: usize| {
-        if committed[i] {
-            sc.cz_min_speed_mps
+    /// Half the length a vehicle has beyond the nominal one (its areas grow by it).
+    fn len_extra(&self, i: usize) -> f64 {
+        0.5 * (self.agent(i).params.length_m - self.config.vehicle.length_m).max(0.0)
+    }
+    /// Arc length of the vehicle's stop line before the conflict zone.
+    fn cz_stop(&self, i: usize) -> f64 {
+        self.x.routes[self.agent(i).route].cz_entry_s_m - self.sc.stop_margin_m
+    }
+    /// "Hold" for a vehicle that is all but standing: come to a full stop within a tick (a zero
+    /// acceleration would let a creep of a few cm/s go on until it touches).
+    fn hold(&self, j: usize) -> f64 {
+        -(self.agent(j).state.speed_mps / self.config.tick.period_s())
+            .min(self.sc.rss_brake_max_mps2)
+    }
+    /// The least speed a vehicle keeps while it adjusts: committed ones never stop in the zone.
+    fn floor(&self, i: usize) -> f64 {
+        if self.committed[i] {
+            self.sc.cz_min_speed_mps
         } else {
             0.0
         }
-    };
+    }
+    fn accel_max(&self) -> f64 {
+        self.config.limits.accel_max_mps2
+    }
 
-    for &j in &order {
-        let aj = &agents[j];
-        let vj = aj.state.speed_mps;
-        // "Hold" for a vehicle that is all but standing: come to a full stop within a tick (a
-        // zero acceleration would let a creep of a few cm/s go on until it touches).
-        let hold = -(vj / period).min(b_max);
-        // Every rule that limits j's acceleration, with its limit.
-        let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
-        // A non-compliant vehicle before the conflict zone is told to stop before it; one
-        // inside or past it is told nothing new (it is never told to stop there).
-        if noncompliant[j] && aj.class == VehicleClass::RV {
-            let room = cz_stop(j) - aj.s_m;
-            let a = if room > 0.0 {
-                -(vj * vj / (2.0 * room)).clamp(0.5, b_max)
-            } else {
-                -b_safe
-            };
-            caps.push((a, OverrideReason::NonCompliant));
+    /// Non-compliance: a non-compliant vehicle before the conflict zone is told to stop before
+    /// it; one inside or past it is told nothing new (it is never told to stop there).
+    fn noncompliance(&self, j: usize) -> Option<(f64, OverrideReason)> {
+        let aj = self.agent(j);
+        if !(self.noncompliant[j] && aj.class == VehicleClass::RV) {
+            return None;
         }
-        // Conflict areas. A vehicle outside the decision zone that could still stop before
-        // every one of them after a response time at full acceleration needs no check this
-        // tick: it keeps the ability to stop whatever the others do, and it is checked again
-        // every tick as it comes closer. (Inside the zone the checks run, so that a follower's
-        // approach is shaped early rather than braked late.)
-        let first_line = x.conflicts_of_route[aj.route]
-            .iter()
-            .map(|&k| x.conflict_points[k].area_on(aj.route).0 - len_extra(j))
-            .fold(cz_stop(j) + sc.stop_margin_m, f64::min)
-            - sc.stop_margin_m;
-        let far = aj.class == VehicleClass::RV
-            && !x.in_decision_zone(aj.state.position())
-            && stop_distance(vj, config.limits.accel_max_mps2, rho, b_safe) <= first_line - aj.s_m;
-        let conflicts: &[usize] = if far {
-            &[]
+        let vj = aj.state.speed_mps;
+        let room = self.cz_stop(j) - aj.s_m;
+        let a = if room > 0.0 {
+            -(vj * vj / (2.0 * room)).clamp(0.5, self.sc.rss_brake_max_mps2)
         } else {
-            &x.conflicts_of_route[aj.route]
+            -self.sc.brake_mps2
         };
-        for &cp_idx in conflicts {
+        Some((a, OverrideReason::NonCompliant))
+    }
+
+    /// Whether `j` needs no conflict check this tick: outside the decision zone and able to
+    /// stop before every one of its conflict areas after a response time at full acceleration,
+    /// it keeps the ability to stop whatever the others do, and it is checked again every tick
+    /// as it comes closer. (Inside the zone the checks run, so that a follower's approach is
+    /// shaped early rather than braked late.)
+    fn far(&self, j: usize) -> bool {
+        let aj = self.agent(j);
+        let sc = self.sc;
+        let first_line = self.x.conflicts_of_route[aj.route]
+            .iter()
+            .map(|&k| self.x.conflict_points[k].area_on(aj.route).0 - self.len_extra(j))
+            .fold(self.cz_stop(j) + sc.stop_margin_m, f64::min)
+            - sc.stop_margin_m;
+        aj.class == VehicleClass::RV
+            && !self.x.in_decision_zone(aj.state.position())
+            && stop_distance(
+                aj.state.speed_mps,
+                self.accel_max(),
+                sc.response_time_s,
+                sc.brake_mps2,
+            ) <= first_line - aj.s_m
+    }
+
+    /// Mutual exclusion of conflict areas: for every area on `j`'s route it has not left, and
+    /// every vehicle `i` on the crossing route that leads there (earlier in the order, or an
+    /// obstacle `j` can still stop for), the cap that keeps `j` out of the area until `i` has
+    /// left it ([`Rules::area_cap`]).
+    fn area_exclusion(&self, j: usize, final_accel: &[f64], caps: &mut Vec<(f64, OverrideReason)>) {
+        if self.far(j) {
+            return;
+        }
+        let x = self.x;
+        let aj = self.agent(j);
+        for &cp_idx in &x.conflicts_of_route[aj.route] {
             let cp = &x.conflict_points[cp_idx];
             let (start_j, end_j) = cp.area_on(aj.route);
-            let (start_j, end_j) = (start_j - len_extra(j), end_j + len_extra(j));
+            let (start_j, end_j) = (start_j - self.len_extra(j), end_j + self.len_extra(j));
             if aj.s_m > end_j {
                 continue; // j has left this area
             }
-            // j's stop line for this area, and whether it can still stop before it.
-            let room = cz_stop(j).min(start_j - sc.stop_margin_m) - aj.s_m;
-            let can_stop =
-                aj.class == VehicleClass::RV && stop_distance(vj, -b_max, rho, b_max) <= room;
             let other_route = cp.other(aj.route);
-            for &i in &on_route[other_route] {
+            for &i in &self.on_route[other_route] {
                 if i == j {
                     continue;
                 }
-                let ai = &agents[i];
-                let (_, end_i) = cp.area_on(other_route);
-                let end_i = end_i + len_extra(i);
-                // A stale vehicle may be anywhere from the least it can have travelled on.
-                let s_i_min = input.s_least_m[i];
-                if s_i_min > end_i {
-                    continue; // i has left it
-                }
-                let (start_i, _) = cp.area_on(other_route);
-                if input.ghost[i] && s_i_min <= cz_stop(i) && cz_stop(i) < start_i - len_extra(i) {
-                    continue; // i stands still before its stop line
-                }
-                // Who leads: the earlier in the priority order. The order is total, so nobody
-                // waits in a circle; committed vehicles keep the relative order they had (by
-                // planned arrival when they joined), and the later one adjusts its speed.
-                // An obstacle (stale or non-compliant) cannot be trusted to yield: a vehicle
-                // ahead of it in the order that can still stop yields to it as well, while a
-                // committed one goes on and clears the area.
-                let i_leads = rank[i] < rank[j];
-                let yields_to_obstacle = obstacle[i] && !obstacle[j] && can_stop;
-                if !(i_leads || yields_to_obstacle) {
+                let (start_i, end_i) = cp.area_on(other_route);
+                let Some(t_exit_i) = self.leader_exit(j, i, start_i, end_i, start_j, final_accel)
+                else {
                     continue;
-                }
-                let point = [cp.point.x, cp.point.y];
-                let other = input.ids[i].to_string();
-                // Leader's latest exit (obstacles: unknown unless it has left).
-                let t_exit_i = if obstacle[i] {
-                    f64::INFINITY
-                } else {
-                    // Not counting on the leader speeding up: its acceleration may be capped
-                    // later by vehicles ahead of it.
-                    time_to_travel(
-                        end_i - ai.s_m,
-                        ai.state.speed_mps,
-                        final_accel[i].min(0.0),
-                        v_max,
-                        floor_of(i),
-                    )
                 };
-                if can_stop && committed[i] && !obstacle[i] {
-                    // The leader is committed to go through: j may approach as long as it
-                    // arrives no earlier than the leader's exit plus the gap.
-                    let need = t_exit_i + sc.gap_min_s;
-                    let ok = |a: f64| time_to_travel(start_j - aj.s_m, vj, a, v_max, 0.0) >= need;
-                    let a = largest(-b_max, config.limits.accel_max_mps2, ok).unwrap_or(-b_max);
-                    caps.push((a, OverrideReason::Gap { other, point }));
-                } else if can_stop {
-                    // Keep the ability to stop before the stop line until the leader has left.
-                    let a = largest(-b_max, config.limits.accel_max_mps2, |a| {
-                        stop_distance(vj, a, rho, b_safe) <= room
-                    })
-                    .unwrap_or(-b_max);
-                    caps.push((a, OverrideReason::Yield { other, point }));
-                } else {
-                    // j cannot stop before this area: arrive no earlier than the leader's exit
-                    // plus the gap, without stopping inside the conflict zone.
-                    let need = t_exit_i + sc.gap_min_s;
-                    let floor = floor_of(j);
-                    let ok = |a: f64| time_to_travel(start_j - aj.s_m, vj, a, v_max, floor) >= need;
-                    caps.push(match largest(-b_max, config.limits.accel_max_mps2, ok) {
-                        Some(a) => (a, OverrideReason::Gap { other, point }),
-                        None if vj < 0.05 => (hold, OverrideReason::Gap { other, point }),
-                        None => (-b_max, OverrideReason::Emergency { other }),
-                    });
-                }
+                let area = Area {
+                    start_j,
+                    point: [cp.point.x, cp.point.y],
+                };
+                caps.push(self.area_cap(j, i, &area, t_exit_i));
             }
         }
-        // Following distance (RSS) to the vehicle ahead on the lane.
-        if let Some(l) = aj.leader {
-            let al = &agents[l.agent];
-            // A stale leader may have stopped at any moment since its report: it counts as
-            // standing at the least it can have travelled.
-            let (s_l, vf) = if input.stale[l.agent] {
-                (input.s_least_m[l.agent], 0.0)
-            } else {
-                (al.s_m, al.state.speed_mps)
-            };
-            // A stale follower is as far on as it can be: its report moved on for its whole
-            // age without braking.
-            let (s_j, vj) = if input.stale[j] {
-                let age = input.report_age_s[j];
-                let a = input.reported_accel_mps2[j].max(0.0);
-                (
-                    aj.s_m + distance_during(vj, a, age),
-                    (vj + a * age).min(v_max),
-                )
-            } else {
-                (aj.s_m, vj)
-            };
-            let gap = s_l - l.offset_m - s_j - 0.5 * (aj.params.length_m + al.params.length_m);
-            let a_acc = sc.rss_accel_max_mps2;
-            let b_min = sc.rss_brake_min_mps2;
-            let dmin = |vr: f64, vf: f64| {
-                let vr_end = vr + rho * a_acc;
-                (vr * rho + 0.5 * a_acc * rho * rho + vr_end * vr_end / (2.0 * b_min)
-                    - vf * vf / (2.0 * b_max))
-                    .max(0.0)
-                    + sc.standstill_gap_m
-            };
-            // After one response time with j at `a` and the leader braking at b_max, the RSS
-            // distance must still hold.
-            let safe_after = |a: f64| {
-                let vr1 = (vj + a * rho).max(0.0);
-                let vf1 = (vf - b_max * rho).max(0.0);
-                gap + distance_during(vf, -b_max, rho) - distance_during(vj, a, rho)
-                    >= dmin(vr1, vf1)
-            };
-            let other = input.ids[l.agent].to_string();
-            let a_hi = config.limits.accel_max_mps2.min(a_acc);
-            caps.push(match largest(-b_max, a_hi, safe_after) {
-                Some(a) => (a, OverrideReason::Following { other }),
-                // Standing still too close behind a vehicle that stands too: hold, which is all
-                // braking could do; not an emergency.
-                None if vj < 0.05 => (hold, OverrideReason::Following { other }),
-                None => (-b_max, OverrideReason::Emergency { other }),
-            });
-        }
+    }
 
-        let decided = accel[j];
+    /// Whether `i` leads `j` at an area (`i`'s stretch `start_i..end_i`, `j`'s starting at
+    /// `start_j`) it has not left, and if so when it will have left it (infinite for an
+    /// obstacle). None: `i` does not constrain `j` there.
+    fn leader_exit(
+        &self,
+        j: usize,
+        i: usize,
+        start_i: f64,
+        end_i: f64,
+        start_j: f64,
+        final_accel: &[f64],
+    ) -> Option<f64> {
+        let input = self.input;
+        let ai = self.agent(i);
+        let end_i = end_i + self.len_extra(i);
+        // A stale vehicle may be anywhere from the least it can have travelled on.
+        let s_i_min = input.s_least_m[i];
+        if s_i_min > end_i {
+            return None; // i has left it
+        }
+        if input.ghost[i]
+            && s_i_min <= self.cz_stop(i)
+            && self.cz_stop(i) < start_i - self.len_extra(i)
+        {
+            return None; // i stands still before its stop line
+        }
+        // Who leads: the earlier in the priority order. The order is total, so nobody waits in
+        // a circle. An obstacle cannot be trusted to yield: a vehicle ahead of it in the order
+        // that can still stop yields to it as well, while a committed one goes on and clears
+        // the area.
+        let i_leads = self.rank[i] < self.rank[j];
+        let yields_to_obstacle =
+            self.obstacle[i] && !self.obstacle[j] && self.can_stop_before(j, start_j);
+        if !(i_leads || yields_to_obstacle) {
+            return None;
+        }
+        if self.obstacle[i] {
+            return Some(f64::INFINITY);
+        }
+        // Not counting on the leader speeding up: its acceleration may be capped later by
+        // vehicles ahead of it.
+        Some(time_to_travel(
+            end_i - ai.s_m,
+            ai.state.speed_mps,
+            final_accel[i].min(0.0),
+            self.config.limits.speed_max_mps,
+            self.floor(i),
+        ))
+    }
+
+    /// Room from `j` to its stop line for an area starting at `start_j`: the conflict-zone
+    /// entry less the margin, or the area's start less it if that comes first.
+    fn room_to_line(&self, j: usize, start_j: f64) -> f64 {
+        self.cz_stop(j).min(start_j - self.sc.stop_margin_m) - self.agent(j).s_m
+    }
+
+    /// Whether `j` can still stop before that line braking at b_max after the response time.
+    fn can_stop_before(&self, j: usize, start_j: f64) -> bool {
+        let aj = self.agent(j);
+        let b_max = self.sc.rss_brake_max_mps2;
+        aj.class == VehicleClass::RV
+            && stop_distance(aj.state.speed_mps, -b_max, self.sc.response_time_s, b_max)
+                <= self.room_to_line(j, start_j)
+    }
+
+    /// The cap on `j` at one area where `i` leads and leaves at `t_exit_i` (s from now):
+    /// - `j` can still stop and `i` is committed (and trusted): approach so as to arrive no
+    ///   earlier than `i`'s exit plus the gap (`Gap`);
+    /// - `j` can still stop otherwise: keep that ability with b_safe until `i` has left
+    ///   (`Yield`);
+    /// - `j` cannot stop: arrive no earlier than the exit plus the gap without stopping in the
+    ///   zone (`Gap`), and if no braking within b_max achieves it, brake at b_max (`Emergency`).
+    fn area_cap(&self, j: usize, i: usize, area: &Area, t_exit_i: f64) -> (f64, OverrideReason) {
+        let sc = self.sc;
+        let aj = self.agent(j);
+        let vj = aj.state.speed_mps;
+        let b_max = sc.rss_brake_max_mps2;
+        let v_max = self.config.limits.speed_max_mps;
+        let other = self.input.ids[i].to_string();
+        let point = area.point;
+        let need = t_exit_i + sc.gap_min_s;
+        let d_area = area.start_j - aj.s_m;
+        let can_stop = self.can_stop_before(j, area.start_j);
+        if can_stop && self.committed[i] && !self.obstacle[i] {
+            let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, 0.0) >= need;
+            let a = largest(-b_max, self.accel_max(), ok).unwrap_or(-b_max);
+            return (a, OverrideReason::Gap { other, point });
+        }
+        if can_stop {
+            let room = self.room_to_line(j, area.start_j);
+            let a = largest(-b_max, self.accel_max(), |a| {
+                stop_distance(vj, a, sc.response_time_s, sc.brake_mps2) <= room
+            })
+            .unwrap_or(-b_max);
+            return (a, OverrideReason::Yield { other, point });
+        }
+        let floor = self.floor(j);
+        let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, floor) >= need;
+        match largest(-b_max, self.accel_max(), ok) {
+            Some(a) => (a, OverrideReason::Gap { other, point }),
+            None if vj < 0.05 => (self.hold(j), OverrideReason::Gap { other, point }),
+            None => (-b_max, OverrideReason::Emergency { other }),
+        }
+    }
+
+    /// Following distance: after one response time with `j` at the cap and its lane leader
+    /// braking at b_max, the RSS safe distance (plus the standstill gap) must still hold. A
+    /// stale leader may have stopped at any moment since its report: it counts as standing at
+    /// the least it can have travelled; a stale follower is as far on as it can be.
+    fn following(&self, j: usize) -> Option<(f64, OverrideReason)> {
+        let sc = self.sc;
+        let input = self.input;
+        let aj = self.agent(j);
+        let l = aj.leader?;
+        let al = self.agent(l.agent);
+        let rho = sc.response_time_s;
+        let b_max = sc.rss_brake_max_mps2;
+        let v_max = self.config.limits.speed_max_mps;
+        let (s_l, vf) = if input.stale[l.agent] {
+            (input.s_least_m[l.agent], 0.0)
+        } else {
+            (al.s_m, al.state.speed_mps)
+        };
+        let (s_j, vj) = if input.stale[j] {
+            let age = input.report_age_s[j];
+            let a = input.reported_accel_mps2[j].max(0.0);
+            let vj = aj.state.speed_mps;
+            (
+                aj.s_m + distance_during(vj, a, age),
+                (vj + a * age).min(v_max),
+            )
+        } else {
+            (aj.s_m, aj.state.speed_mps)
+        };
+        let gap = s_l - l.offset_m - s_j - 0.5 * (aj.params.length_m + al.params.length_m);
+        let a_acc = sc.rss_accel_max_mps2;
+        let b_min = sc.rss_brake_min_mps2;
+        let dmin = |vr: f64, vf: f64| {
+            let vr_end = vr + rho * a_acc;
+            (vr * rho + 0.5 * a_acc * rho * rho + vr_end * vr_end / (2.0 * b_min)
+                - vf * vf / (2.0 * b_max))
+                .max(0.0)
+                + sc.standstill_gap_m
+        };
+        let safe_after = |a: f64| {
+            let vr1 = (vj + a * rho).max(0.0);
+            let vf1 = (vf - b_max * rho).max(0.0);
+            gap + distance_during(vf, -b_max, rho) - distance_during(vj, a, rho) >= dmin(vr1, vf1)
+        };
+        let other = input.ids[l.agent].to_string();
+        let a_hi = self.accel_max().min(a_acc);
+        Some(match largest(-b_max, a_hi, safe_after) {
+            Some(a) => (a, OverrideReason::Following { other }),
+            // Standing still too close behind a vehicle that stands too: hold, which is all
+            // braking could do; not an emergency.
+            None if vj < 0.05 => (self.hold(j), OverrideReason::Following { other }),
+            None => (-b_max, OverrideReason::Emergency { other }),
+        })
+    }
+
+    /// The tightest cap binds (never below −b_max); the caps below the decision are its
+    /// reasons, counted in the report: an emergency (unless `j` is an obstacle itself), and a
+    /// comfort exceedance when the result brakes harder than the jerk limit allows.
+    fn resolve(
+        &self,
+        j: usize,
+        decided: f64,
+        caps: Vec<(f64, OverrideReason)>,
+        report: &mut SupervisorReport,
+    ) -> (f64, Vec<OverrideReason>) {
+        let b_max = self.sc.rss_brake_max_mps2;
         let cap = caps.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
         let a = decided.min(cap).max(-b_max);
         let binding: Vec<OverrideReason> = caps
@@ -549,44 +701,37 @@ pub fn supervise(
             .filter(|(c, _)| *c < decided - 1e-9)
             .map(|(_, r)| r)
             .collect();
-        if !binding.is_empty() {
-            report.overrides += 1;
-            for r in &binding {
-                match r {
-                    OverrideReason::Yield { .. } => report.yields += 1,
-                    OverrideReason::Gap { .. } => report.gaps += 1,
-                    OverrideReason::Following { .. } => report.following += 1,
-                    OverrideReason::Emergency { .. } => {}
-                    OverrideReason::NonCompliant => {}
-                }
-            }
-            if binding
-                .iter()
-                .any(|r| matches!(r, OverrideReason::Emergency { .. }))
-                && !obstacle[j]
-            {
-                report.emergencies += 1;
-            }
-            let jerk_floor = agents[j].accel_prev_mps2 - config.limits.jerk_max_mps3 * period;
-            if a < jerk_floor - 1e-9 {
-                report.comfort_exceedances += 1;
+        if binding.is_empty() {
+            return (a, binding);
+        }
+        report.overrides += 1;
+        for r in &binding {
+            match r {
+                OverrideReason::Yield { .. } => report.yields += 1,
+                OverrideReason::Gap { .. } => report.gaps += 1,
+                OverrideReason::Following { .. } => report.following += 1,
+                OverrideReason::Emergency { .. } | OverrideReason::NonCompliant => {}
             }
         }
-        final_accel[j] = a;
-        out[j].accel_mps2 = a;
-        out[j].reasons = binding;
+        let emergency = binding
+            .iter()
+            .any(|r| matches!(r, OverrideReason::Emergency { .. }));
+        if emergency && !self.obstacle[j] {
+            report.emergencies += 1;
+        }
+        let period = self.config.tick.period_s();
+        let jerk_floor = self.agent(j).accel_prev_mps2 - self.config.limits.jerk_max_mps3 * period;
+        if a < jerk_floor - 1e-9 {
+            report.comfort_exceedances += 1;
+        }
+        (a, binding)
     }
-    for i in 0..n {
-        if obstacle[i] {
-            report.obstacles += 1;
-        }
-        if noncompliant[i] {
-            report.noncompliant += 1;
-        }
-        let e = state.vehicles.get_mut(input.ids[i]).expect("entered above");
-        e.commands = [Some(final_accel[i]), e.commands[0]];
-    }
-    (out, report)
+}
+
+/// One conflict area as `j` sees it: where its stretch starts on `j`'s route, and the point.
+struct Area {
+    start_j: f64,
+    point: [f64; 2],
 }
 
 /// The supervisor's own priority order, kept between ticks: vehicles join at its end in the
@@ -595,20 +740,26 @@ pub fn supervise(
 /// to arrive more than the hysteresis earlier (one swap per position per tick), unless they
 /// share a lane or the earlier one has been overtaken `max_overtaken` times.
 fn own_order(
+    config: &Config,
+    x: &Intersection,
     input: &SupervisorInput,
     state: &mut SupervisorState,
-    keys: &[f64],
-    tier: &dyn Fn(usize) -> u8,
-    lane: &dyn Fn(usize) -> (u8, u32),
-    sc: &crate::config::SafetyConfig,
+    committed: &[bool],
 ) -> Vec<usize> {
+    let sc = &config.safety;
     let n = input.agents.len();
+    let tier = |i: usize| if committed[i] { 1u8 } else { 2 };
+    let lane = |i: usize| {
+        let r = &x.routes[input.agents[i].route];
+        (r.entry_arm, r.lane)
+    };
     let index_of: BTreeMap<&str, usize> = (0..n).map(|i| (input.ids[i], i)).collect();
     let mut order: Vec<usize> = state
         .order
         .iter()
         .filter_map(|id| index_of.get(id.as_str()).copied())
         .collect();
+    let keys: Vec<f64> = (0..n).map(|i| state.vehicles[input.ids[i]].key_s).collect();
     let key = |i: usize| keys[i];
     let mut listed = vec![false; n];
     for &i in &order {
