@@ -304,6 +304,7 @@ pub struct SafetyConfig {
     pub aggressiveness_priority_s: f64,
     pub max_overtaken: u32,
     pub cz_min_speed_mps: f64,
+    pub in_zone_stop_margin_m: f64,
     pub rss_accel_max_mps2: f64,
     pub rss_brake_min_mps2: f64,
     pub rss_brake_max_mps2: f64,
@@ -495,6 +496,12 @@ impl Config {
             10.0,
         )?;
         check_f("safety.cz_min_speed_mps", s.cz_min_speed_mps, 0.1, 10.0)?;
+        check_f(
+            "safety.in_zone_stop_margin_m",
+            s.in_zone_stop_margin_m,
+            0.0,
+            20.0,
+        )?;
         check_f("safety.rss_accel_max_mps2", s.rss_accel_max_mps2, 0.0, 15.0)?;
         check_f("safety.rss_brake_min_mps2", s.rss_brake_min_mps2, 0.5, 15.0)?;
         check_f("safety.rss_brake_max_mps2", s.rss_brake_max_mps2, 0.5, 15.0)?;

@@ -19,6 +19,8 @@ use super::supervisor::{is_committed, time_to_travel};
 use crate::config::Config;
 use std::collections::{BTreeMap, BTreeSet};
 
+pub use super::order::{game_slots, OrderObjective};
+
 /// Comfortable rates and the speed limit, the profile's bounds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rates {
@@ -135,10 +137,15 @@ pub fn meet(d: f64, v0: f64, target_s: f64, r: Rates) -> Meet {
     Meet::Drive(approach(d, v0, hi, r))
 }
 
+/// Room at the stop line within which a standing vehicle counts as there and holds.
+const AT_LINE_M: f64 = 0.5;
+
 /// The acceleration that brings a vehicle at speed `v` to a stop within `room` metres, or
-/// `go` while it need not brake harder than most of the comfortable rate yet.
+/// `go` while it need not brake harder than most of the comfortable rate yet. A vehicle that
+/// stands short of the line (it stopped behind a leader that has since gone) moves up to it:
+/// the head of a queue waits at the line, not a car length back.
 pub fn stop_at_line(v: f64, room: f64, go: f64, r: Rates, hold_mps2: f64) -> f64 {
-    if v < 0.05 {
+    if v < 0.05 && room < AT_LINE_M {
         return hold_mps2;
     }
     let need = v * v / (2.0 * room.max(0.05));
@@ -194,14 +201,23 @@ pub struct Context<'a> {
 }
 
 impl Context<'_> {
+    /// Where the vehicle's slot begins: the conflict-zone entry, or the start of the first
+    /// conflict area on its route if that comes earlier (an area around a crossing near the
+    /// zone's edge, or a merge, can begin before the zone). Slots, stop lines and arrival times
+    /// are all measured from here, as the supervisor's yield rule measures its stop line.
     fn entry_m(&self, i: usize) -> f64 {
-        self.x.routes[self.agents[i].route].cz_entry_s_m
+        let a = &self.agents[i];
+        let extra = 0.5 * (a.params.length_m - self.config.vehicle.length_m).max(0.0);
+        self.x.conflicts_of_route[a.route]
+            .iter()
+            .map(|&k| self.x.conflict_points[k].area_on(a.route).0 - extra)
+            .fold(self.x.routes[a.route].cz_entry_s_m, f64::min)
     }
-    /// Distance to the conflict-zone entry (negative once past it).
+    /// Distance to where the vehicle's slot begins (negative once past it).
     pub fn to_entry_m(&self, i: usize) -> f64 {
         self.entry_m(i) - self.agents[i].s_m
     }
-    /// Room to the stop line (the entry less the stop margin).
+    /// Room to the stop line (where the slot begins, less the stop margin).
     pub fn to_stop_line_m(&self, i: usize) -> f64 {
         self.to_entry_m(i) - self.config.safety.stop_margin_m
     }
@@ -211,7 +227,7 @@ impl Context<'_> {
             .min(self.config.safety.rss_brake_max_mps2)
     }
     /// Before the zone and still able to stop before it (so it can be given a slot).
-    fn approaching(&self, i: usize) -> bool {
+    pub(super) fn approaching(&self, i: usize) -> bool {
         self.agents[i].class == VehicleClass::RV
             && self.to_entry_m(i) > 0.0
             && !is_committed(self.config, self.x, &self.agents[i])
@@ -227,7 +243,7 @@ pub fn fcfs(cx: &Context, state: &mut ScheduleState) -> Proposal {
 
 /// The accelerations that meet the forward pass's times for `order`, with the vehicles not in
 /// it after (nearest the zone first).
-fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
+pub(super) fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
     let n = cx.agents.len();
     let r = Rates::from_config(cx.config);
     let slots = time_slots(cx, &order, r);
@@ -253,151 +269,6 @@ fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
         accel_mps2: accel,
         order: full,
         planned_arrival_s: planned,
-    }
-}
-
-/// How the game's modes weigh a passing order (`schedule.game_slots`, an experiment; see
-/// docs/BASELINES.md): each vehicle's plan cost is its aggressiveness-weighted delay,
-/// J_i = k_e(κ_i)·(T_i − T_i^min) + k_s(κ_i)·(v_i − v_i^arr)⁺² / (2·b_c), the time it gives up
-/// and the speed it must shed to meet its slot.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum OrderObjective {
-    /// Each vehicle claims by its own earliest arrival (ties: the more efficiency-minded).
-    Claim,
-    /// The sum of the plan costs, weighted by each vehicle's participation.
-    Weighted,
-}
-
-/// Improvements smaller than this (s) or than 2 % of the cost never reorder (no chattering).
-const REORDER_EPS: f64 = 0.05;
-/// The uncommitted vehicles, from the front, whose order the search may change.
-const REORDER_WINDOW: usize = 12;
-/// Passes of adjacent swaps over the window (a deterministic budget: no clock in the engine).
-const REORDER_PASSES: usize = 3;
-
-/// The game's modes with planned slots: the order is each vehicle's claim (noncooperative) or
-/// the claim improved by adjacent swaps that lower Σ p_i·J_i (fuzzy, grand), with lane order
-/// and committed vehicles fixed; then the same slot timing and profiles as `fcfs`.
-pub fn game_slots(
-    cx: &Context,
-    state: &mut ScheduleState,
-    objective: OrderObjective,
-    participation: &[f64],
-) -> Proposal {
-    let r = Rates::from_config(cx.config);
-    let granted = update_requests(cx, state);
-    let mut order = claim_order(cx, granted, r);
-    if objective == OrderObjective::Weighted {
-        improve_order(cx, &mut order, r, participation);
-    }
-    commands(cx, order)
-}
-
-/// Committed vehicles first; the rest by earliest possible arrival at the zone (ties: larger
-/// k_e, then id), a follower never before its lane leader.
-fn claim_order(cx: &Context, granted: Vec<usize>, r: Rates) -> Vec<usize> {
-    let (mut first, mut rest): (Vec<usize>, Vec<usize>) =
-        granted.into_iter().partition(|&i| !cx.approaching(i));
-    let earliest = |i: usize| {
-        approach(
-            cx.to_entry_m(i),
-            cx.agents[i].state.speed_mps,
-            r.v_max_mps,
-            r,
-        )
-        .arrive_s
-    };
-    rest.sort_by(|&a, &b| {
-        earliest(a)
-            .total_cmp(&earliest(b))
-            .then(cx.agents[b].k_e.total_cmp(&cx.agents[a].k_e))
-            .then(cx.ids[a].cmp(cx.ids[b]))
-    });
-    lane_fifo(cx, &mut rest);
-    first.extend(rest);
-    first
-}
-
-/// Moves every follower after its lane leader (a stable fix-up of an order).
-fn lane_fifo(cx: &Context, order: &mut Vec<usize>) {
-    let mut k = 0;
-    while k < order.len() {
-        let i = order[k];
-        let leader_after = cx.agents[i]
-            .leader
-            .and_then(|l| order[k + 1..].iter().position(|&j| j == l.agent));
-        if let Some(off) = leader_after {
-            let l = order.remove(k + 1 + off);
-            order.insert(k, l);
-        } else {
-            k += 1;
-        }
-    }
-}
-
-/// The plan cost of every vehicle in `order` (s-weighted, see [`OrderObjective`]).
-fn plan_costs(cx: &Context, order: &[usize], r: Rates) -> Vec<f64> {
-    time_slots(cx, order, r)
-        .iter()
-        .zip(order)
-        .map(|(t, &i)| {
-            let a = &cx.agents[i];
-            let Some((target, v_arr)) = t.arrival else {
-                return 0.0;
-            };
-            let v = a.state.speed_mps;
-            let earliest = approach(cx.to_entry_m(i), v, r.v_max_mps, r).arrive_s;
-            let shed = (v - v_arr).max(0.0);
-            a.k_e * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
-        })
-        .collect()
-}
-
-/// Adjacent swaps in the window that lower Σ p_i·J_i, each kept only if it is individually
-/// rational in the fuzzy sense: no vehicle loses more against its claim-order cost than its
-/// participation's share of the coalition's gains, J_i − J_i^claim ≤ p_i·G⁺ with
-/// G⁺ = Σ_j max(0, J_j^claim − J_j) (so p ≡ 0 keeps the claim order, p ≡ 1 the sum optimum).
-fn improve_order(cx: &Context, order: &mut [usize], r: Rates, p: &[f64]) {
-    let n = cx.agents.len();
-    let per_agent = |o: &[usize]| -> Vec<f64> {
-        let mut c = vec![0.0; n];
-        for (cost, &i) in plan_costs(cx, o, r).iter().zip(o) {
-            c[i] = *cost;
-        }
-        c
-    };
-    let claim = per_agent(order);
-    let rational = |c: &[f64]| {
-        let gains: f64 = (0..n).map(|j| (claim[j] - c[j]).max(0.0)).sum();
-        (0..n).all(|i| c[i] - claim[i] <= p[i] * gains + 1e-9)
-    };
-    let weighted = |c: &[f64]| -> f64 { (0..n).map(|i| p[i] * c[i]).sum() };
-    let start = order
-        .iter()
-        .position(|&i| cx.approaching(i))
-        .unwrap_or(order.len());
-    let end = (start + REORDER_WINDOW).min(order.len());
-    let mut best = weighted(&claim);
-    for _ in 0..REORDER_PASSES {
-        let mut improved = false;
-        for k in start..end.saturating_sub(1) {
-            let (a, b) = (order[k], order[k + 1]);
-            if cx.agents[b].leader.is_some_and(|l| l.agent == a) {
-                continue; // lane order is fixed
-            }
-            order.swap(k, k + 1);
-            let c = per_agent(order);
-            let w = weighted(&c);
-            if w < best - REORDER_EPS.max(0.02 * best) && rational(&c) {
-                best = w;
-                improved = true;
-            } else {
-                order.swap(k, k + 1);
-            }
-        }
-        if !improved {
-            break;
-        }
     }
 }
 
@@ -429,7 +300,7 @@ pub fn ungranted(cx: &Context, order: &[usize]) -> Vec<usize> {
 /// the conflict zone first. A vehicle that is held for a while (a stale report) keeps its
 /// grant: were it to request again it would come after its own followers, and a follower
 /// planned before the leader it stands behind would wait for ever.
-fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
+pub(super) fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
     let index: BTreeMap<&str, usize> = cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
     let mut order: Vec<usize> = state
         .granted
@@ -464,8 +335,8 @@ fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
 /// One vehicle's timing: its planned arrival at the zone entry with the arrival speed
 /// (None once inside), and its occupancy of the conflict areas it has not left.
 #[derive(Debug, Clone, PartialEq)]
-struct Timing {
-    arrival: Option<(f64, f64)>,
+pub(super) struct Timing {
+    pub(super) arrival: Option<(f64, f64)>,
     slots: Vec<Slot>,
 }
 
@@ -475,7 +346,7 @@ const EXIT_MARGIN_S: f64 = 0.2;
 /// The forward pass: in `order`, each vehicle's earliest arrival at which every conflict area
 /// on its route is free of the earlier vehicles' occupancy by the gap, and no earlier than its
 /// lane leader's arrival plus a following headway.
-fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing> {
+pub(super) fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing> {
     let gap = cx.config.safety.gap_min_s;
     let mut out: Vec<Timing> = Vec::with_capacity(order.len());
     let mut by_agent: BTreeMap<usize, usize> = BTreeMap::new();
@@ -649,6 +520,8 @@ mod tests {
         assert!((stop_at_line(4.0, 4.0, 1.0, R, -0.5) + 2.0).abs() < 1e-12);
         // Far away it goes on.
         assert_eq!(stop_at_line(4.0, 40.0, 1.0, R, -0.5), 1.0);
-        assert_eq!(stop_at_line(0.0, 1.0, 1.0, R, -0.5), -0.5);
+        // Standing at the line it holds; standing short of it, it moves up.
+        assert_eq!(stop_at_line(0.0, 0.3, 1.0, R, -0.5), -0.5);
+        assert_eq!(stop_at_line(0.0, 5.0, 1.0, R, -0.5), 1.0);
     }
 }

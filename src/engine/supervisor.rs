@@ -9,8 +9,9 @@
 //!   (cannot stop before the conflict zone any more) and will leave at least `gap_min_s` before
 //!   the follower could possibly arrive.
 //! - **Following distance** on shared lanes respects the RSS safe longitudinal distance.
-//! - **No circular waiting.** One priority order over all vehicles: committed vehicles first
-//!   (in the order they had), then the rest first come, first served, where two neighbours that
+//! - **No circular waiting.** One priority order over all vehicles: the order planner's or a
+//!   baseline's (`SupervisorInput::order`) with committed vehicles first, or else its own:
+//!   committed vehicles first (in the order they had), then the rest first come, first served, where two neighbours that
 //!   can both still stop swap when the game plans the later one to arrive clearly earlier (a
 //!   bounded number of times, never within a lane). A vehicle only waits for vehicles before it,
 //!   so the first always moves. The one exception is an obstacle (a stale or non-compliant
@@ -19,10 +20,12 @@
 //!   order, while a silent vehicle may still be passing through the zone (`engine::retention`;
 //!   a ghost standing before its stop line blocks only its own lane) or while the vehicle keeps
 //!   ignoring its decisions. A stale leader on a lane counts as standing.
-//! - **No stop inside the conflict zone** except as a counted emergency: committed vehicles are
-//!   never told to yield; when two committed vehicles meet, the later one adjusts its speed
-//!   (with a floor inside the zone) so the gap holds, and if no braking within b_max can repair
-//!   it, that is an emergency.
+//! - **No stop inside the conflict zone** except as a counted emergency: when two committed
+//!   vehicles meet, the later one adjusts its speed (with a floor inside the zone) so the gap
+//!   holds; where no speed above the floor does, it yields inside the zone, keeping the ability
+//!   to stop before the contested area with b_safe (stop-ability is judged at the area, not at
+//!   the zone entry), and every tick that takes it below the floor counts as an emergency; if
+//!   even that is lost, it brakes at b_max (an emergency).
 //! - Every override says why, and braking harder than the jerk limit allows is counted.
 //!
 //! It does not read the risk gate: the gate only switches cost terms of the game.
@@ -64,6 +67,11 @@ pub struct SupervisorState {
 pub enum OverrideReason {
     /// Keep the ability to stop before the stop line: another vehicle leads at a conflict area.
     Yield { other: String, point: [f64; 2] },
+    /// Inside the conflict zone (committed), where no speed above the in-zone floor keeps the
+    /// time gap: slow down so as to keep the ability to stop before the contested area with
+    /// b_safe. Counted as an emergency once it takes the speed below the floor (a stop inside
+    /// the zone).
+    YieldInZone { other: String, point: [f64; 2] },
     /// Committed behind a committed leader: slow down so the time gap at the area holds.
     Gap { other: String, point: [f64; 2] },
     /// RSS safe distance to the vehicle ahead on the lane.
@@ -82,6 +90,10 @@ impl OverrideReason {
                 "yield to {other} at conflict point ({:.2}, {:.2})",
                 point[0], point[1]
             ),
+            OverrideReason::YieldInZone { other, point } => format!(
+                "yield to {other} inside the conflict zone, before ({:.2}, {:.2})",
+                point[0], point[1]
+            ),
             OverrideReason::Gap { other, point } => format!(
                 "keep the time gap behind {other} at ({:.2}, {:.2})",
                 point[0], point[1]
@@ -95,6 +107,7 @@ impl OverrideReason {
     pub fn other(&self) -> Option<&str> {
         match self {
             OverrideReason::Yield { other, .. }
+            | OverrideReason::YieldInZone { other, .. }
             | OverrideReason::Gap { other, .. }
             | OverrideReason::Following { other }
             | OverrideReason::Emergency { other } => Some(other),
@@ -105,6 +118,7 @@ impl OverrideReason {
     pub fn rule(&self) -> &'static str {
         match self {
             OverrideReason::Yield { .. } => "yield",
+            OverrideReason::YieldInZone { .. } => "yield_in_zone",
             OverrideReason::Gap { .. } => "gap",
             OverrideReason::Following { .. } => "following",
             OverrideReason::NonCompliant => "non_compliant",
@@ -118,6 +132,9 @@ impl OverrideReason {
 pub struct SupervisorReport {
     pub overrides: u32,
     pub yields: u32,
+    /// Committed vehicles slowing inside the conflict zone to keep the ability to stop before
+    /// a contested area (`YieldInZone`).
+    pub in_zone_yields: u32,
     pub gaps: u32,
     pub following: u32,
     pub emergencies: u32,
@@ -162,16 +179,17 @@ pub struct SupervisorInput<'a> {
 }
 
 /// Whether a vehicle is committed to the conflict zone: inside or past it, or moving and unable
-/// to stop before its stop line even braking at b_max after the response time. A vehicle that
-/// stands still before the zone is never committed, wherever it stopped.
+/// to stop before the zone's edge even braking at b_max after the response time. A vehicle that
+/// stands still before the zone is never committed, wherever it stopped. (The stop line, a
+/// margin before the edge, is where planned stops aim; a vehicle that has crept past it can
+/// still stop before the zone and is not committed.)
 pub fn is_committed(config: &Config, x: &Intersection, a: &Agent) -> bool {
     let sc = &config.safety;
     let b_max = sc.rss_brake_max_mps2;
-    let stop_line = x.routes[a.route].cz_entry_s_m - sc.stop_margin_m;
+    let edge = x.routes[a.route].cz_entry_s_m;
     let v = a.state.speed_mps;
     a.class != VehicleClass::RV
-        || (v >= STANDING_MPS
-            && stop_distance(v, -b_max, sc.response_time_s, b_max) > stop_line - a.s_m)
+        || (v >= STANDING_MPS && stop_distance(v, -b_max, sc.response_time_s, b_max) > edge - a.s_m)
 }
 
 /// Below this speed a vehicle counts as standing.
@@ -297,7 +315,10 @@ pub fn supervise(
     };
 
     let mut report = SupervisorReport::default();
-    let mut final_accel: Vec<f64> = accel.to_vec();
+    let mut decided = Decided {
+        accel_mps2: accel.to_vec(),
+        floor_mps: (0..n).map(|i| rules.floor(i)).collect(),
+    };
     let mut out: Vec<Supervision> = (0..n)
         .map(|i| Supervision {
             accel_mps2: accel[i],
@@ -310,10 +331,16 @@ pub fn supervise(
     for &j in &order {
         let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
         caps.extend(rules.noncompliance(j));
-        rules.area_exclusion(j, &final_accel, &mut caps);
+        rules.area_exclusion(j, &decided, &mut caps);
         caps.extend(rules.following(j));
         let (a, binding) = rules.resolve(j, accel[j], caps, &mut report);
-        final_accel[j] = a;
+        decided.accel_mps2[j] = a;
+        if binding
+            .iter()
+            .any(|r| matches!(r, OverrideReason::YieldInZone { .. }))
+        {
+            decided.floor_mps[j] = 0.0; // it may stop: nobody counts on its floor
+        }
         out[j].accel_mps2 = a;
         out[j].reasons = binding;
     }
@@ -321,7 +348,7 @@ pub fn supervise(
         report.obstacles += u32::from(obstacle[i]);
         report.noncompliant += u32::from(noncompliant[i]);
         let e = state.vehicles.get_mut(input.ids[i]).expect("entered above");
-        e.commands = [Some(final_accel[i]), e.commands[0]];
+        e.commands = [Some(decided.accel_mps2[i]), e.commands[0]];
     }
     (out, report)
 }
@@ -491,7 +518,7 @@ impl Rules<'_> {
     /// every vehicle `i` on the crossing route that leads there (earlier in the order, or an
     /// obstacle `j` can still stop for), the cap that keeps `j` out of the area until `i` has
     /// left it ([`Rules::area_cap`]).
-    fn area_exclusion(&self, j: usize, final_accel: &[f64], caps: &mut Vec<(f64, OverrideReason)>) {
+    fn area_exclusion(&self, j: usize, decided: &Decided, caps: &mut Vec<(f64, OverrideReason)>) {
         if self.far(j) {
             return;
         }
@@ -510,7 +537,7 @@ impl Rules<'_> {
                     continue;
                 }
                 let (start_i, end_i) = cp.area_on(other_route);
-                let Some(t_exit_i) = self.leader_exit(j, i, start_i, end_i, start_j, final_accel)
+                let Some(t_exit_i) = self.leader_exit(j, i, start_i, end_i, start_j, decided)
                 else {
                     continue;
                 };
@@ -533,7 +560,7 @@ impl Rules<'_> {
         start_i: f64,
         end_i: f64,
         start_j: f64,
-        final_accel: &[f64],
+        decided: &Decided,
     ) -> Option<f64> {
         let input = self.input;
         let ai = self.agent(i);
@@ -567,9 +594,9 @@ impl Rules<'_> {
         Some(time_to_travel(
             end_i - ai.s_m,
             ai.state.speed_mps,
-            final_accel[i].min(0.0),
+            decided.accel_mps2[i].min(0.0),
             self.config.limits.speed_max_mps,
-            self.floor(i),
+            decided.floor_mps[i],
         ))
     }
 
@@ -579,13 +606,19 @@ impl Rules<'_> {
         self.cz_stop(j).min(start_j - self.sc.stop_margin_m) - self.agent(j).s_m
     }
 
-    /// Whether `j` can still stop before that line braking at b_max after the response time.
+    /// Room from `j` to the edge itself: the conflict-zone entry or the area's start.
+    fn room_to_edge(&self, j: usize, start_j: f64) -> f64 {
+        let entry = self.x.routes[self.agent(j).route].cz_entry_s_m;
+        entry.min(start_j) - self.agent(j).s_m
+    }
+
+    /// Whether `j` can still stop before that edge braking at b_max after the response time.
     fn can_stop_before(&self, j: usize, start_j: f64) -> bool {
         let aj = self.agent(j);
         let b_max = self.sc.rss_brake_max_mps2;
         aj.class == VehicleClass::RV
             && stop_distance(aj.state.speed_mps, -b_max, self.sc.response_time_s, b_max)
-                <= self.room_to_line(j, start_j)
+                <= self.room_to_edge(j, start_j)
     }
 
     /// The cap on `j` at one area where `i` leads and leaves at `t_exit_i` (s from now):
@@ -593,8 +626,11 @@ impl Rules<'_> {
     ///   earlier than `i`'s exit plus the gap (`Gap`);
     /// - `j` can still stop otherwise: keep that ability with b_safe until `i` has left
     ///   (`Yield`);
-    /// - `j` cannot stop: arrive no earlier than the exit plus the gap without stopping in the
-    ///   zone (`Gap`), and if no braking within b_max achieves it, brake at b_max (`Emergency`).
+    /// - `j` cannot stop before the zone: arrive no earlier than the exit plus the gap without
+    ///   going below the in-zone floor (`Gap`); where no such speed exists, slow down so as to
+    ///   keep the ability to stop before the contested area itself with b_safe
+    ///   (`YieldInZone`: stop-ability is judged at the area, not at the zone entry); and only
+    ///   when even that is lost, brake at b_max (`Emergency`).
     fn area_cap(&self, j: usize, i: usize, area: &Area, t_exit_i: f64) -> (f64, OverrideReason) {
         let sc = self.sc;
         let aj = self.agent(j);
@@ -612,7 +648,14 @@ impl Rules<'_> {
             return (a, OverrideReason::Gap { other, point });
         }
         if can_stop {
-            let room = self.room_to_line(j, area.start_j);
+            // Stop at the line if b_safe still can, else (it crept past) before the edge.
+            let line = self.room_to_line(j, area.start_j);
+            let safe_stop = stop_distance(vj, -sc.brake_mps2, sc.response_time_s, sc.brake_mps2);
+            let room = if safe_stop <= line {
+                line
+            } else {
+                self.room_to_edge(j, area.start_j)
+            };
             let a = largest(-b_max, self.accel_max(), |a| {
                 stop_distance(vj, a, sc.response_time_s, sc.brake_mps2) <= room
             })
@@ -621,9 +664,16 @@ impl Rules<'_> {
         }
         let floor = self.floor(j);
         let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, floor) >= need;
-        match largest(-b_max, self.accel_max(), ok) {
-            Some(a) => (a, OverrideReason::Gap { other, point }),
-            None if vj < 0.05 => (self.hold(j), OverrideReason::Gap { other, point }),
+        if let Some(a) = largest(-b_max, self.accel_max(), ok) {
+            return (a, OverrideReason::Gap { other, point });
+        }
+        if vj < 0.05 {
+            return (self.hold(j), OverrideReason::Gap { other, point });
+        }
+        let room = area.start_j - sc.stop_margin_m - sc.in_zone_stop_margin_m - aj.s_m;
+        let keeps_stop = |a: f64| stop_distance(vj, a, sc.response_time_s, sc.brake_mps2) <= room;
+        match largest(-sc.brake_mps2, self.accel_max(), keeps_stop) {
+            Some(a) => (a, OverrideReason::YieldInZone { other, point }),
             None => (-b_max, OverrideReason::Emergency { other }),
         }
     }
@@ -708,24 +758,35 @@ impl Rules<'_> {
         for r in &binding {
             match r {
                 OverrideReason::Yield { .. } => report.yields += 1,
+                OverrideReason::YieldInZone { .. } => report.in_zone_yields += 1,
                 OverrideReason::Gap { .. } => report.gaps += 1,
                 OverrideReason::Following { .. } => report.following += 1,
                 OverrideReason::Emergency { .. } | OverrideReason::NonCompliant => {}
             }
         }
-        let emergency = binding
-            .iter()
-            .any(|r| matches!(r, OverrideReason::Emergency { .. }));
+        let period = self.config.tick.period_s();
+        let below_floor = self.agent(j).state.speed_mps + a * period < self.sc.cz_min_speed_mps;
+        let emergency = binding.iter().any(|r| match r {
+            OverrideReason::Emergency { .. } => true,
+            OverrideReason::YieldInZone { .. } => below_floor,
+            _ => false,
+        });
         if emergency && !self.obstacle[j] {
             report.emergencies += 1;
         }
-        let period = self.config.tick.period_s();
         let jerk_floor = self.agent(j).accel_prev_mps2 - self.config.limits.jerk_max_mps3 * period;
         if a < jerk_floor - 1e-9 {
             report.comfort_exceedances += 1;
         }
         (a, binding)
     }
+}
+
+/// The commands decided so far this tick (in priority order), and the least speed each
+/// vehicle is counted on to keep.
+struct Decided {
+    accel_mps2: Vec<f64>,
+    floor_mps: Vec<f64>,
 }
 
 /// One conflict area as `j` sees it: where its stretch starts on `j`'s route, and the point.

@@ -21,7 +21,9 @@ fn engine(mode: GameMode) -> Engine {
 fn game_only(mode: GameMode) -> Engine {
     let mut c = Config::default();
     c.game.mode = mode;
+    // The game alone: no supervisor and no order planner capping its accelerations.
     c.safety.enabled = false;
+    c.schedule.game_slots = false;
     Engine::new(c).unwrap()
 }
 
@@ -156,12 +158,15 @@ fn every_paper_case_runs_in_every_mode_within_the_limits() {
 
 #[test]
 fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
+    let (mut checked, mut ticks) = (0, 0);
     for name in paper_case_names() {
         for (_, _, out) in trajectory_of(game_only(GameMode::Grand), &name, 30) {
+            ticks += 1;
             let players: Vec<_> = out.decisions.iter().filter(|d| d.player).collect();
-            if players.iter().any(|d| d.fallback != Fallback::None) {
+            if players.is_empty() || players.iter().any(|d| d.fallback != Fallback::None) {
                 continue;
             }
+            checked += 1;
             let grand: f64 = players.iter().map(|d| d.cost).sum();
             let nc: f64 = players.iter().map(|d| d.standalone_cost.unwrap()).sum();
             assert!(
@@ -171,6 +176,11 @@ fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
             );
         }
     }
+    // Ticks with a fallback are skipped; most must still be checked.
+    assert!(
+        checked * 2 >= ticks,
+        "only {checked} of {ticks} ticks were checked"
+    );
 }
 
 /// In the noncooperative equilibrium no vehicle can lower its own cost (with its constraint
@@ -178,6 +188,7 @@ fn grand_coalition_costs_no_more_in_total_than_the_noncooperative_game() {
 #[test]
 fn noncooperative_solution_is_an_equilibrium() {
     let penalty = Config::default().game.slack_penalty;
+    let (mut checked, mut decisions) = (0, 0);
     for name in ["paper-case1-b", "paper-case2", "paper-case3"] {
         for (before, snap, out) in trajectory_of(game_only(GameMode::Noncooperative), name, 25)
             .into_iter()
@@ -189,9 +200,11 @@ fn noncooperative_solution_is_an_equilibrium() {
                 .map(|d| [d.accel_mps2, d.steer_rad])
                 .collect();
             for (k, d) in out.decisions.iter().enumerate() {
+                decisions += 1;
                 if d.fallback != Fallback::None {
                     continue;
                 }
+                checked += 1;
                 let at = |u: [f64; 2]| {
                     let c = before
                         .unilateral_cost(&snap, &decided, &d.vehicle_id, u)
@@ -222,6 +235,11 @@ fn noncooperative_solution_is_an_equilibrium() {
             }
         }
     }
+    // Decisions with a fallback are not the equilibrium's; most must still be checked.
+    assert!(
+        checked * 2 >= decisions,
+        "only {checked} of {decisions} decisions were checked"
+    );
 }
 
 #[test]
