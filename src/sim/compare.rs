@@ -52,6 +52,9 @@ pub struct CompareRow {
     /// Standard error of the mean over seeds; none with a single seed.
     pub throughput_vph_se: Option<f64>,
     pub delay_s: DelayRow,
+    /// Pooled mean delay of the aggressive vehicles (κ > `AGGRESSIVE_KAPPA`) that arrived after
+    /// the warm-up and left; none if there were none.
+    pub aggressive_delay_s: Option<f64>,
     pub los: Option<&'static str>,
     pub conflicts_per_1000_vehicles: f64,
     pub min_ttc_s: Option<f64>,
@@ -91,6 +94,7 @@ struct Digest {
     throughput_vph: f64,
     delay_mean_s: Option<f64>,
     delays_s: Vec<f64>,
+    aggressive_delays_s: Vec<f64>,
     arrived: u32,
     waiting_after_warmup: u32,
     conflicts: u32,
@@ -110,6 +114,9 @@ struct Digest {
     simulated_s: f64,
     wall_s: f64,
 }
+
+/// Vehicles above this aggressiveness count as aggressive in `CompareRow::aggressive_delay_s`.
+pub const AGGRESSIVE_KAPPA: f64 = 0.4;
 
 /// Runs every mode × demand × seed; `progress(done, total)` after each run.
 pub fn compare(
@@ -132,16 +139,21 @@ pub fn compare(
         let job = (demand, seed, spec.lossy);
         let r = run_job(config, &x, &spec.scenario, &base, spec.duration_s, job)?;
         Ok(r.map(|r| {
-            let delays_s = r
-                .vehicles
-                .iter()
-                .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
+            let counted = || {
+                r.vehicles
+                    .iter()
+                    .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
+            };
+            let delays_s = counted().map(|v| v.delay_s).collect();
+            let aggressive_delays_s = counted()
+                .filter(|v| v.kappa > AGGRESSIVE_KAPPA)
                 .map(|v| v.delay_s)
                 .collect();
             Digest {
                 throughput_vph: r.throughput_vph,
                 delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
                 delays_s,
+                aggressive_delays_s,
                 arrived: r.arrived_after_warmup,
                 waiting_after_warmup: r.waiting_after_warmup,
                 conflicts: r.conflicts,
@@ -206,6 +218,12 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         .flat_map(|g| g.delays_s.iter().copied())
         .collect();
     pooled.sort_by(f64::total_cmp);
+    let aggressive: Vec<f64> = runs
+        .iter()
+        .flat_map(|g| g.aggressive_delays_s.iter().copied())
+        .collect();
+    let aggressive_delay_s =
+        (!aggressive.is_empty()).then(|| aggressive.iter().sum::<f64>() / aggressive.len() as f64);
     let arrived = sum(|g| g.arrived);
     let waiting = sum(|g| g.waiting_after_warmup);
     // As for one run (`steady_state`): the share of the pooled demand left unserved,
@@ -243,6 +261,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
                 nearest_rank(&pooled, 0.95)
             },
         },
+        aggressive_delay_s,
         los,
         conflicts_per_1000_vehicles: if present > 0 {
             1000.0 * f64::from(sum(|g| g.conflicts)) / f64::from(present)

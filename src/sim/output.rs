@@ -432,13 +432,14 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
     };
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
         "mode",
         "demand",
         "seeds",
         "throughput",
         "delay mean",
         "delay95",
+        "aggr dly",
         "LOS",
         "confl/1000",
         "min PET",
@@ -451,19 +452,20 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
     );
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
-        "", "veh/h", "", "veh/h", "s", "s", "", "", "s", "", "", "", "veh", "ms", "x"
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "s", "", "", "s", "", "", "", "veh", "ms", "x"
     );
     for r in &s.results {
         let _ = writeln!(
             o,
-            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>4} {:>10.1} {:>7} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
             pm(r.throughput_vph, r.throughput_vph_se, 0),
             pm(r.delay_s.mean, r.delay_s.mean_se, 1),
             r.delay_s.p95,
+            r.aggressive_delay_s.map_or("-".to_string(), |v| format!("{v:.1}")),
             r.los.unwrap_or("-"),
             r.conflicts_per_1000_vehicles,
             r.min_pet_s.map_or("-".to_string(), |v| format!("{v:.2}")),
