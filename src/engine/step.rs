@@ -1,9 +1,19 @@
 //! [`Engine::step`]: one decision round (docs/MODEL.md §7, steps 2–4) as a pure function of the
 //! snapshot, the engine's persistent state (warm starts and previous commands) and the
 //! configuration.
+//!
+//! A tick runs in stages, one rule each, in this order: `prepare` (agents in vehicle-id order,
+//! players, decisions fixed before the game) → `propose` (a baseline's commands, or the
+//! noncooperative equilibrium and with it every vehicle's standalone cost) → `coalition` (the
+//! mode's game, the fuzzy Shapley allocation, its verification and the fallbacks) →
+//! `safe_commands` (the safety layer's own command where there is no solution to use) →
+//! `plan_slots` (the `schedule.game_slots` experiment) → `supervise_stage` → `decisions` →
+//! `remember` (previous commands and warm starts) → `tick_report`. The order is part of the
+//! behaviour: the stages share one solve budget, and the schedule's, the supervisor's and the
+//! memory's state change in it.
 
 use super::aggressiveness::participation_in;
-use super::allocation::{fuzzy_shapley, verify};
+use super::allocation::{fuzzy_shapley, verify, Verification};
 use super::best_response::Violation;
 use super::cost::{Agent, CostModel, Pred};
 use super::decision::{
@@ -11,13 +21,13 @@ use super::decision::{
 };
 use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, SolveStatus};
 use super::geometry::Intersection;
-use super::roles::{assign_roles, is_player_class, make_agent};
+use super::roles::{assign_roles, is_player_class, make_agent, GateCounts};
 use super::safe_command::{lane_keeping_steer, safe_accel};
 use super::schedule::{fcfs, game_slots, Context, OrderObjective, Proposal, ScheduleState};
 use super::signal::{signal_commands, SignalPlan};
 use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
 use super::supervisor::{
-    distance_during, supervise, SupervisorInput, SupervisorReport, SupervisorState,
+    distance_during, supervise, Supervision, SupervisorInput, SupervisorReport, SupervisorState,
 };
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
@@ -46,7 +56,7 @@ struct Prepared {
     s_least: Vec<f64>,
     over_capacity: Vec<bool>,
     in_zone: Vec<bool>,
-    gates: super::roles::GateCounts,
+    gates: GateCounts,
 }
 
 /// A vehicle's own cost under a unilateral change of its decision.
@@ -224,12 +234,6 @@ impl Engine {
         let mut in_zone = Vec::with_capacity(order.len());
         for &vi in &order {
             let r = &snapshot.vehicles[vi];
-            let params = VehicleParams {
-                front_axle_m: config.vehicle.front_axle_m,
-                rear_axle_m: config.vehicle.rear_axle_m,
-                length_m: r.length_m.unwrap_or(config.vehicle.length_m),
-                width_m: r.width_m.unwrap_or(config.vehicle.width_m),
-            };
             // A stale vehicle comes as it was reported (`reckoning_horizon_s`), and stays
             // there for roles and its own (safe) command. The supervisor bounds the rest: for
             // everyone else it is at least where braking at b_max since the report would have
@@ -241,21 +245,7 @@ impl Engine {
                 speed_mps: r.speed_mps.min(config.limits.speed_max_mps),
             };
             let is_stale = r.report_age_ms > f64::from(config.tick.stale_after_ms);
-            let a_prev = self
-                .memory
-                .get(&r.id)
-                .map_or(r.accel_mps2, |m| m.accel_mps2);
-            let agent = make_agent(
-                config,
-                x,
-                vi,
-                routes[vi],
-                params,
-                state,
-                r.steer_rad,
-                r.kappa,
-                a_prev,
-            );
+            let agent = self.agent_of(r, vi, routes[vi], state);
             s_least.push(if is_stale {
                 agent.s_m
                     + distance_during(
@@ -270,53 +260,10 @@ impl Engine {
             in_zone.push(x.in_decision_zone(state.position()));
             agents.push(agent);
         }
-        let n = agents.len();
-
-        // Players: RVs and PVs in the decision zone with fresh reports, nearest the conflict
-        // zone first when there are more than the game may hold.
-        let mut candidates: Vec<usize> = (0..n)
-            .filter(|&i| in_zone[i] && !stale[i] && is_player_class(agents[i].class))
-            .collect();
-        let to_cz = |a: &Agent| (x.routes[a.route].cz_entry_s_m - a.s_m).max(0.0);
-        candidates.sort_by(|&a, &b| {
-            to_cz(&agents[a])
-                .total_cmp(&to_cz(&agents[b]))
-                .then(a.cmp(&b))
-        });
-        let max_players = config.game.max_players as usize;
-        let over: Vec<usize> = candidates.split_off(candidates.len().min(max_players));
-        let mut is_player = vec![false; n];
-        for &i in &candidates {
-            is_player[i] = true;
-        }
-        let mut over_capacity = vec![false; n];
-        for &i in &over {
-            over_capacity[i] = true;
-        }
-        for i in 0..n {
-            if stale[i] || over_capacity[i] {
-                // Held vehicles are predicted doing what they report; they get safe commands.
-                let r = &snapshot.vehicles[agents[i].vehicle];
-                agents[i].fixed = Some([r.accel_mps2, r.steer_rad]);
-            } else if !in_zone[i] {
-                // Outside the decision zone a vehicle is no player and has nobody to negotiate
-                // with: it cruises (towards the speed limit within the jerk limit, keeping its
-                // lane) and the supervisor keeps its following distance. Solving it in the game
-                // would cost a best response per sweep for nothing.
-                let a = &agents[i];
-                let accel = if a.state.speed_mps < config.limits.speed_max_mps - 0.05 {
-                    a.accel_box
-                        .1
-                        .min(config.safety.rss_accel_max_mps2)
-                        .max(a.accel_box.0)
-                } else {
-                    0.0f64.clamp(a.accel_box.0, a.accel_box.1)
-                };
-                agents[i].fixed = Some([accel, lane_keeping_steer(x, a)]);
-            }
-        }
+        let (is_player, over_capacity) = self.choose_players(&agents, &stale, &in_zone);
+        self.fix_before_game(snapshot, &mut agents, &stale, &over_capacity, &in_zone);
         let gates = assign_roles(config, x, &mut agents, &is_player);
-        let players = (0..n).filter(|&i| is_player[i]).collect();
+        let players = (0..agents.len()).filter(|&i| is_player[i]).collect();
         Ok(Prepared {
             agents,
             is_player,
@@ -327,6 +274,105 @@ impl Engine {
             in_zone,
             gates,
         })
+    }
+
+    /// The agent (without roles) of report `r`, snapshot index `vi`, at `state`: its own
+    /// dimensions where it reports them, and last tick's command as the jerk limit's
+    /// reference (its reported acceleration when the engine has not commanded it yet).
+    fn agent_of(&self, r: &VehicleReport, vi: usize, route: usize, state: State) -> Agent {
+        let config = &self.config;
+        let params = VehicleParams {
+            front_axle_m: config.vehicle.front_axle_m,
+            rear_axle_m: config.vehicle.rear_axle_m,
+            length_m: r.length_m.unwrap_or(config.vehicle.length_m),
+            width_m: r.width_m.unwrap_or(config.vehicle.width_m),
+        };
+        let a_prev = self
+            .memory
+            .get(&r.id)
+            .map_or(r.accel_mps2, |m| m.accel_mps2);
+        make_agent(
+            config,
+            &self.intersection,
+            vi,
+            route,
+            params,
+            state,
+            r.steer_rad,
+            r.kappa,
+            a_prev,
+        )
+    }
+
+    /// Players: RVs and PVs in the decision zone with fresh reports, nearest the conflict
+    /// zone first when there are more than the game may hold; the rest of those are over
+    /// capacity. Returns (is_player, over_capacity), one per agent.
+    fn choose_players(
+        &self,
+        agents: &[Agent],
+        stale: &[bool],
+        in_zone: &[bool],
+    ) -> (Vec<bool>, Vec<bool>) {
+        let x = &self.intersection;
+        let n = agents.len();
+        let mut candidates: Vec<usize> = (0..n)
+            .filter(|&i| in_zone[i] && !stale[i] && is_player_class(agents[i].class))
+            .collect();
+        let to_cz = |a: &Agent| (x.routes[a.route].cz_entry_s_m - a.s_m).max(0.0);
+        candidates.sort_by(|&a, &b| {
+            to_cz(&agents[a])
+                .total_cmp(&to_cz(&agents[b]))
+                .then(a.cmp(&b))
+        });
+        let max_players = self.config.game.max_players as usize;
+        let over: Vec<usize> = candidates.split_off(candidates.len().min(max_players));
+        let mut is_player = vec![false; n];
+        for &i in &candidates {
+            is_player[i] = true;
+        }
+        let mut over_capacity = vec![false; n];
+        for &i in &over {
+            over_capacity[i] = true;
+        }
+        (is_player, over_capacity)
+    }
+
+    /// The decisions fixed before the game (`Agent::fixed`): held vehicles (stale, over
+    /// capacity) and those outside the decision zone.
+    fn fix_before_game(
+        &self,
+        snapshot: &Snapshot,
+        agents: &mut [Agent],
+        stale: &[bool],
+        over_capacity: &[bool],
+        in_zone: &[bool],
+    ) {
+        for i in 0..agents.len() {
+            if stale[i] || over_capacity[i] {
+                // Held vehicles are predicted doing what they report; they get safe commands.
+                let r = &snapshot.vehicles[agents[i].vehicle];
+                agents[i].fixed = Some([r.accel_mps2, r.steer_rad]);
+            } else if !in_zone[i] {
+                agents[i].fixed = Some(self.cruise(&agents[i]));
+            }
+        }
+    }
+
+    /// Outside the decision zone a vehicle is no player and has nobody to negotiate with: it
+    /// cruises (towards the speed limit within the jerk limit, keeping its lane) and the
+    /// supervisor keeps its following distance. Solving it in the game would cost a best
+    /// response per sweep for nothing.
+    fn cruise(&self, a: &Agent) -> [f64; 2] {
+        let config = &self.config;
+        let accel = if a.state.speed_mps < config.limits.speed_max_mps - 0.05 {
+            a.accel_box
+                .1
+                .min(config.safety.rss_accel_max_mps2)
+                .max(a.accel_box.0)
+        } else {
+            0.0f64.clamp(a.accel_box.0, a.accel_box.1)
+        };
+        [accel, lane_keeping_steer(&self.intersection, a)]
     }
 
     /// A vehicle's own cost V^i and constraint violation if it alone changed its decision to
@@ -383,12 +429,79 @@ impl Engine {
         Ok(out)
     }
 
-    /// [`Engine::step`] on a snapshot whose every vehicle is usable.
+    /// [`Engine::step`] on a snapshot whose every vehicle is usable: the stages in order (see
+    /// the module's documentation).
     fn step_usable(
         &mut self,
         snapshot: &Snapshot,
         budget: &mut dyn Budget,
     ) -> Result<TickOutput, SnapshotError> {
+        let t = Tick::new(
+            &self.config,
+            &self.intersection,
+            snapshot,
+            self.prepare(snapshot)?,
+        );
+        // A baseline policy proposes instead of the game; nobody plays (`Tick::new`).
+        let policy = (!t.mode.is_game())
+            .then(|| propose_by_policy(&t, &mut self.schedule, self.signal.as_ref()));
+        let start_nc = warm_starts(&self.memory, &t, |m| m.u_noncooperative);
+        let start_mode = warm_starts(&self.memory, &t, |m| m.u_mode);
+        let mut solver = Solver::new(budget);
+        let nc = propose(&t, &mut solver, policy.as_ref(), &start_nc);
+        let v_s = t.costs(&nc.preds);
+        let mut settled = coalition(&t, &mut solver, &nc, &v_s, &start_mode);
+        let mut u = safe_commands(&t, &mut settled);
+        let planned = plan_slots(&t, &mut self.schedule, &settled.p);
+        if let Some(plan) = &planned {
+            hold_to_slots(&t, plan, &settled.fallback, &mut u);
+        }
+        let order = policy
+            .as_ref()
+            .or(planned.as_ref())
+            .map(|pr| pr.order.as_slice());
+        let (supervision, safety) =
+            supervise_stage(&t, &mut self.supervisor, &settled.p, order, &mut u);
+        // The decisions sent, with their predictions and constraint values.
+        let sent = solution_at(&t.model, &t.agents, u);
+        let decisions = decisions(&t, &sent, &settled, &v_s, supervision.as_deref());
+        remember(&mut self.memory, &t, &sent.u, &settled, &nc);
+        let report = tick_report(&t, settled, &solver, &sent.violations, safety);
+        Ok(TickOutput { decisions, report })
+    }
+}
+
+/// One tick's fixed facts, read by every stage: the agents with their frozen roles and the
+/// models to evaluate them. A stage that changes the engine's state (schedule, supervisor,
+/// memory) is given that part of it besides.
+struct Tick<'a> {
+    config: &'a Config,
+    x: &'a Intersection,
+    model: CostModel<'a>,
+    mode: GameMode,
+    snapshot: &'a Snapshot,
+    agents: Vec<Agent>,
+    is_player: Vec<bool>,
+    players: Vec<usize>,
+    stale: Vec<bool>,
+    s_least: Vec<f64>,
+    over_capacity: Vec<bool>,
+    in_zone: Vec<bool>,
+    /// Decisions fixed before the game: held vehicles (stale, over capacity) and those
+    /// cruising outside the decision zone.
+    held: Vec<bool>,
+    gates: GateCounts,
+}
+
+impl<'a> Tick<'a> {
+    /// The tick of `prepared`. In a baseline mode (`fcfs`, `signal`) nobody plays: the policy
+    /// proposes instead of the game.
+    fn new(
+        config: &'a Config,
+        x: &'a Intersection,
+        snapshot: &'a Snapshot,
+        prepared: Prepared,
+    ) -> Self {
         let Prepared {
             agents,
             is_player,
@@ -398,403 +511,607 @@ impl Engine {
             over_capacity,
             in_zone,
             gates,
-        } = self.prepare(snapshot)?;
-        let held: Vec<bool> = (0..agents.len())
-            .map(|i| agents[i].fixed.is_some())
-            .collect();
-        // A baseline policy proposes instead of the game; nobody plays.
-        let policy = (!self.config.game.mode.is_game())
-            .then(|| self.propose_by_policy(snapshot, &agents, &held, &in_zone));
-        let (is_player, players) = if policy.is_some() {
+        } = prepared;
+        let held = agents.iter().map(|a| a.fixed.is_some()).collect();
+        let (is_player, players) = if !config.game.mode.is_game() {
             (vec![false; agents.len()], Vec::new())
         } else {
             (is_player, players)
         };
-        let config = &self.config;
-        let x = &self.intersection;
-        let model = CostModel::new(config, x);
-        let mode = config.game.mode;
-        let n = agents.len();
-
-        // Warm starts.
-        let default_u = |a: &Agent| {
-            [
-                a.accel_prev_mps2.clamp(a.accel_box.0, a.accel_box.1),
-                lane_keeping_steer(x, a),
-            ]
-        };
-        let id_of = |i: usize| snapshot.vehicles[agents[i].vehicle].id.as_str();
-        let start_nc: Vec<[f64; 2]> = (0..n)
-            .map(|i| {
-                self.memory
-                    .get(id_of(i))
-                    .map_or_else(|| default_u(&agents[i]), |m| m.u_noncooperative)
-            })
-            .collect();
-        let start_mode: Vec<[f64; 2]> = (0..n)
-            .map(|i| {
-                self.memory
-                    .get(id_of(i))
-                    .map_or_else(|| default_u(&agents[i]), |m| m.u_mode)
-            })
-            .collect();
-
-        let mut stats = SolveStats::default();
-        let mut games = 0u32;
-        let mut solve = |p: &[f64], start: &[[f64; 2]]| {
-            let sol = solve_game(
-                &model,
-                &agents,
-                &objectives(&agents, &is_player, p),
-                start,
-                budget,
-            );
-            games += 1;
-            stats.add(&sol.stats);
-            sol
-        };
-        let nc = match &policy {
-            Some(proposal) => {
-                let u: Vec<[f64; 2]> = (0..n)
-                    .map(|i| {
-                        let a = &agents[i];
-                        let accel = proposal.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
-                        [accel, lane_keeping_steer(x, a)]
-                    })
-                    .collect();
-                solution_at(&model, &agents, u)
-            }
-            None => solve(&vec![0.0; n], &start_nc),
-        };
-        let tol = config.game.feasibility_tolerance;
-        let costs =
-            |s: &[Pred]| -> Vec<f64> { (0..n).map(|i| model.cost(&agents, s, i)).collect() };
-        let v_s = costs(&nc.preds);
-
-        let mut p: Vec<f64> = (0..n)
-            .map(|i| {
-                if is_player[i] {
-                    participation_in(mode, agents[i].kappa)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let mut fallback = vec![Fallback::None; n];
-        let mut reason: Vec<Option<String>> = vec![None; n];
-        let mut verification = None;
-        let mut allocated: Vec<Option<f64>> = vec![None; n];
-        for &i in &players {
-            allocated[i] = Some(v_s[i]);
-        }
-        let mut chosen = nc.clone();
-        let mut mode_warm: Option<Vec<[f64; 2]>> = None;
-        let mut status = nc.status;
-        let mut residual = nc.residual;
-        if mode.is_game() && mode != GameMode::Noncooperative && !players.is_empty() {
-            // Allocation, verification and the vehicles that fail them (Algorithm 1, step 21).
-            // A vehicle fails when its allocation breaks individual rationality or when the
-            // coalition's solution leaves it less safe than the noncooperative one (a TTC
-            // violation both share is physics, not a failure of the coalition). Everyone fails
-            // when the solve failed or the coalition as a whole is not superadditive.
-            let assess = |sol: &GameSolution, p: &[f64]| {
-                let v_g = costs(&sol.preds);
-                let pp: Vec<f64> = players.iter().map(|&i| p[i]).collect();
-                let vg: Vec<f64> = players.iter().map(|&i| v_g[i]).collect();
-                let vs: Vec<f64> = players.iter().map(|&i| v_s[i]).collect();
-                let h = fuzzy_shapley(&pp, &vg, &vs);
-                let ver = verify(&pp, &vg, &vs, &h, config.game.verification_tolerance);
-                let (failing, why): (Vec<usize>, &str) = if sol.status == SolveStatus::Failed {
-                    (players.clone(), "the game's solve failed")
-                } else if !ver.superadditive || !ver.collective_ok {
-                    (players.clone(), "the coalition is not superadditive")
-                } else {
-                    let mut f: Vec<usize> = ver
-                        .individual_failures
-                        .iter()
-                        .map(|&k| players[k])
-                        .collect();
-                    let less_safe: Vec<usize> = players
-                        .iter()
-                        .copied()
-                        .filter(|&i| sol.violations[i].safety() > nc.violations[i].safety() + tol)
-                        .collect();
-                    let why = if f.is_empty() && !less_safe.is_empty() {
-                        "the coalition's solution is less safe for this vehicle"
-                    } else {
-                        "individual rationality failed"
-                    };
-                    f.extend(less_safe);
-                    f.sort_unstable();
-                    f.dedup();
-                    (f, why)
-                };
-                (h, ver, failing, why)
-            };
-            let game = solve(&p, &start_mode);
-            mode_warm = Some(game.u.clone());
-            status = game.status;
-            residual = game.residual;
-            let (h, ver, failing, why) = assess(&game, &p);
-            verification = Some(ver);
-            if failing.is_empty() {
-                for (k, &i) in players.iter().enumerate() {
-                    allocated[i] = Some(h[k]);
-                }
-                chosen = game;
-            } else {
-                // The failing vehicles get p_i = 0 and the game is solved again; if that
-                // still fails, everyone falls back to the noncooperative equilibrium.
-                let mut retried = None;
-                if failing.len() < players.len() {
-                    let mut p2 = p.clone();
-                    for &i in &failing {
-                        p2[i] = 0.0;
-                    }
-                    let again = solve(&p2, &game.u);
-                    let (h2, _, failing2, _) = assess(&again, &p2);
-                    if failing2.is_empty() {
-                        retried = Some((again, h2, p2));
-                    }
-                }
-                match retried {
-                    Some((again, h2, p2)) => {
-                        for (k, &i) in players.iter().enumerate() {
-                            allocated[i] = Some(h2[k]);
-                        }
-                        for &i in &failing {
-                            fallback[i] = Fallback::PZero;
-                            reason[i] = Some(why.to_string());
-                        }
-                        status = again.status;
-                        residual = again.residual;
-                        p = p2;
-                        chosen = again;
-                    }
-                    None => {
-                        for &i in &players {
-                            p[i] = 0.0;
-                            fallback[i] = Fallback::Noncooperative;
-                            reason[i] = Some(why.to_string());
-                        }
-                    }
-                }
-            }
-        }
-
-        // The safety layer's own command where there is no solution to use: held vehicles
-        // (stale, over capacity) and every vehicle when even the noncooperative solve failed.
-        let mut u = chosen.u.clone();
-        let mut counts = FallbackCounts::default();
-        let failed = chosen.status == SolveStatus::Failed;
-        for i in 0..n {
-            let why = if stale[i] {
-                Some("stale report")
-            } else if over_capacity[i] {
-                Some("more players than game.max_players")
-            } else if failed {
-                Some("the solver failed")
-            } else {
-                None
-            };
-            if let Some(why) = why {
-                fallback[i] = Fallback::SafeStop;
-                reason[i] = Some(why.to_string());
-                let steer = if held[i] || failed || !u[i][1].is_finite() {
-                    lane_keeping_steer(x, &agents[i])
-                } else {
-                    u[i][1]
-                };
-                u[i] = [
-                    safe_accel(config, x, &agents, i, &chosen.violations[i]),
-                    steer,
-                ];
-            }
-            match fallback[i] {
-                Fallback::None => {}
-                Fallback::PZero => counts.p_zero += 1,
-                Fallback::Noncooperative => counts.noncooperative += 1,
-                Fallback::SafeStop => counts.safe_stop += 1,
-            }
-        }
-
-        // Experiment (`schedule.game_slots`): the game's modes plan conflict-area slots in an
-        // order their objective prefers; a vehicle that must wait is held to its slot's profile
-        // and the supervisor keeps that order.
-        let planned = (mode.is_game() && config.schedule.game_slots).then(|| {
-            let objective = if mode == GameMode::Noncooperative {
-                OrderObjective::Claim
-            } else {
-                OrderObjective::Weighted
-            };
-            let ids: Vec<&str> = (0..n).map(id_of).collect();
-            let cx = Context {
-                config,
-                x,
-                agents: &agents,
-                ids: &ids,
-                held: &held,
-                in_zone: &in_zone,
-            };
-            game_slots(&cx, &mut self.schedule, objective, &p)
-        });
-        if let Some(plan) = &planned {
-            for i in 0..n {
-                if plan.planned_arrival_s[i].is_some() && fallback[i] != Fallback::SafeStop {
-                    let a = &agents[i];
-                    let slot = plan.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
-                    u[i][0] = u[i][0].min(slot);
-                }
-            }
-        }
-        let policy_order = policy
-            .as_ref()
-            .or(planned.as_ref())
-            .map(|pr| pr.order.as_slice());
-
-        // The safety supervisor disposes of what the game proposed.
-        let mut supervision = None;
-        let mut safety = SupervisorReport::default();
-        if config.safety.enabled {
-            let ids: Vec<&str> = (0..n).map(id_of).collect();
-            let ages: Vec<f64> = (0..n)
-                .map(|i| snapshot.vehicles[agents[i].vehicle].report_age_ms / 1000.0)
-                .collect();
-            let reported: Vec<f64> = (0..n)
-                .map(|i| snapshot.vehicles[agents[i].vehicle].accel_mps2)
-                .collect();
-            let accel: Vec<f64> = u.iter().map(|v| v[0]).collect();
-            let ghost: Vec<bool> = (0..n)
-                .map(|i| snapshot.vehicles[agents[i].vehicle].ghost)
-                .collect();
-            let input = SupervisorInput {
-                agents: &agents,
-                ids: &ids,
-                stale: &stale,
-                s_least_m: &s_least,
-                ghost: &ghost,
-                report_age_s: &ages,
-                reported_accel_mps2: &reported,
-                now_s: snapshot.tick as f64 * config.tick.period_s(),
-                participation: &p,
-                order: policy_order,
-            };
-            let (sup, rep) = supervise(config, x, &input, &accel, &mut self.supervisor);
-            for i in 0..n {
-                u[i][0] = sup[i].accel_mps2;
-            }
-            safety = rep;
-            supervision = Some(sup);
-        }
-
-        // The decisions and their costs at the decisions actually sent.
-        let preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
-        let final_cost = costs(&preds);
-        let violations: Vec<Violation> = (0..n)
-            .map(|i| super::best_response::current_violation(&model, &agents, &preds, i, u[i]))
-            .collect();
-        let decisions: Vec<Decision> = (0..n)
-            .map(|i| {
-                let a = &agents[i];
-                Decision {
-                    vehicle_id: id_of(i).to_string(),
-                    accel_mps2: u[i][0],
-                    steer_rad: u[i][1],
-                    class: a.class,
-                    player: is_player[i],
-                    participation: p[i],
-                    fallback: fallback[i],
-                    reason: reason[i].clone(),
-                    cost: final_cost[i],
-                    allocated_cost: allocated[i],
-                    standalone_cost: is_player[i].then_some(v_s[i]),
-                    leader: a.leader.map(|l| id_of(l.agent).to_string()),
-                    conflict: a.conflict.map(|c| ConflictRef {
-                        vehicle_id: id_of(c.agent).to_string(),
-                        point: x.conflict_points[c.point].point,
-                    }),
-                    route_s_m: a.s_m,
-                    lateral_error_m: a.lateral_m,
-                    stale: stale[i],
-                    priority: supervision.as_ref().map(|s| s[i].priority),
-                    committed: supervision.as_ref().is_some_and(|s| s[i].committed),
-                    overrides: supervision
-                        .as_ref()
-                        .map_or_else(Vec::new, |s| s[i].reasons.clone()),
-                    isolated: false,
-                }
-            })
-            .collect();
-
-        // Persistent state: previous commands and warm starts (the mode's own solution, even
-        // when a fallback was sent, so the next tick starts where this one's game ended).
-        let present: BTreeSet<&str> = (0..n).map(id_of).collect();
-        self.memory.retain(|id, _| present.contains(id.as_str()));
-        let mode_u = mode_warm.unwrap_or_else(|| nc.u.clone());
-        for i in 0..n {
-            self.memory.insert(
-                id_of(i).to_string(),
-                Memory {
-                    accel_mps2: u[i][0],
-                    u_mode: mode_u[i],
-                    u_noncooperative: nc.u[i],
-                },
-            );
-        }
-
-        let report = TickReport {
-            tick: snapshot.tick,
-            mode,
-            vehicles: n as u32,
-            players: players.len() as u32,
-            status,
-            residual,
-            stats,
-            games,
-            max_safety_violation: players
-                .iter()
-                .map(|&i| violations[i].safety())
-                .fold(0.0, f64::max),
-            max_tracking_violation: violations
-                .iter()
-                .map(Violation::tracking)
-                .fold(0.0, f64::max),
-            fallbacks: counts,
-            isolated: 0,
-            safety,
+        Tick {
+            config,
+            x,
+            model: CostModel::new(config, x),
+            mode: config.game.mode,
+            snapshot,
+            agents,
+            is_player,
+            players,
+            stale,
+            s_least,
+            over_capacity,
+            in_zone,
+            held,
             gates,
-            verification,
-        };
-        Ok(TickOutput { decisions, report })
+        }
     }
 
-    /// The baseline's proposal: `fcfs` slots or the `signal`'s go and stop commands.
-    fn propose_by_policy(
-        &mut self,
-        snapshot: &Snapshot,
-        agents: &[Agent],
-        held: &[bool],
-        in_zone: &[bool],
-    ) -> Proposal {
-        let ids: Vec<&str> = agents
-            .iter()
-            .map(|a| snapshot.vehicles[a.vehicle].id.as_str())
-            .collect();
-        let cx = Context {
-            config: &self.config,
-            x: &self.intersection,
-            agents,
-            ids: &ids,
-            held,
-            in_zone,
-        };
-        match (self.config.game.mode, self.signal.as_ref()) {
-            (GameMode::Signal, Some(plan)) => {
-                let now_s = snapshot.tick as f64 * self.config.tick.period_s();
-                signal_commands(&cx, plan, now_s)
-            }
-            _ => fcfs(&cx, &mut self.schedule),
+    fn n(&self) -> usize {
+        self.agents.len()
+    }
+
+    /// The report agent `i` was made from.
+    fn report_of(&self, i: usize) -> &'a VehicleReport {
+        &self.snapshot.vehicles[self.agents[i].vehicle]
+    }
+
+    fn id_of(&self, i: usize) -> &'a str {
+        self.report_of(i).id.as_str()
+    }
+
+    /// Every agent's id, in agent order.
+    fn ids(&self) -> Vec<&'a str> {
+        (0..self.n()).map(|i| self.id_of(i)).collect()
+    }
+
+    /// Every vehicle's own cost V^i at the predictions `preds`.
+    fn costs(&self, preds: &[Pred]) -> Vec<f64> {
+        (0..self.n())
+            .map(|i| self.model.cost(&self.agents, preds, i))
+            .collect()
+    }
+
+    /// Seconds on the engine's tick clock (tick × period).
+    fn now_s(&self) -> f64 {
+        self.snapshot.tick as f64 * self.config.tick.period_s()
+    }
+}
+
+/// The baseline's proposal: `fcfs` slots or the `signal`'s go and stop commands.
+fn propose_by_policy(
+    t: &Tick,
+    schedule: &mut ScheduleState,
+    signal: Option<&SignalPlan>,
+) -> Proposal {
+    let ids = t.ids();
+    let cx = Context {
+        config: t.config,
+        x: t.x,
+        agents: &t.agents,
+        ids: &ids,
+        held: &t.held,
+        in_zone: &t.in_zone,
+    };
+    match (t.mode, signal) {
+        (GameMode::Signal, Some(plan)) => signal_commands(&cx, plan, t.now_s()),
+        _ => fcfs(&cx, schedule),
+    }
+}
+
+/// Warm starts from the engine's memory (`pick` chooses which game's); a vehicle it does not
+/// remember starts from its previous acceleration in its box, keeping its lane.
+fn warm_starts(
+    memory: &BTreeMap<String, Memory>,
+    t: &Tick,
+    pick: impl Fn(&Memory) -> [f64; 2],
+) -> Vec<[f64; 2]> {
+    let default_u = |a: &Agent| {
+        [
+            a.accel_prev_mps2.clamp(a.accel_box.0, a.accel_box.1),
+            lane_keeping_steer(t.x, a),
+        ]
+    };
+    (0..t.n())
+        .map(|i| {
+            memory
+                .get(t.id_of(i))
+                .map_or_else(|| default_u(&t.agents[i]), &pick)
+        })
+        .collect()
+}
+
+/// Solves the tick's games on one budget and adds up their work for the report.
+struct Solver<'b> {
+    budget: &'b mut dyn Budget,
+    stats: SolveStats,
+    games: u32,
+}
+
+impl<'b> Solver<'b> {
+    fn new(budget: &'b mut dyn Budget) -> Self {
+        Solver {
+            budget,
+            stats: SolveStats::default(),
+            games: 0,
         }
+    }
+
+    /// The game with participation `p` (one per agent; only the players' count) from `start`.
+    fn solve(&mut self, t: &Tick, p: &[f64], start: &[[f64; 2]]) -> GameSolution {
+        let sol = solve_game(
+            &t.model,
+            &t.agents,
+            &objectives(&t.agents, &t.is_player, p),
+            start,
+            self.budget,
+        );
+        self.games += 1;
+        self.stats.add(&sol.stats);
+        sol
+    }
+}
+
+/// What every mode starts from: a baseline's commands as a solution (in their boxes, keeping
+/// the lane), or the noncooperative equilibrium (p ≡ 0), whose costs are every vehicle's
+/// standalone cost V_i^S.
+fn propose(
+    t: &Tick,
+    solver: &mut Solver,
+    policy: Option<&Proposal>,
+    start_nc: &[[f64; 2]],
+) -> GameSolution {
+    match policy {
+        Some(proposal) => {
+            let u: Vec<[f64; 2]> = (0..t.n())
+                .map(|i| {
+                    let a = &t.agents[i];
+                    let accel = proposal.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
+                    [accel, lane_keeping_steer(t.x, a)]
+                })
+                .collect();
+            solution_at(&t.model, &t.agents, u)
+        }
+        None => solver.solve(t, &vec![0.0; t.n()], start_nc),
+    }
+}
+
+/// What the allocation settled for each vehicle, and the solution the safety layer starts from.
+struct Settled {
+    /// Participation actually used (0 after a p_i = 0 or noncooperative fallback).
+    p: Vec<f64>,
+    fallback: Vec<Fallback>,
+    reason: Vec<Option<String>>,
+    /// H_i for the players: V_i^S unless an allocation passed verification.
+    allocated: Vec<Option<f64>>,
+    /// The verification of the first allocation.
+    verification: Option<Verification>,
+    /// The solution whose decisions go on to the safety layer.
+    chosen: GameSolution,
+    /// The mode's own game's solution (None when none was solved): the next tick's warm start,
+    /// even when a fallback was sent.
+    mode_warm: Option<Vec<[f64; 2]>>,
+    /// Status and residual of the mode's game (of the proposal when the mode solved none).
+    status: SolveStatus,
+    residual: f64,
+}
+
+impl Settled {
+    /// The players' allocated costs `h` (one per player, in `players` order).
+    fn allocate(&mut self, players: &[usize], h: &[f64]) {
+        for (k, &i) in players.iter().enumerate() {
+            self.allocated[i] = Some(h[k]);
+        }
+    }
+}
+
+/// The mode's participation p(κ) for the players and their standalone costs as allocation,
+/// without fallbacks, on the proposal `nc`; then, in the cooperative modes with players, the
+/// coalition (`cooperate`).
+fn coalition(
+    t: &Tick,
+    solver: &mut Solver,
+    nc: &GameSolution,
+    v_s: &[f64],
+    start_mode: &[[f64; 2]],
+) -> Settled {
+    let n = t.n();
+    let p: Vec<f64> = (0..n)
+        .map(|i| {
+            if t.is_player[i] {
+                participation_in(t.mode, t.agents[i].kappa)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut allocated: Vec<Option<f64>> = vec![None; n];
+    for &i in &t.players {
+        allocated[i] = Some(v_s[i]);
+    }
+    let mut settled = Settled {
+        p,
+        fallback: vec![Fallback::None; n],
+        reason: vec![None; n],
+        allocated,
+        verification: None,
+        chosen: nc.clone(),
+        mode_warm: None,
+        status: nc.status,
+        residual: nc.residual,
+    };
+    if t.mode.is_game() && t.mode != GameMode::Noncooperative && !t.players.is_empty() {
+        cooperate(t, solver, nc, v_s, start_mode, &mut settled);
+    }
+    settled
+}
+
+/// The mode's game and its allocation (Algorithm 1, steps 20–22). When vehicles fail the
+/// verification they get p_i = 0 and the game is solved again (`retry_p_zero`); if that still
+/// fails, everyone falls back to the noncooperative equilibrium `nc`.
+fn cooperate(
+    t: &Tick,
+    solver: &mut Solver,
+    nc: &GameSolution,
+    v_s: &[f64],
+    start_mode: &[[f64; 2]],
+    s: &mut Settled,
+) {
+    let game = solver.solve(t, &s.p, start_mode);
+    s.mode_warm = Some(game.u.clone());
+    s.status = game.status;
+    s.residual = game.residual;
+    let first = assess(t, nc, v_s, &game, &s.p);
+    s.verification = Some(first.verification);
+    if first.failing.is_empty() {
+        s.allocate(&t.players, &first.h);
+        s.chosen = game;
+        return;
+    }
+    match retry_p_zero(t, solver, nc, v_s, &game, &s.p, &first.failing) {
+        Some(retry) => {
+            s.allocate(&t.players, &retry.h);
+            for &i in &first.failing {
+                s.fallback[i] = Fallback::PZero;
+                s.reason[i] = Some(first.why.to_string());
+            }
+            s.status = retry.solution.status;
+            s.residual = retry.solution.residual;
+            s.p = retry.p;
+            s.chosen = retry.solution;
+        }
+        None => {
+            for &i in &t.players {
+                s.p[i] = 0.0;
+                s.fallback[i] = Fallback::Noncooperative;
+                s.reason[i] = Some(first.why.to_string());
+            }
+        }
+    }
+}
+
+/// One solution's allocation: the fuzzy Shapley costs H (one per player), their verification,
+/// and the players that fail it with why.
+struct Assessment {
+    h: Vec<f64>,
+    verification: Verification,
+    failing: Vec<usize>,
+    why: &'static str,
+}
+
+/// Allocates the coalition's costs at `sol` (participation `p`) against the standalone costs
+/// `v_s` and verifies the allocation.
+fn assess(t: &Tick, nc: &GameSolution, v_s: &[f64], sol: &GameSolution, p: &[f64]) -> Assessment {
+    let v_g = t.costs(&sol.preds);
+    let pp: Vec<f64> = t.players.iter().map(|&i| p[i]).collect();
+    let vg: Vec<f64> = t.players.iter().map(|&i| v_g[i]).collect();
+    let vs: Vec<f64> = t.players.iter().map(|&i| v_s[i]).collect();
+    let h = fuzzy_shapley(&pp, &vg, &vs);
+    let verification = verify(&pp, &vg, &vs, &h, t.config.game.verification_tolerance);
+    let (failing, why) = failing(t, nc, sol, &verification);
+    Assessment {
+        h,
+        verification,
+        failing,
+        why,
+    }
+}
+
+/// The vehicles that fail an allocation (Algorithm 1, step 21), with why. A vehicle fails when
+/// its allocation breaks individual rationality or when the coalition's solution leaves it
+/// less safe than the noncooperative one (a TTC violation both share is physics, not a failure
+/// of the coalition). Everyone fails when the solve failed or the coalition as a whole is not
+/// superadditive.
+fn failing(
+    t: &Tick,
+    nc: &GameSolution,
+    sol: &GameSolution,
+    ver: &Verification,
+) -> (Vec<usize>, &'static str) {
+    if sol.status == SolveStatus::Failed {
+        return (t.players.clone(), "the game's solve failed");
+    }
+    if !ver.superadditive || !ver.collective_ok {
+        return (t.players.clone(), "the coalition is not superadditive");
+    }
+    let tol = t.config.game.feasibility_tolerance;
+    let mut f: Vec<usize> = ver
+        .individual_failures
+        .iter()
+        .map(|&k| t.players[k])
+        .collect();
+    let less_safe: Vec<usize> = t
+        .players
+        .iter()
+        .copied()
+        .filter(|&i| sol.violations[i].safety() > nc.violations[i].safety() + tol)
+        .collect();
+    let why = if f.is_empty() && !less_safe.is_empty() {
+        "the coalition's solution is less safe for this vehicle"
+    } else {
+        "individual rationality failed"
+    };
+    f.extend(less_safe);
+    f.sort_unstable();
+    f.dedup();
+    (f, why)
+}
+
+/// A re-solve with the failing vehicles at p_i = 0 that every player passes.
+struct Retry {
+    solution: GameSolution,
+    h: Vec<f64>,
+    p: Vec<f64>,
+}
+
+/// The `failing` vehicles get p_i = 0 and the game is solved again from where `game` ended;
+/// the result counts only if every player then passes. Not tried when everyone failed.
+fn retry_p_zero(
+    t: &Tick,
+    solver: &mut Solver,
+    nc: &GameSolution,
+    v_s: &[f64],
+    game: &GameSolution,
+    p: &[f64],
+    failing: &[usize],
+) -> Option<Retry> {
+    if failing.len() >= t.players.len() {
+        return None;
+    }
+    let mut p2 = p.to_vec();
+    for &i in failing {
+        p2[i] = 0.0;
+    }
+    let again = solver.solve(t, &p2, &game.u);
+    let second = assess(t, nc, v_s, &again, &p2);
+    second.failing.is_empty().then_some(Retry {
+        solution: again,
+        h: second.h,
+        p: p2,
+    })
+}
+
+/// Why vehicle `i` gets the safety layer's own command, if it does: held vehicles (stale,
+/// over capacity) and every vehicle when even the chosen solve `failed`.
+fn safe_command_reason(t: &Tick, i: usize, failed: bool) -> Option<&'static str> {
+    if t.stale[i] {
+        Some("stale report")
+    } else if t.over_capacity[i] {
+        Some("more players than game.max_players")
+    } else if failed {
+        Some("the solver failed")
+    } else {
+        None
+    }
+}
+
+/// The commands before supervision: the chosen solution's, with the safety layer's own command
+/// (`Fallback::SafeStop`) where there is no solution to use; its steer is the solution's unless
+/// the vehicle was held, the solve failed or the steer is not finite, then lane keeping.
+fn safe_commands(t: &Tick, s: &mut Settled) -> Vec<[f64; 2]> {
+    let mut u = s.chosen.u.clone();
+    let failed = s.chosen.status == SolveStatus::Failed;
+    for (i, ui) in u.iter_mut().enumerate() {
+        let Some(why) = safe_command_reason(t, i, failed) else {
+            continue;
+        };
+        s.fallback[i] = Fallback::SafeStop;
+        s.reason[i] = Some(why.to_string());
+        let steer = if t.held[i] || failed || !ui[1].is_finite() {
+            lane_keeping_steer(t.x, &t.agents[i])
+        } else {
+            ui[1]
+        };
+        *ui = [
+            safe_accel(t.config, t.x, &t.agents, i, &s.chosen.violations[i]),
+            steer,
+        ];
+    }
+    u
+}
+
+/// Experiment (`schedule.game_slots`): the game's modes plan conflict-area slots in an order
+/// their objective prefers (each vehicle's claim when noncooperative, the participation-weighted
+/// costs in the cooperative modes). None when off or in a baseline mode.
+fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Proposal> {
+    if !(t.mode.is_game() && t.config.schedule.game_slots) {
+        return None;
+    }
+    let objective = if t.mode == GameMode::Noncooperative {
+        OrderObjective::Claim
+    } else {
+        OrderObjective::Weighted
+    };
+    let ids = t.ids();
+    let cx = Context {
+        config: t.config,
+        x: t.x,
+        agents: &t.agents,
+        ids: &ids,
+        held: &t.held,
+        in_zone: &t.in_zone,
+    };
+    Some(game_slots(&cx, schedule, objective, p))
+}
+
+/// A vehicle that must wait is held to its slot's profile (in its box; never faster than the
+/// game's command), except where the safety layer sent its own command; the supervisor then
+/// keeps the slots' order.
+fn hold_to_slots(t: &Tick, plan: &Proposal, fallback: &[Fallback], u: &mut [[f64; 2]]) {
+    for i in 0..t.n() {
+        if plan.planned_arrival_s[i].is_some() && fallback[i] != Fallback::SafeStop {
+            let a = &t.agents[i];
+            let slot = plan.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
+            u[i][0] = u[i][0].min(slot);
+        }
+    }
+}
+
+/// The safety supervisor disposes of what the game (or the baseline) proposed: it sets every
+/// acceleration in `u`, keeping `order` when a policy or the slots gave one. With
+/// `safety.enabled = false` nothing is supervised and the report is empty.
+fn supervise_stage(
+    t: &Tick,
+    state: &mut SupervisorState,
+    p: &[f64],
+    order: Option<&[usize]>,
+    u: &mut [[f64; 2]],
+) -> (Option<Vec<Supervision>>, SupervisorReport) {
+    if !t.config.safety.enabled {
+        return (None, SupervisorReport::default());
+    }
+    let n = t.n();
+    let ids = t.ids();
+    let ages: Vec<f64> = (0..n)
+        .map(|i| t.report_of(i).report_age_ms / 1000.0)
+        .collect();
+    let reported: Vec<f64> = (0..n).map(|i| t.report_of(i).accel_mps2).collect();
+    let accel: Vec<f64> = u.iter().map(|v| v[0]).collect();
+    let ghost: Vec<bool> = (0..n).map(|i| t.report_of(i).ghost).collect();
+    let input = SupervisorInput {
+        agents: &t.agents,
+        ids: &ids,
+        stale: &t.stale,
+        s_least_m: &t.s_least,
+        ghost: &ghost,
+        report_age_s: &ages,
+        reported_accel_mps2: &reported,
+        now_s: t.now_s(),
+        participation: p,
+        order,
+    };
+    let (sup, report) = supervise(t.config, t.x, &input, &accel, state);
+    for i in 0..n {
+        u[i][0] = sup[i].accel_mps2;
+    }
+    (Some(sup), report)
+}
+
+/// One decision per vehicle, in vehicle-id order: the command `sent`, its cost there, its
+/// participation, fallback and why, its allocated and standalone costs (players), roles, and
+/// what the supervisor made of it.
+fn decisions(
+    t: &Tick,
+    sent: &GameSolution,
+    s: &Settled,
+    v_s: &[f64],
+    supervision: Option<&[Supervision]>,
+) -> Vec<Decision> {
+    let cost = t.costs(&sent.preds);
+    (0..t.n())
+        .map(|i| {
+            let a = &t.agents[i];
+            Decision {
+                vehicle_id: t.id_of(i).to_string(),
+                accel_mps2: sent.u[i][0],
+                steer_rad: sent.u[i][1],
+                class: a.class,
+                player: t.is_player[i],
+                participation: s.p[i],
+                fallback: s.fallback[i],
+                reason: s.reason[i].clone(),
+                cost: cost[i],
+                allocated_cost: s.allocated[i],
+                standalone_cost: t.is_player[i].then_some(v_s[i]),
+                leader: a.leader.map(|l| t.id_of(l.agent).to_string()),
+                conflict: a.conflict.map(|c| ConflictRef {
+                    vehicle_id: t.id_of(c.agent).to_string(),
+                    point: t.x.conflict_points[c.point].point,
+                }),
+                route_s_m: a.s_m,
+                lateral_error_m: a.lateral_m,
+                stale: t.stale[i],
+                priority: supervision.map(|sv| sv[i].priority),
+                committed: supervision.is_some_and(|sv| sv[i].committed),
+                overrides: supervision.map_or_else(Vec::new, |sv| sv[i].reasons.clone()),
+                isolated: false,
+            }
+        })
+        .collect()
+}
+
+/// Persistent state: the commands sent `u` and the warm starts (the mode's own solution, even
+/// when a fallback was sent, so the next tick starts where this one's game ended; the
+/// noncooperative one where the mode solved no game of its own). Vehicles gone from the
+/// snapshot are forgotten.
+fn remember(
+    memory: &mut BTreeMap<String, Memory>,
+    t: &Tick,
+    u: &[[f64; 2]],
+    s: &Settled,
+    nc: &GameSolution,
+) {
+    let present: BTreeSet<&str> = t.ids().into_iter().collect();
+    memory.retain(|id, _| present.contains(id.as_str()));
+    let mode_u = s.mode_warm.as_deref().unwrap_or(&nc.u);
+    for i in 0..t.n() {
+        memory.insert(
+            t.id_of(i).to_string(),
+            Memory {
+                accel_mps2: u[i][0],
+                u_mode: mode_u[i],
+                u_noncooperative: nc.u[i],
+            },
+        );
+    }
+}
+
+/// How many decisions came from each fallback.
+fn count_fallbacks(fallback: &[Fallback]) -> FallbackCounts {
+    let mut counts = FallbackCounts::default();
+    for f in fallback {
+        match f {
+            Fallback::None => {}
+            Fallback::PZero => counts.p_zero += 1,
+            Fallback::Noncooperative => counts.noncooperative += 1,
+            Fallback::SafeStop => counts.safe_stop += 1,
+        }
+    }
+    counts
+}
+
+/// The tick's report: the mode's game, the solver's work, the largest violations at the
+/// decisions sent (`violations`; safety among the players), fallbacks, the supervisor's
+/// `safety` report, gates and the first verification.
+fn tick_report(
+    t: &Tick,
+    s: Settled,
+    solver: &Solver,
+    violations: &[Violation],
+    safety: SupervisorReport,
+) -> TickReport {
+    TickReport {
+        tick: t.snapshot.tick,
+        mode: t.mode,
+        vehicles: t.n() as u32,
+        players: t.players.len() as u32,
+        status: s.status,
+        residual: s.residual,
+        stats: solver.stats,
+        games: solver.games,
+        max_safety_violation: t
+            .players
+            .iter()
+            .map(|&i| violations[i].safety())
+            .fold(0.0, f64::max),
+        max_tracking_violation: violations
+            .iter()
+            .map(Violation::tracking)
+            .fold(0.0, f64::max),
+        fallbacks: count_fallbacks(&s.fallback),
+        isolated: 0,
+        safety,
+        gates: t.gates,
+        verification: s.verification,
     }
 }
 
