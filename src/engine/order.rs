@@ -33,7 +33,7 @@ pub enum OrderObjective {
     Claim,
     /// Swaps that lower Σ J_i, within each vehicle's participation-bounded concession (fuzzy;
     /// grand with p ≡ 1).
-    Weighted,
+    Coalition,
 }
 
 /// Improvements smaller than this (s) or than 2 % of the cost never reorder (no chattering).
@@ -54,7 +54,7 @@ pub fn game_slots(
     let r = Rates::from_config(cx.config);
     let requests = update_requests(cx, state);
     let mut order = claim_order(cx, requests.clone(), r);
-    if objective == OrderObjective::Weighted {
+    if objective == OrderObjective::Coalition {
         improve_order(cx, &mut order, r, participation);
     }
     bound_passing(cx, &mut order, &requests);

@@ -7,7 +7,7 @@
 //! noncooperative equilibrium and with it every vehicle's standalone cost) → `coalition` (the
 //! mode's game, the fuzzy Shapley allocation, its verification and the fallbacks) →
 //! `safe_commands` (the safety layer's own command where there is no solution to use) →
-//! `plan_slots` (the `schedule.game_slots` experiment) → `supervise_stage` → `decisions` →
+//! `plan_slots` (the order planner, `schedule.game_slots`) → `supervise_stage` → `decisions` →
 //! `remember` (previous commands and warm starts) → `tick_report`. The order is part of the
 //! behaviour: the stages share one solve budget, and the schedule's, the supervisor's and the
 //! memory's state change in it.
@@ -919,9 +919,10 @@ fn safe_commands(t: &Tick, s: &mut Settled) -> Vec<[f64; 2]> {
     u
 }
 
-/// Experiment (`schedule.game_slots`): the game's modes plan conflict-area slots in an order
-/// their objective prefers (each vehicle's claim when noncooperative, the participation-weighted
-/// costs in the cooperative modes). None when off or in a baseline mode.
+/// The order planner (`engine::order`, `schedule.game_slots`, on by default): the game's modes
+/// plan conflict-area slots in the order their objective prefers (each vehicle's claim when
+/// noncooperative; the summed plan cost within the fuzzy rationality budget in the cooperative
+/// modes). None when off or in a baseline mode.
 fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Proposal> {
     if !(t.mode.is_game() && t.config.schedule.game_slots) {
         return None;
@@ -929,7 +930,7 @@ fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Propo
     let objective = if t.mode == GameMode::Noncooperative {
         OrderObjective::Claim
     } else {
-        OrderObjective::Weighted
+        OrderObjective::Coalition
     };
     let ids = t.ids();
     let cx = Context {

@@ -448,19 +448,21 @@ fn baselines_pass_the_safety_suite() {
     assert!(vehicles > 1000, "{vehicles} vehicles");
 }
 
-/// The game-ordered slot experiment (`schedule.game_slots`) is safe where the game is: random
-/// traffic on perfect and lossy links and Case 3, in every game mode.
+/// The game's modes without the order planner (`schedule.game_slots = false`, the supervisor's
+/// own first-come-first-served order, kept for comparison) stay safe: random traffic on perfect
+/// and lossy links and Case 3, in every game mode. (The default, with the planner, is what every
+/// other test here runs.)
 #[test]
-fn game_ordered_slots_are_safe() {
+fn game_without_the_order_planner_is_safe() {
     let mut cfg = Config::default();
-    cfg.schedule.game_slots = true;
+    cfg.schedule.game_slots = false;
     let x = Intersection::from_config(&cfg).unwrap();
     let mut runs = 0;
     for mode in GameMode::ALL {
         for seed in 0..3 {
             for lossy in [false, true] {
                 let r = random_minute(&cfg, &x, mode, 300.0, seed, lossy);
-                assert_safe(&r, &format!("slots {mode} seed {seed} lossy {lossy}"));
+                assert_safe(&r, &format!("no planner {mode} seed {seed} lossy {lossy}"));
                 runs += 1;
             }
         }
@@ -470,7 +472,7 @@ fn game_ordered_slots_are_safe() {
             ..Default::default()
         };
         let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
-        assert_safe(&r, &format!("slots {mode} paper-case3"));
+        assert_safe(&r, &format!("no planner {mode} paper-case3"));
         runs += 1;
     }
     assert_eq!(runs, 21);
