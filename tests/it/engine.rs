@@ -550,3 +550,47 @@ fn an_exhausted_budget_returns_the_best_iterate_so_far() {
     let out = e.step(&snap, &mut BestResponseBudget(10_000)).unwrap();
     assert_ne!(out.report.status, SolveStatus::BudgetExhausted);
 }
+
+/// Stop-ability is judged at the contested conflict area (docs/MODEL.md §8.3): in paper Case 3
+/// the left-turners start at the zone's edge, too close to stop before it, and where no speed
+/// above the in-zone floor keeps the time gap the later one yields inside the zone by slowing
+/// down; it never brakes harder than b_safe doing so, and the supervisor counts the ticks that
+/// take it below the floor as emergencies.
+#[test]
+fn committed_vehicles_yield_inside_the_zone_at_the_contested_area() {
+    let c = Config::default();
+    let (b_safe, floor) = (c.safety.brake_mps2, c.safety.cz_min_speed_mps);
+    let period = c.tick.period_s();
+    let mut yields = 0;
+    for (_, snap, out) in trajectory_of(Engine::new(c).unwrap(), "paper-case3", 40) {
+        let mut below_floor = 0;
+        for d in &out.decisions {
+            let in_zone = d.overrides.iter().any(|r| r.rule() == "yield_in_zone");
+            if !in_zone {
+                continue;
+            }
+            yields += 1;
+            assert!(d.committed, "{d:?}");
+            let v = snap
+                .vehicles
+                .iter()
+                .find(|v| v.id == d.vehicle_id)
+                .unwrap()
+                .speed_mps;
+            let binding_emergency = d.overrides.iter().any(|r| r.rule() == "emergency");
+            if !binding_emergency {
+                assert!(d.accel_mps2 >= -b_safe - 1e-9, "{d:?}");
+            }
+            if v + d.accel_mps2 * period < floor {
+                below_floor += 1;
+            }
+        }
+        assert!(
+            out.report.safety.emergencies >= below_floor,
+            "tick {}: {} emergencies, {below_floor} in-zone yields below the floor",
+            out.report.tick,
+            out.report.safety.emergencies
+        );
+    }
+    assert!(yields > 0, "no vehicle yielded inside the zone");
+}
