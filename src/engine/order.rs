@@ -108,7 +108,20 @@ fn lane_fifo(cx: &Context, order: &mut Vec<usize>) {
 /// vehicle; lane order is restored after).
 fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize]) {
     let limit = cx.config.safety.max_overtaken as usize;
-    let mut requested = vec![usize::MAX; cx.agents.len()];
+    bound_passing_in(order, requests, limit, |i| cx.approaching(i));
+    lane_fifo(cx, order);
+}
+
+/// [`bound_passing`] on plain indices: `requests` in request order; only `movable` vehicles are
+/// passed on the way forward.
+fn bound_passing_in(
+    order: &mut [usize],
+    requests: &[usize],
+    limit: usize,
+    movable: impl Fn(usize) -> bool,
+) {
+    let size = order.iter().chain(requests).max().map_or(0, |m| m + 1);
+    let mut requested = vec![usize::MAX; size];
     for (rank, &i) in requests.iter().enumerate() {
         requested[i] = rank;
     }
@@ -118,7 +131,7 @@ fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize]) {
         };
         let later = |i: usize| requested[i] > rank;
         let mut passed = order[..at].iter().filter(|&&i| later(i)).count();
-        while passed > limit && at > 0 && cx.approaching(order[at - 1]) {
+        while passed > limit && at > 0 && movable(order[at - 1]) {
             if later(order[at - 1]) {
                 passed -= 1;
             }
@@ -126,7 +139,6 @@ fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize]) {
             at -= 1;
         }
     }
-    lane_fifo(cx, order);
 }
 
 /// The plan cost of every vehicle in `order` (see the module doc).
@@ -190,5 +202,40 @@ fn improve_order(cx: &Context, order: &mut [usize], r: Rates, p: &[f64]) {
         if !improved {
             break;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bound_passing_in;
+
+    /// How many vehicles that requested after `a` are ahead of it in `order`.
+    fn passed(order: &[usize], requests: &[usize], a: usize) -> usize {
+        let rank = |i: usize| requests.iter().position(|&r| r == i).unwrap();
+        let at = order.iter().position(|&i| i == a).unwrap();
+        order[..at].iter().filter(|&&i| rank(i) > rank(a)).count()
+    }
+
+    #[test]
+    fn nobody_is_passed_more_than_the_limit() {
+        let requests: Vec<usize> = (0..8).collect();
+        let mut checked = 0;
+        // Every rotation of the request order, the worst being "the first requester last".
+        for k in 0..8 {
+            let mut order: Vec<usize> = requests.iter().map(|&i| (i + k) % 8).collect();
+            bound_passing_in(&mut order, &requests, 3, |_| true);
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            assert_eq!(sorted, requests, "a permutation");
+            for &a in &requests {
+                assert!(passed(&order, &requests, a) <= 3, "{order:?} {a}");
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 64);
+        // A vehicle that may not be passed (committed) stays ahead.
+        let mut order = vec![7, 6, 5, 4, 0];
+        bound_passing_in(&mut order, &[0, 4, 5, 6, 7], 1, |i| i != 7);
+        assert_eq!(order[0], 7);
     }
 }
