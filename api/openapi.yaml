@@ -46,7 +46,7 @@ components:
           enum: [malformed_json, invalid_field, invalid_vehicle_id, vehicle_mismatch, out_of_range,
                  unknown_route, invalid_state, off_route, wrong_heading, route_changed, time_went_back,
                  from_future, too_old, stale_seq, rate_limited,
-                 too_many_vehicles, vehicle_taken, body_too_large, unsupported_media_type,
+                 too_many_vehicles, too_many_vehicles_from_peer, vehicle_taken, body_too_large, unsupported_media_type,
                  unauthorized, forbidden, not_found, method_not_allowed, no_decision_in_time,
                  shutting_down, too_many_monitors, wrong_vehicle, over_capacity, not_a_websocket,
                  upgrade_required]
@@ -283,6 +283,14 @@ paths:
   /v1/vehicles/{id}/state:
     post:
       summary: a state report; answers with the vehicle's latest decision
+      description: |
+        429 has three causes: `rate_limited` (more than `server.max_reports_per_s` for this
+        vehicle), `too_many_vehicles` (the table holds `tick.max_vehicles`), and
+        `too_many_vehicles_from_peer`: the report would add a vehicle for a client that already
+        holds `server.max_vehicles_per_peer` of them (a client is the vehicle's JWT when it has
+        one, otherwise the peer IP address). The client's vehicles already in the table keep
+        reporting; a place frees when one of them leaves or expires. Over WebSocket the same
+        refusals arrive as an `error` message.
       security: [{bearer: []}, {}]
       parameters:
         - $ref: "#/components/parameters/VehicleId"

@@ -701,6 +701,7 @@ pub struct ServerConfig {
     pub shutdown_grace_ms: u32,
     // Connection hardening and credentials (`server::app`, `server::ws`, `server::auth`).
     pub max_connections_per_peer: u32,
+    pub max_vehicles_per_peer: u32,
     pub reserved_connections: u32,
     pub header_read_timeout_ms: u32,
     pub idle_timeout_ms: u32,
@@ -869,6 +870,12 @@ impl ServerConfig {
             self.max_connections_per_peer,
             1,
             mc,
+        )?;
+        check_u(
+            "server.max_vehicles_per_peer",
+            self.max_vehicles_per_peer,
+            1,
+            100_000,
         )?;
         check_u(
             "server.reserved_connections",

@@ -279,9 +279,16 @@ impl Drop for Slot {
 pub struct ConnCtx {
     adm: Arc<Admission>,
     id: u64,
+    peer: IpAddr,
 }
 
 impl ConnCtx {
+    /// The peer's IP address (what `server.max_connections_per_peer` and, for callers without
+    /// a vehicle JWT, `server.max_vehicles_per_peer` count by).
+    pub fn peer(&self) -> IpAddr {
+        self.peer
+    }
+
     /// A place for one more WebSocket, or `None` when `max_connections - reserved_connections`
     /// are open.
     pub fn websocket_permit(&self) -> Option<OwnedSemaphorePermit> {
@@ -375,6 +382,7 @@ pub async fn run(
         let ctx = ConnCtx {
             adm: admission.clone(),
             id: slot.id,
+            peer: addr.ip(),
         };
         let conn = Connection {
             app: app.clone(),

@@ -4,16 +4,17 @@
 //! Bodies are read here with the configured byte limit (413 as problem JSON, not a bare
 //! status) and parsed by [`super::wire`]; every refusal is a [`Rejection`].
 
+use super::app::ConnCtx;
 use super::auth;
 use super::problem::Rejection;
-use super::state::{now_ms, Owner, Shared};
+use super::state::{now_ms, Holder, Owner, Shared};
 use super::tick::summary;
 use super::wire::{self, DecisionMsg};
 use axum::body::Body;
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
+use axum::{Extension, Json};
 use serde::Serialize;
 use serde_json::{json, Value};
 use std::sync::Arc;
@@ -90,6 +91,7 @@ pub async fn post_state(
     State(shared): State<AppState>,
     Path(id): Path<String>,
     RawQuery(query): RawQuery,
+    conn: Option<Extension<ConnCtx>>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, Rejection> {
@@ -103,7 +105,8 @@ pub async fn post_state(
     let wait = wait_next(query.as_deref()).map_err(counted)?;
     let v = read_json(&shared, &headers, body).await.map_err(counted)?;
     let report = wire::parse_state(&v, Some(&id), &shared.intersection).map_err(counted)?;
-    let accepted = shared.accept(report, Owner::Http, now_ms())?;
+    let holder = Holder::of(&credential, conn.map(|c| c.0.peer()));
+    let accepted = shared.accept(report, Owner::Http, &holder, now_ms())?;
     let mut rx = accepted.decisions;
     let decision = if wait {
         let timeout = Duration::from_millis(u64::from(shared.config.server.long_poll_timeout_ms));

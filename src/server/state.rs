@@ -6,6 +6,7 @@
 //! non-async sections; decisions reach readers through one `tokio::sync::watch` per vehicle, so
 //! a slow reader only ever misses older decisions (newest wins) and never holds up the tick.
 
+use super::auth::Credential;
 use super::metrics::Metrics;
 use super::problem::Rejection;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
@@ -19,6 +20,7 @@ use axum::extract::ws::Utf8Bytes;
 use axum::http::StatusCode;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
+use std::net::IpAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -41,6 +43,26 @@ pub enum Owner {
     Ws(u64),
 }
 
+/// Who holds a vehicle in the table, for `server.max_vehicles_per_peer`: a vehicle JWT holds
+/// its own `sub` (it can speak for no other id, so it never holds more than one); any other
+/// caller (no credentials configured, a fleet token, the admin token) is held to account by the
+/// peer address it reports from. `Peer(None)`: the router was driven without the accept loop.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Holder {
+    Credential(String),
+    Peer(Option<IpAddr>),
+}
+
+impl Holder {
+    /// The holder of what `credential`, connected from `peer`, reports.
+    pub fn of(credential: &Credential, peer: Option<IpAddr>) -> Holder {
+        match credential {
+            Credential::Vehicle { id, .. } => Holder::Credential(id.clone()),
+            Credential::Open | Credential::Fleet | Credential::Admin => Holder::Peer(peer),
+        }
+    }
+}
+
 /// The decisions of one vehicle, newest only.
 pub type DecisionRx = watch::Receiver<Option<Arc<DecisionMsg>>>;
 
@@ -58,6 +80,8 @@ struct Entry {
     proven: bool,
     /// The vehicle WebSocket this vehicle is bound to, while it is open.
     socket: Option<u64>,
+    /// Who sent its latest accepted report (`server.max_vehicles_per_peer`).
+    holder: Holder,
     decisions: watch::Sender<Option<Arc<DecisionMsg>>>,
     decision_seq: u64,
 }
@@ -196,11 +220,18 @@ impl Shared {
         self.next_conn.fetch_add(1, Ordering::Relaxed)
     }
 
-    /// Checks a parsed report against time, sequence, rate, capacity and ownership, and stores
-    /// it. On refusal nothing changes (and the refusal is counted by its code).
-    pub fn accept(&self, r: StateReport, owner: Owner, now_ms: u64) -> Result<Accepted, Rejection> {
+    /// Checks a parsed report against time, sequence, rate, capacity (in all and per holder)
+    /// and ownership, and stores it. On refusal nothing changes (and the refusal is counted by
+    /// its code).
+    pub fn accept(
+        &self,
+        r: StateReport,
+        owner: Owner,
+        holder: &Holder,
+        now_ms: u64,
+    ) -> Result<Accepted, Rejection> {
         let id = r.vehicle_id.clone();
-        let out = self.accept_inner(r, owner, now_ms);
+        let out = self.accept_inner(r, owner, holder, now_ms);
         if let Some(rec) = lock(&self.recorder).as_ref() {
             let code = out.as_ref().err().map(|e| e.code);
             rec.report(&id, code.is_none(), code, now_ms);
@@ -227,6 +258,7 @@ impl Shared {
         &self,
         r: StateReport,
         owner: Owner,
+        holder: &Holder,
         now_ms: u64,
     ) -> Result<Accepted, Rejection> {
         let s = &self.config.server;
@@ -256,13 +288,34 @@ impl Shared {
         }
         self.map_match(&r)?;
         let mut table = lock(&self.table);
-        let max_vehicles = self.config.tick.max_vehicles as usize;
-        if !table.contains_key(&r.vehicle_id) && table.len() >= max_vehicles {
-            return Err(Rejection::new(
-                StatusCode::TOO_MANY_REQUESTS,
-                "too_many_vehicles",
-                format!("the server already tracks {max_vehicles} vehicles (tick.max_vehicles)"),
-            ));
+        if !table.contains_key(&r.vehicle_id) {
+            // One holder may not fill the table: counted over the table (at most
+            // tick.max_vehicles entries) only when a new vehicle would enter it.
+            let per_peer = s.max_vehicles_per_peer as usize;
+            if table.values().filter(|e| e.holder == *holder).count() >= per_peer {
+                return Err(Rejection::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    "too_many_vehicles_from_peer",
+                    format!(
+                        "this {} already holds {per_peer} vehicles (server.max_vehicles_per_peer); \
+                         one must leave or expire first",
+                        match holder {
+                            Holder::Credential(_) => "credential",
+                            Holder::Peer(_) => "peer address",
+                        }
+                    ),
+                ));
+            }
+            let max_vehicles = self.config.tick.max_vehicles as usize;
+            if table.len() >= max_vehicles {
+                return Err(Rejection::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    "too_many_vehicles",
+                    format!(
+                        "the server already tracks {max_vehicles} vehicles (tick.max_vehicles)"
+                    ),
+                ));
+            }
         }
         let burst = f64::from(s.report_burst);
         let entry = table.entry(r.vehicle_id.clone());
@@ -281,6 +334,7 @@ impl Shared {
                     origin: (r.report.x_m, r.report.y_m),
                     proven: false,
                     socket: None,
+                    holder: holder.clone(),
                     decisions: tx,
                     decision_seq: 0,
                 })
@@ -364,6 +418,9 @@ impl Shared {
         e.reports_accepted += 1;
         if let Owner::Ws(c) = owner {
             e.socket = Some(c);
+        }
+        if e.holder != *holder {
+            e.holder = holder.clone();
         }
         Ok(Accepted {
             seq,

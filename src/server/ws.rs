@@ -27,7 +27,7 @@ use super::app::ConnCtx;
 use super::auth::{self, Credential};
 use super::http::AppState;
 use super::problem::Rejection;
-use super::state::{now_ms, DecisionRx, Owner, Shared};
+use super::state::{now_ms, DecisionRx, Holder, Owner, Shared};
 use super::wire::{self, ClientMessage, ErrorMsg, Welcome};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
@@ -245,6 +245,7 @@ pub async fn vehicle_socket(
 ) -> Result<Response, Rejection> {
     let (credential, upgrade, permit) =
         admit(&shared, &headers, conn.as_ref().map(|c| &c.0), upgrade)?;
+    let holder = Holder::of(&credential, conn.as_ref().map(|c| c.0.peer()));
     let conn = shared.next_conn_id();
     if let Some(r) = shared.recorder() {
         r.connect(conn, now_ms());
@@ -253,7 +254,7 @@ pub async fn vehicle_socket(
         .on_upgrade(move |socket| {
             let tracker = shared.sockets.clone();
             tracker.track_future(async move {
-                vehicle_loop(shared, socket, conn, credential).await;
+                vehicle_loop(shared, socket, conn, credential, holder).await;
                 drop(permit);
             })
         })
@@ -271,7 +272,13 @@ async fn next_decision(rx: &mut Option<DecisionRx>) -> Result<(), ()> {
 /// How a socket's loop ends: with a close frame (code, reason), or without one.
 type Ending = Option<(u16, &'static str)>;
 
-async fn vehicle_loop(shared: Arc<Shared>, socket: WebSocket, conn: u64, credential: Credential) {
+async fn vehicle_loop(
+    shared: Arc<Shared>,
+    socket: WebSocket,
+    conn: u64,
+    credential: Credential,
+    holder: Holder,
+) {
     shared
         .metrics
         .gauge_add("rsu_ws_connections", "channel", "vehicle", 1.0);
@@ -346,7 +353,8 @@ async fn vehicle_loop(shared: Arc<Shared>, socket: WebSocket, conn: u64, credent
                             }
                         }
                     };
-                    match handle_text(&shared, &credential, &text, conn, &mut bound, &mut rx) {
+                    let who = Speaker { credential: &credential, holder: &holder, conn };
+                    match handle_text(&shared, &who, &text, &mut bound, &mut rx) {
                         Ok(Step::Continue) => errors = 0,
                         Ok(Step::Bye) => break 'run Some((CLOSE_NORMAL, "bye")),
                         Err((r, seq)) => {
@@ -383,11 +391,18 @@ enum Step {
     Bye,
 }
 
+/// Who speaks on a vehicle socket: its credential, the holder its vehicles count against
+/// (`server.max_vehicles_per_peer`) and its connection number.
+struct Speaker<'a> {
+    credential: &'a Credential,
+    holder: &'a Holder,
+    conn: u64,
+}
+
 fn handle_text(
     shared: &Shared,
-    credential: &Credential,
+    who: &Speaker<'_>,
     text: &str,
-    conn: u64,
     bound: &mut Option<String>,
     rx: &mut Option<DecisionRx>,
 ) -> Result<Step, (Rejection, Option<u64>)> {
@@ -400,14 +415,14 @@ fn handle_text(
     match wire::parse_client_message(&v, &shared.intersection).map_err(|r| counted(r, seq))? {
         ClientMessage::Bye => {
             if let Some(id) = bound.take() {
-                if shared.socket_of(&id) == Some(Some(conn)) {
+                if shared.socket_of(&id) == Some(Some(who.conn)) {
                     shared.remove(&id, "bye");
                 }
             }
             Ok(Step::Bye)
         }
         ClientMessage::State(report) => {
-            credential
+            who.credential
                 .may_report_for(&report.vehicle_id)
                 .map_err(|r| counted(r, seq))?;
             if let Some(id) = bound.as_deref() {
@@ -425,7 +440,7 @@ fn handle_text(
             }
             let id = report.vehicle_id.clone();
             let accepted = shared
-                .accept(*report, Owner::Ws(conn), now_ms())
+                .accept(*report, Owner::Ws(who.conn), who.holder, now_ms())
                 .map_err(|r| (r, seq))?;
             if bound.is_none() || rx.is_none() {
                 *bound = Some(id);

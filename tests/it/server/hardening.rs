@@ -628,3 +628,156 @@ async fn a_non_loopback_address_needs_tls_and_authentication() {
     assert!(e.contains("vehicle authentication"), "{e}");
     assert!(intersection_manager::server::auth::check_exposure(&c.server, true).is_ok());
 }
+
+// ---------------------------------------------------------------------------------------------
+// Table exhaustion.
+
+/// A report for `id` from `client` (its local address is the peer the server sees), checked
+/// against the contract.
+async fn post_from(
+    client: &reqwest::Client,
+    s: &TestServer,
+    id: &str,
+    body: &Value,
+    token: &str,
+) -> (u16, Value) {
+    let r = client
+        .post(s.url(&format!("/v1/vehicles/{id}/state")))
+        .bearer_auth(token)
+        .json(body)
+        .send()
+        .await
+        .expect("report");
+    let status = r.status().as_u16();
+    let ct = r
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    let text = r.text().await.unwrap();
+    let v = super::check_http("POST", "/v1/vehicles/{id}/state", status, &ct, &text);
+    (status, v)
+}
+
+/// One client may hold at most `server.max_vehicles_per_peer` vehicles (the issue: 256
+/// standing reports from one client filled the table and a real vehicle got 429). Without a
+/// per-vehicle credential (here the fleet token) the client is its peer address; 127.0.0.2 is
+/// a second peer on loopback. A vehicle JWT is its own holder, so a JWT vehicle connecting
+/// from the very address that is at its bound still gets in. The bound is low (4 of 16) so the
+/// test is quick; the default is 64 of 256.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_peer_cannot_fill_the_vehicle_table() {
+    let dir = TempDir::new("per-peer");
+    let (private, public) = ed25519_pair();
+    let key_file = dir.write("fleet.pub.pem", &public);
+    let s = TestServer::start(&format!(
+        "[tick]\nmax_vehicles = 16\n[server]\nmax_vehicles_per_peer = 4\n\
+         vehicle_tokens = [\"{VEHICLE_TOKEN}\"]\nvehicle_jwt_public_key_file = \"{key_file}\"\n\
+         admin_token = \"{ADMIN_TOKEN}\"\n"
+    ))
+    .await;
+    let routes = [
+        "M1-outside-straight",
+        "M2-outside-straight",
+        "M3-outside-straight",
+        "M4-outside-straight",
+    ];
+    // Standing vehicles on the four approaches, 10 m apart.
+    let standing =
+        |k: usize, id: &str| Driver::new(&s, id, routes[k % 4], 20.0 + 10.0 * (k / 4) as f64, 0.0);
+    let peer_a = healthz_client(Some("127.0.0.1"));
+    let peer_b = healthz_client(Some("127.0.0.2"));
+    let mut checked = 0u32;
+
+    // Peer A reports standing vehicles one after another, as fast as it can.
+    let (mut accepted, mut refused) = (0u32, 0u32);
+    for k in 0..8 {
+        let id = format!("A{k}");
+        let (status, body) =
+            post_from(&peer_a, &s, &id, &standing(k, &id).state(), VEHICLE_TOKEN).await;
+        match status {
+            200 => accepted += 1,
+            429 => {
+                assert_eq!(body["code"], "too_many_vehicles_from_peer", "{body}");
+                assert_eq!(
+                    body["type"],
+                    "urn:intersection-manager:problem:too_many_vehicles_from_peer"
+                );
+                refused += 1;
+            }
+            _ => panic!("A{k}: {status} {body}"),
+        }
+    }
+    assert_eq!((accepted, refused), (4, 4), "peer A is held to its bound");
+    checked += 8;
+    // Its vehicles already in the table keep reporting.
+    let mut a0 = standing(0, "A0");
+    a0.seq = 1;
+    let (status, body) = post_from(&peer_a, &s, "A0", &a0.state(), VEHICLE_TOKEN).await;
+    assert_eq!(status, 200, "{body}");
+    checked += 1;
+    // Over WebSocket from the same address: an `error` message (429), the socket stays open.
+    let mut ws = Ws::connect(&s, "/v1/ws", Some(VEHICLE_TOKEN))
+        .await
+        .unwrap();
+    ws.recv().await;
+    ws.send(&standing(9, "A9").state()).await;
+    let e = ws.recv_type("error").await;
+    assert_eq!(e["code"], "too_many_vehicles_from_peer", "{e}");
+    assert_eq!(e["status"], 429, "{e}");
+    checked += 1;
+    // Another address with the same fleet token gets in…
+    let (status, body) = post_from(
+        &peer_b,
+        &s,
+        "B0",
+        &standing(10, "B0").state(),
+        VEHICLE_TOKEN,
+    )
+    .await;
+    assert_eq!(status, 200, "another peer: {body}");
+    // …and so does a vehicle with its own JWT from peer A's address.
+    let j1 = jwt(&private, json!({"sub": "J1", "exp": now_s() + 600}));
+    let (status, body) = post_from(&peer_a, &s, "J1", &standing(11, "J1").state(), &j1).await;
+    assert_eq!(
+        status, 200,
+        "a JWT vehicle from the full peer's address: {body}"
+    );
+    checked += 2;
+    // The table was never full: 4 + 1 + 1 of 16.
+    let list = s
+        .call(
+            "GET",
+            "/v1/vehicles",
+            "/v1/vehicles",
+            Some(ADMIN_TOKEN),
+            None,
+        )
+        .await;
+    assert_eq!(
+        list.body["vehicles"].as_array().unwrap().len(),
+        6,
+        "{}",
+        list.body
+    );
+    // A place frees when one of peer A's vehicles leaves: then a new one gets in.
+    let r = peer_a
+        .delete(s.url("/v1/vehicles/A1"))
+        .bearer_auth(VEHICLE_TOKEN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let (status, body) =
+        post_from(&peer_a, &s, "A4", &standing(4, "A4").state(), VEHICLE_TOKEN).await;
+    assert_eq!(status, 200, "after a place freed: {body}");
+    checked += 2;
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_reports_rejected_total{reason=\"too_many_vehicles_from_peer\"} 5"),
+        "{m}"
+    );
+    eprintln!("checked {checked} admissions against the per-peer bound");
+    drop(ws);
+    s.stop().await;
+}
