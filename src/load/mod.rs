@@ -378,6 +378,7 @@ pub async fn run_secure(
             entered: w.entered,
             expiry_rule_applied: w.expiry_rule_applied,
             arrivals_unserved: w.arrivals_unserved(),
+            left_unadmitted: w.left_unadmitted(),
         }
     };
     Ok(ctx.stats.summary(

@@ -176,6 +176,7 @@ impl Stats {
             vehicles_served: s.vehicles_served,
             vehicles_without_decision: s.vehicles_without_decision,
             arrivals_unserved: world.arrivals_unserved,
+            vehicles_left_unadmitted: world.left_unadmitted,
             seed: head.seed,
         }
     }
@@ -200,6 +201,7 @@ pub struct WorldCounts {
     pub entered: u32,
     pub expiry_rule_applied: u64,
     pub arrivals_unserved: u64,
+    pub left_unadmitted: u64,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -259,6 +261,9 @@ pub struct Summary {
     pub vehicles_without_decision: u64,
     /// Arrivals (`--demand-vph`) that no client was free to drive.
     pub arrivals_unserved: u64,
+    /// Queue heads the daemon never decided for (it refused them: a full table, say) that left
+    /// instead of entering the zone undecided.
+    pub vehicles_left_unadmitted: u64,
     pub seed: u64,
 }
 
@@ -296,11 +301,13 @@ impl Summary {
             self.expiry_rule_applied
         ));
         o.push_str(&format!(
-            "vehicles entered {}  completed {} ({:.0}/h)  without a decision {}  collisions {}\n",
+            "vehicles entered {}  completed {} ({:.0}/h)  without a decision {}  left unadmitted {}  \
+             collisions {}\n",
             self.vehicles_entered,
             self.completed,
             self.completed_per_h,
             self.vehicles_without_decision,
+            self.vehicles_left_unadmitted,
             self.collisions
         ));
         o.push_str(&format!(

@@ -781,3 +781,38 @@ async fn one_peer_cannot_fill_the_vehicle_table() {
     drop(ws);
     s.stop().await;
 }
+
+/// A vehicle the daemon refuses must stay out of the zone (the issue: `rsu load --vehicles
+/// 500` against a table of 256 counted 17 collisions in one run, among vehicles that drove in
+/// undecided). Here 16 clients against a table of 4: the refused queue heads leave instead of
+/// entering, and nobody collides.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vehicles_the_daemon_refuses_stay_out_of_the_zone() {
+    let s = TestServer::start("[tick]\nmax_vehicles = 4\n").await;
+    let opts = LoadOptions {
+        url: format!("http://{}", s.addr),
+        vehicles: 16,
+        duration_s: 6.0,
+        protocol: Protocol::Ws,
+        report_hz: 10.0,
+        demand_vph: None,
+        seed: 5,
+        token: None,
+    };
+    let r = load::run(&s.config, &opts, &|_| {})
+        .await
+        .expect("load runs");
+    let refused = r.rejected.get("too_many_vehicles").copied().unwrap_or(0);
+    assert!(refused > 0, "the table of 4 must refuse some of 16: {r:#?}");
+    assert!(
+        r.vehicles_left_unadmitted > 0,
+        "refused queue heads leave: {r:#?}"
+    );
+    assert!(r.vehicles_entered > 0, "admitted vehicles drive: {r:#?}");
+    assert_eq!(r.collisions, 0, "{r:#?}");
+    eprintln!(
+        "{refused} refusals, {} heads left unadmitted, {} entered, 0 collisions",
+        r.vehicles_left_unadmitted, r.vehicles_entered
+    );
+    s.stop().await;
+}
