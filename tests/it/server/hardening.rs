@@ -816,3 +816,32 @@ async fn vehicles_the_daemon_refuses_stay_out_of_the_zone() {
     );
     s.stop().await;
 }
+
+/// A WebSocket message with a key written twice is refused, not read as its last value (the
+/// issue: `"type":"bye","type":"state"` was taken as a state).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ws_message_with_a_duplicate_key_is_refused() {
+    let s = TestServer::start("").await;
+    let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    ws.recv().await;
+    let mut d = Driver::new(&s, "DUP", "M1-inside-left", 25.0, 4.0);
+    let state = d.state().to_string();
+    let dup = state.replacen("{", "{\"type\":\"bye\",", 1);
+    assert!(dup.contains("\"type\":\"bye\"") && dup.contains("\"type\":\"state\""));
+    ws.send_text(dup).await;
+    let e = ws.recv_type("error").await;
+    assert_eq!(e["code"], "malformed_json", "{e}");
+    assert!(e["detail"].to_string().contains("twice"), "{e}");
+    let r = s
+        .call("GET", "/v1/vehicles/{id}", "/v1/vehicles/DUP", None, None)
+        .await;
+    assert_eq!(
+        r.status, 404,
+        "the refused message created nothing: {}",
+        r.body
+    );
+    // The socket is still usable: the same report without the duplicate is taken.
+    ws.send_text(state).await;
+    assert_eq!(ws.recv_type("decision").await["vehicle_id"], "DUP");
+    s.stop().await;
+}
