@@ -18,10 +18,11 @@ generated: they must be refused for their schema violation, whatever else they c
   {entry, lane, movement} object), picked from the generated value;
 - the position lies on that route's approach line and the heading is the route's there.
 Every other field (seq, session, speed, acceleration, steering, kappa, size) stays as generated.
-After an accepted report the vehicle is deleted again (admin token), so the run does not fill
-the vehicle table (`tick.max_vehicles`, `server.max_vehicles_per_peer`). Half of the positive
-cases of `GET`/`DELETE /v1/vehicles/{id}` first get a vehicle under their generated id, so
-those operations are tested on vehicles that exist, not only on 404.
+Outside the stateful phase an accepted report's vehicle is deleted again (admin token), so the
+run does not fill the vehicle table (`tick.max_vehicles`, `server.max_vehicles_per_peer`), and
+half of the positive cases of `GET`/`DELETE /v1/vehicles/{id}` first get a vehicle under their
+generated id (once per id), so those operations are tested on vehicles that exist, not only on
+404. The stateful phase's sequences see the table as the API left it.
 
 Environment: RSU_URL (the daemon, http://127.0.0.1:PORT) and RSU_ADMIN_TOKEN.
 """
@@ -98,6 +99,15 @@ def _is_positive(case):
     return meta is None or meta.generation.mode.is_positive
 
 
+def _is_stateful(case):
+    meta = case.meta
+    return meta is not None and str(meta.phase.name) == "stateful"
+
+
+# Ids the hooks created a vehicle for (each at most once: a deleted vehicle stays deleted).
+_made = set()
+
+
 def _admin(method, path, body=None):
     """One request of the hooks' own (admin token); the status, 0 if it could not be sent."""
     data = None if body is None else json.dumps(body).encode()
@@ -140,9 +150,16 @@ VEHICLE_PATH = "/v1/vehicles/{id}"
 def before_call(context, case, kwargs):
     if case.operation.path == VEHICLE_PATH and _is_positive(case):
         # Half of the positive GET and DELETE cases find their vehicle (created here, under the
-        # generated id), so those operations reach their 200 and 204 answers, not only 404.
+        # generated id, once per id), so those operations reach their 200 and 204 answers, not
+        # only 404. Not in the stateful phase: its sequences (e.g. DELETE, then GET) must see
+        # the table as the API left it.
         vehicle = case.path_parameters.get("id")
-        if isinstance(vehicle, str) and zlib.crc32(vehicle.encode()) % 2 == 0:
+        with _lock:
+            fresh = isinstance(vehicle, str) and vehicle not in _made
+            if fresh:
+                _made.add(vehicle)
+        if (fresh and not _is_stateful(case)
+                and zlib.crc32(vehicle.encode()) % 2 == 0):
             status = _admin(
                 "POST",
                 f"/v1/vehicles/{urllib.parse.quote(vehicle, safe='')}/state",
@@ -179,7 +196,8 @@ def after_call(context, case, response):
     if case.operation.path == VEHICLE_PATH and _is_positive(case):
         _count(f"{case.method.upper()} {VEHICLE_PATH}", str(response.status_code))
         vehicle = case.path_parameters.get("id")
-        if case.method.upper() == "GET" and response.status_code == 200:
+        if (case.method.upper() == "GET" and response.status_code == 200
+                and not _is_stateful(case)):
             _admin("DELETE", f"/v1/vehicles/{urllib.parse.quote(vehicle, safe='')}")
         _save_stats()
         return
@@ -188,7 +206,7 @@ def after_call(context, case, response):
     if not _is_positive(case) or not isinstance(case.body, dict):
         return
     _count("POST " + STATE_PATH, str(response.status_code))
-    if response.status_code == 200:
+    if response.status_code == 200 and not _is_stateful(case):
         # Out of the table again (404: it expired in between, nothing to clean up).
         _admin("DELETE", f"/v1/vehicles/{case.path_parameters['id']}")
     _save_stats()
