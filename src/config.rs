@@ -1211,7 +1211,10 @@ mod tests {
         let e = Config::from_toml_str("[server]\nlisten = \"nowhere\"\n").unwrap_err();
         assert!(e.to_string().contains("server.listen"), "{e}");
         let e = Config::from_toml_str("[server]\nmax_vehicles_per_peer = 0\n").unwrap_err();
-        assert!(e.to_string().contains("server.max_vehicles_per_peer"), "{e}");
+        assert!(
+            e.to_string().contains("server.max_vehicles_per_peer"),
+            "{e}"
+        );
         assert_eq!(Config::default().server.max_vehicles_per_peer, 64);
         let e = Config::from_toml_str("[server]\ntick_budget_ms = 0\n").unwrap_err();
         assert!(e.to_string().contains("server.tick_budget_ms"), "{e}");
