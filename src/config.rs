@@ -708,6 +708,7 @@ pub struct ServerConfig {
     pub shutdown_grace_ms: u32,
     // Connection hardening and credentials (`server::app`, `server::ws`, `server::auth`).
     pub max_connections_per_peer: u32,
+    pub max_vehicles_per_peer: u32,
     pub reserved_connections: u32,
     pub header_read_timeout_ms: u32,
     pub idle_timeout_ms: u32,
@@ -876,6 +877,12 @@ impl ServerConfig {
             self.max_connections_per_peer,
             1,
             mc,
+        )?;
+        check_u(
+            "server.max_vehicles_per_peer",
+            self.max_vehicles_per_peer,
+            1,
+            100_000,
         )?;
         check_u(
             "server.reserved_connections",
@@ -1210,6 +1217,12 @@ mod tests {
     fn server_limits_are_validated_and_tokens_never_shown() {
         let e = Config::from_toml_str("[server]\nlisten = \"nowhere\"\n").unwrap_err();
         assert!(e.to_string().contains("server.listen"), "{e}");
+        let e = Config::from_toml_str("[server]\nmax_vehicles_per_peer = 0\n").unwrap_err();
+        assert!(
+            e.to_string().contains("server.max_vehicles_per_peer"),
+            "{e}"
+        );
+        assert_eq!(Config::default().server.max_vehicles_per_peer, 64);
         let e = Config::from_toml_str("[server]\ntick_budget_ms = 0\n").unwrap_err();
         assert!(e.to_string().contains("server.tick_budget_ms"), "{e}");
         let e = Config::from_toml_str("[server]\nadmin_token = \"short\"\n").unwrap_err();
