@@ -726,9 +726,13 @@ impl Rules<'_> {
         let a_hi = self.accel_max().min(a_acc);
         Some(match largest(-b_max, a_hi, safe_after) {
             Some(a) => (a, OverrideReason::Following { other }),
-            // Standing still too close behind a vehicle that stands too: hold, which is all
-            // braking could do; not an emergency.
-            None if vj < 0.05 => (self.hold(j), OverrideReason::Following { other }),
+            // All but standing (it stops within a tick at b_safe) too close behind its leader:
+            // hold, which stops it within millimetres, as braking at b_max would; not an
+            // emergency. (A queue creeping at a few cm/s on a noisy link used to count one
+            // emergency stop per tick here.)
+            None if vj <= sc.brake_mps2 * self.config.tick.period_s() => {
+                (self.hold(j), OverrideReason::Following { other })
+            }
             None => (-b_max, OverrideReason::Emergency { other }),
         })
     }
