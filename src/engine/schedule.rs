@@ -208,10 +208,7 @@ impl Context<'_> {
     fn entry_m(&self, i: usize) -> f64 {
         let a = &self.agents[i];
         let extra = 0.5 * (a.params.length_m - self.config.vehicle.length_m).max(0.0);
-        self.x.conflicts_of_route[a.route]
-            .iter()
-            .map(|&k| self.x.conflict_points[k].area_on(a.route).0 - extra)
-            .fold(self.x.routes[a.route].cz_entry_s_m, f64::min)
+        self.x.first_edge_m(a.route, extra)
     }
     /// Distance to where the vehicle's slot begins (negative once past it).
     pub fn to_entry_m(&self, i: usize) -> f64 {

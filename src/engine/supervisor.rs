@@ -499,11 +499,7 @@ impl Rules<'_> {
     fn far(&self, j: usize) -> bool {
         let aj = self.agent(j);
         let sc = self.sc;
-        let first_line = self.x.conflicts_of_route[aj.route]
-            .iter()
-            .map(|&k| self.x.conflict_points[k].area_on(aj.route).0 - self.len_extra(j))
-            .fold(self.cz_stop(j) + sc.stop_margin_m, f64::min)
-            - sc.stop_margin_m;
+        let first_line = self.x.first_edge_m(aj.route, self.len_extra(j)) - sc.stop_margin_m;
         aj.class == VehicleClass::RV
             && !self.x.in_decision_zone(aj.state.position())
             && stop_distance(

@@ -138,6 +138,16 @@ impl Intersection {
     pub fn in_decision_zone(&self, p: Vec2) -> bool {
         p.norm() <= self.decision_zone_radius_m
     }
+
+    /// The first place on `route` a vehicle may not enter uninvited: the conflict-zone entry,
+    /// or the start of the route's first conflict area if that comes earlier, with each area
+    /// grown by `extra_m` (half the length a vehicle has beyond the nominal one).
+    pub fn first_edge_m(&self, route: usize, extra_m: f64) -> f64 {
+        self.conflicts_of_route[route]
+            .iter()
+            .map(|&k| self.conflict_points[k].area_on(route).0 - extra_m)
+            .fold(self.routes[route].cz_entry_s_m, f64::min)
+    }
 }
 
 #[cfg(test)]
