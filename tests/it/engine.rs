@@ -87,6 +87,15 @@ fn trajectory_of(mut e: Engine, name: &str, ticks: usize) -> Vec<(Engine, Snapsh
     out
 }
 
+/// The reported speed of vehicle `id` in `snap`.
+fn speed_of(snap: &Snapshot, id: &str) -> f64 {
+    snap.vehicles
+        .iter()
+        .find(|v| v.id == id)
+        .expect("the decision's vehicle is in the snapshot")
+        .speed_mps
+}
+
 fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, out: &TickOutput) {
     let c = e.config();
     let steer_lim = c.limits.steer_limit_rad(&c.vehicle);
@@ -103,12 +112,7 @@ fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, ou
         // can actually have (none when standing still, or at the speed limit); the supervisor
         // may brake harder (comfort yields to safety), and then says why.
         if !d.overridden() {
-            let v = snap
-                .vehicles
-                .iter()
-                .find(|v| v.id == d.vehicle_id)
-                .unwrap()
-                .speed_mps;
+            let v = speed_of(snap, &d.vehicle_id);
             let mut a_prev =
                 prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
             if v < 0.05 {
@@ -571,12 +575,7 @@ fn committed_vehicles_yield_inside_the_zone_at_the_contested_area() {
             }
             yields += 1;
             assert!(d.committed, "{d:?}");
-            let v = snap
-                .vehicles
-                .iter()
-                .find(|v| v.id == d.vehicle_id)
-                .unwrap()
-                .speed_mps;
+            let v = speed_of(&snap, &d.vehicle_id);
             let binding_emergency = d.overrides.iter().any(|r| r.rule() == "emergency");
             if !binding_emergency {
                 assert!(d.accel_mps2 >= -b_safe - 1e-9, "{d:?}");
