@@ -398,7 +398,12 @@ fn arb_in_range_report() -> impl Strategy<Value = VehicleReport> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // Fixed seeds here and below: CI runs the same cases every time.
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x1501a7e),
+        ..ProptestConfig::default()
+    })]
     /// Any report within the published ranges, moved on as a caller's dead reckoning would
     /// (up to 3 s at its own speed and steering), added to a valid snapshot: every other
     /// vehicle still gets its decision, exactly as without it or with it taken into account.
@@ -496,7 +501,11 @@ fn arb_report(k: usize) -> impl Strategy<Value = (usize, f64, f64, f64, f64, f64
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig {
+        cases: 64,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x11a175),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn decisions_on_random_snapshots_respect_the_limits(
         vs in prop::collection::vec(arb_report(0), 1..14),

@@ -47,8 +47,59 @@ fn elastic_qp(h: [f64; 3], g: [f64; 2], rows: &[([f64; 2], f64)], k: usize) -> (
     (qp, start)
 }
 
+/// Checks the dense answer against Clarabel's. Where Clarabel stops at its iteration limit
+/// (ill-conditioned Hessians make its interior-point iterates stall short of the tolerance), its
+/// last iterate is still a point the dense optimum must not be worse than.
+fn dense_agrees_with_reference(qp: &Qp, start: &[f64]) -> Result<(), TestCaseError> {
+    let d = dense::solve(qp, start);
+    let c = clarabel_backend::solve(qp);
+    prop_assert_eq!(d.status, QpStatus::Solved, "dense");
+    prop_assert!(qp.max_violation(&d.z) < 1e-9, "dense infeasible");
+    let fd = qp.objective(&d.z);
+    let fc = qp.objective(&c.z);
+    match c.status {
+        QpStatus::Solved => {
+            prop_assert!(
+                (fd - fc).abs() <= 1e-6 * (1.0 + fc.abs()),
+                "objective dense {} clarabel {}",
+                fd,
+                fc
+            );
+            for i in 0..2 {
+                prop_assert!(
+                    (d.z[i] - c.z[i]).abs() < 1e-4,
+                    "z[{}]: dense {} clarabel {}",
+                    i,
+                    d.z[i],
+                    c.z[i]
+                );
+            }
+        }
+        QpStatus::IterationLimit => {
+            prop_assert!(
+                qp.max_violation(&c.z) < 1e-6,
+                "clarabel's last iterate is infeasible"
+            );
+            prop_assert!(
+                fd <= fc + 1e-9 * (1.0 + fc.abs()),
+                "dense {} worse than clarabel's iterate {}",
+                fd,
+                fc
+            );
+        }
+        QpStatus::Failed => prop_assert!(false, "clarabel failed on a feasible problem"),
+    }
+    Ok(())
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(1000))]
+    // A fixed seed: CI runs the same 1,000 cases every time (cases that once failed are kept in
+    // proptest-regressions/ and as named tests below).
+    #![proptest_config(ProptestConfig {
+        cases: 1000,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0a9c),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn dense_matches_clarabel(
         h in prop::array::uniform3(-3.0..3.0f64),
@@ -57,17 +108,7 @@ proptest! {
         k in 1usize..5,
     ) {
         let (qp, start) = elastic_qp(h, g, &rows, k);
-        let d = dense::solve(&qp, &start);
-        let c = clarabel_backend::solve(&qp);
-        prop_assert_eq!(d.status, QpStatus::Solved, "dense");
-        prop_assert_eq!(c.status, QpStatus::Solved, "clarabel");
-        let fd = qp.objective(&d.z);
-        let fc = qp.objective(&c.z);
-        prop_assert!(qp.max_violation(&d.z) < 1e-9, "dense infeasible");
-        prop_assert!((fd - fc).abs() <= 1e-6 * (1.0 + fc.abs()), "objective dense {} clarabel {}", fd, fc);
-        for i in 0..2 {
-            prop_assert!((d.z[i] - c.z[i]).abs() < 1e-4, "z[{}]: dense {} clarabel {}", i, d.z[i], c.z[i]);
-        }
+        dense_agrees_with_reference(&qp, &start)?;
     }
 }
 
@@ -112,4 +153,28 @@ fn degenerate_duplicate_rows_do_not_cycle() {
     let c = clarabel_backend::solve(&qp);
     assert_eq!(d.status, QpStatus::Solved, "{d:?}");
     assert!((qp.objective(&d.z) - qp.objective(&c.z)).abs() < 1e-6);
+}
+
+#[test]
+fn an_ill_conditioned_hessian_that_stalls_clarabel() {
+    // Found by the property test in CI: det(G) ≈ 0.04 against entries near 5; Clarabel stops at
+    // its iteration limit 0.026 above the dense optimum.
+    let rows = [
+        (
+            [-0.678838566359415, 0.3732421566309909],
+            -0.7484608046317889,
+        ),
+        ([-1.9042480372436308, 0.4908120835044036], 0.0),
+    ];
+    let (qp, start) = elastic_qp(
+        [-1.8741296609743217, 2.4465427672683218, 0.0],
+        [-1.091828744771483, 4.078712772109116],
+        &rows,
+        2,
+    );
+    assert_eq!(
+        clarabel_backend::solve(&qp).status,
+        QpStatus::IterationLimit
+    );
+    dense_agrees_with_reference(&qp, &start).unwrap();
 }
