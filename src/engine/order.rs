@@ -23,7 +23,8 @@
 //! no vehicle has more than `safety.max_overtaken` vehicles that requested after it planned
 //! before it, so nobody starves.
 
-use super::schedule::{approach, commands, time_slots, update_requests, Context, Proposal};
+use super::schedule::Timing;
+use super::schedule::{approach, commands, time_slots, update_requests, Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
 
 /// How a mode chooses among passing orders.
@@ -61,29 +62,47 @@ pub fn game_slots(
     commands(cx, order)
 }
 
-/// Committed vehicles first; the rest by earliest possible arrival at the zone (ties: larger
-/// k_e, then id), a follower never before its lane leader.
+/// Committed vehicles first (in request order); then, one at a time, the vehicle that can
+/// reach the zone first given the slots already claimed (ties: larger k_e, then id), among
+/// those whose lane leader has claimed. This is list scheduling: a follower that can cross
+/// right behind its leader claims before a cross-stream vehicle that would have to wait for
+/// the leader to clear, so platoons form where the traffic allows, and the zone is never left
+/// idle while someone could use it.
 fn claim_order(cx: &Context, granted: Vec<usize>, r: Rates) -> Vec<usize> {
-    let (mut first, mut rest): (Vec<usize>, Vec<usize>) =
+    let (first, mut rest): (Vec<usize>, Vec<usize>) =
         granted.into_iter().partition(|&i| !cx.approaching(i));
-    let earliest = |i: usize| {
-        approach(
-            cx.to_entry_m(i),
-            cx.agents[i].state.speed_mps,
-            r.v_max_mps,
-            r,
-        )
-        .arrive_s
-    };
-    rest.sort_by(|&a, &b| {
-        earliest(a)
-            .total_cmp(&earliest(b))
-            .then(cx.agents[b].k_e.total_cmp(&cx.agents[a].k_e))
-            .then(cx.ids[a].cmp(cx.ids[b]))
-    });
-    lane_fifo(cx, &mut rest);
-    first.extend(rest);
-    first
+    let mut pass = Pass::new(cx, r);
+    for &i in &first {
+        let t = pass.time_next(i);
+        pass.place(i, t);
+    }
+    let mut order = first;
+    while !rest.is_empty() {
+        let free = |i: usize| cx.agents[i].leader.is_none_or(|l| !rest.contains(&l.agent));
+        let best = rest
+            .iter()
+            .enumerate()
+            .filter(|&(_, &i)| free(i))
+            .map(|(k, &i)| (k, i, pass.time_next(i)))
+            .min_by(|(_, a, ta), (_, b, tb)| {
+                arrival_of(ta)
+                    .total_cmp(&arrival_of(tb))
+                    .then(cx.agents[*b].k_e.total_cmp(&cx.agents[*a].k_e))
+                    .then(cx.ids[*a].cmp(cx.ids[*b]))
+            });
+        // A leader is always in `rest` before its follower, so a free one exists; the
+        // fallback only keeps the loop total.
+        let (k, i, t) = best.unwrap_or_else(|| (0, rest[0], pass.time_next(rest[0])));
+        rest.remove(k);
+        pass.place(i, t);
+        order.push(i);
+    }
+    order
+}
+
+/// A planned arrival (s from now), 0 for a vehicle already past its slot's start.
+fn arrival_of(t: &Timing) -> f64 {
+    t.arrival.map_or(0.0, |(at, _)| at)
 }
 
 /// Moves every follower after its lane leader (a stable fix-up of an order).

@@ -15,7 +15,7 @@
 
 use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
-use super::supervisor::{is_committed, time_to_travel};
+use super::supervisor::{is_committed, rss_gap_m, time_to_travel};
 use crate::config::Config;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -187,6 +187,11 @@ pub struct Proposal {
     pub order: Vec<usize>,
     /// Planned conflict-zone arrival per agent (s from now), where the policy planned one.
     pub planned_arrival_s: Vec<Option<f64>>,
+    /// Per agent, the least acceleration it must keep because a later vehicle's slot is timed
+    /// on it: one inside the zone (or committed to it) clears at the comfortable rate, one
+    /// whose slot is now keeps its fastest profile. None where nobody waits for it, or where
+    /// it has time in hand.
+    pub floor_mps2: Vec<Option<f64>>,
 }
 
 /// Facts the policies need about each agent besides its state.
@@ -246,14 +251,25 @@ pub(super) fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
     let slots = time_slots(cx, &order, r);
     let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
     let mut planned = vec![None; n];
+    let mut awaited = vec![false; n];
+    for &k in slots.iter().flat_map(|t| &t.waits_for) {
+        awaited[k] = true;
+    }
+    let mut floor = vec![None; n];
     for (&i, plan) in order.iter().zip(&slots) {
+        let v = cx.agents[i].state.speed_mps;
         let Some((target, _)) = plan.arrival else {
-            continue; // already in the conflict zone: go on and clear it
+            // Already committed: go on and clear it.
+            floor[i] = awaited[i].then_some(accel[i]);
+            continue;
         };
         planned[i] = Some(target);
-        let v = cx.agents[i].state.speed_mps;
         accel[i] = match meet(cx.to_entry_m(i), v, target, r) {
-            Meet::Drive(a) => a.accel_now_mps2,
+            Meet::Drive(a) => {
+                let released = target <= a.arrive_s + 1e-6;
+                floor[i] = (awaited[i] && released).then_some(a.accel_now_mps2);
+                a.accel_now_mps2
+            }
             Meet::Stop { .. } => {
                 stop_at_line(v, cx.to_stop_line_m(i), r.accel_mps2, r, cx.hold_mps2(i))
             }
@@ -266,6 +282,7 @@ pub(super) fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
         accel_mps2: accel,
         order: full,
         planned_arrival_s: planned,
+        floor_mps2: floor,
     }
 }
 
@@ -335,6 +352,9 @@ pub(super) fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<us
 pub(super) struct Timing {
     pub(super) arrival: Option<(f64, f64)>,
     slots: Vec<Slot>,
+    /// The earlier vehicles whose occupancy (or, for a lane leader, headway) this timing is
+    /// bound by: they must clear as planned, or this vehicle waits longer.
+    waits_for: Vec<usize>,
 }
 
 /// Extra time added to an earlier vehicle's planned exit for tracking error (our choice).
@@ -344,24 +364,56 @@ const EXIT_MARGIN_S: f64 = 0.2;
 /// on its route is free of the earlier vehicles' occupancy by the gap, and no earlier than its
 /// lane leader's arrival plus a following headway.
 pub(super) fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing> {
-    let gap = cx.config.safety.gap_min_s;
-    let mut out: Vec<Timing> = Vec::with_capacity(order.len());
-    let mut by_agent: BTreeMap<usize, usize> = BTreeMap::new();
+    let mut pass = Pass::new(cx, r);
     for &j in order {
-        let timing = if cx.approaching(j) {
-            time_one(cx, j, r, gap, &out, &by_agent)
+        let timing = pass.time_next(j);
+        pass.place(j, timing);
+    }
+    pass.timings
+}
+
+/// The forward pass one vehicle at a time: the timings of the vehicles placed so far, so that
+/// an order can be built by asking what each candidate would get next (`engine::order`).
+pub(super) struct Pass<'c> {
+    cx: &'c Context<'c>,
+    r: Rates,
+    timings: Vec<Timing>,
+    by_agent: BTreeMap<usize, usize>,
+}
+
+impl<'c> Pass<'c> {
+    pub(super) fn new(cx: &'c Context<'c>, r: Rates) -> Self {
+        Pass {
+            cx,
+            r,
+            timings: Vec::new(),
+            by_agent: BTreeMap::new(),
+        }
+    }
+
+    /// The timing vehicle `j` gets if it is placed next: the earliest free slot for one that
+    /// is still approaching, its occupancy from where it is for one already committed.
+    pub(super) fn time_next(&self, j: usize) -> Timing {
+        let cx = self.cx;
+        if cx.approaching(j) {
+            let gap = cx.config.safety.gap_min_s;
+            time_one(cx, j, self.r, gap, &self.timings, &self.by_agent)
         } else {
             let a = &cx.agents[j];
             let floor = cx.config.safety.cz_min_speed_mps;
             Timing {
                 arrival: None,
                 slots: occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0),
+                waits_for: Vec::new(),
             }
-        };
-        by_agent.insert(j, out.len());
-        out.push(timing);
+        }
     }
-    out
+
+    /// Places `j` next with the timing [`Pass::time_next`] gave it.
+    pub(super) fn place(&mut self, j: usize, timing: Timing) {
+        self.by_agent.insert(j, self.timings.len());
+        self.timings.push(timing);
+    }
 }
 
 fn time_one(
@@ -375,45 +427,71 @@ fn time_one(
     let a = &cx.agents[j];
     let d = cx.to_entry_m(j);
     let v = a.state.speed_mps;
-    let earliest = approach(d, v, r.v_max_mps, r);
-    let mut target = earliest.arrive_s;
+    let mut target = approach(d, v, r.v_max_mps, r).arrive_s;
     // The lane leader's arrival plus the time the follower needs behind it.
-    if let Some(l) = a.leader {
-        if let Some(&k) = by_agent.get(&l.agent) {
-            if let Some((t_l, v_l)) = done[k].arrival {
-                target = target.max(t_l + headway_s(cx, j, v_l));
-            }
-        }
+    let behind_leader = a.leader.and_then(|l| {
+        let (t_l, v_l) = done[*by_agent.get(&l.agent)?].arrival?;
+        Some((l.agent, t_l + headway_s(cx, j, v_l, r)))
+    });
+    if let Some((_, t)) = behind_leader {
+        target = target.max(t);
     }
     let mut slots = Vec::new();
     for _ in 0..6 {
         let v_arr = arrival_speed(d, v, target, r);
         slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
-        let mut need = target;
-        for s in &slots {
-            let cp = &cx.x.conflict_points[s.point];
-            let other = cp.other(a.route);
-            for (&i, &k) in by_agent {
-                if cx.agents[i].route != other {
-                    continue;
-                }
-                if let Some(o) = done[k].slots.iter().find(|o| o.point == s.point) {
-                    let clear = o.out_s + EXIT_MARGIN_S + gap;
-                    if s.in_s < clear {
-                        need = need.max(target + clear - s.in_s);
-                    }
-                }
-            }
-        }
+        let need = target + conflict_wait_s(cx, j, &slots, gap, done, by_agent).0;
         if need <= target + 1e-3 {
             break;
         }
         target = need;
     }
+    let mut waits_for = conflict_wait_s(cx, j, &slots, gap + BINDING_S, done, by_agent).1;
+    if let Some((l, t)) = behind_leader {
+        if target <= t + BINDING_S {
+            waits_for.push(l);
+        }
+    }
     Timing {
         arrival: Some((target, arrival_speed(d, v, target, r))),
         slots,
+        waits_for,
     }
+}
+
+/// A vehicle enters this close after what binds it (s): it is waiting for that one.
+const BINDING_S: f64 = 0.1;
+
+/// How much later than planned in `slots` vehicle `j` must be to find every conflict area on
+/// its route free of the earlier vehicles' occupancy by `gap`, and which of them its plan
+/// touches (those it must wait for).
+fn conflict_wait_s(
+    cx: &Context,
+    j: usize,
+    slots: &[Slot],
+    gap: f64,
+    done: &[Timing],
+    by_agent: &BTreeMap<usize, usize>,
+) -> (f64, Vec<usize>) {
+    let route = cx.agents[j].route;
+    let mut wait = 0.0f64;
+    let mut touched = Vec::new();
+    for s in slots {
+        let other = cx.x.conflict_points[s.point].other(route);
+        for (&i, &k) in by_agent {
+            if cx.agents[i].route != other {
+                continue;
+            }
+            if let Some(o) = done[k].slots.iter().find(|o| o.point == s.point) {
+                let clear = o.out_s + EXIT_MARGIN_S + gap;
+                if s.in_s < clear {
+                    wait = wait.max(clear - s.in_s);
+                    touched.push(i);
+                }
+            }
+        }
+    }
+    (wait, touched)
 }
 
 /// The speed at the entry of the profile that meets `target` (a creep for one that stops first).
@@ -424,20 +502,26 @@ fn arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
     }
 }
 
-/// Time a follower keeps behind its lane leader at the entry: its length plus the RSS safe
-/// distance at the leader's arrival speed, covered at that speed.
-fn headway_s(cx: &Context, j: usize, v_l: f64) -> f64 {
+/// Time a follower keeps behind its lane leader at the entry: the time the leader, at the
+/// entry at `v_l` and accelerating at the comfortable rate, takes to get the follower's length
+/// plus the RSS safe distance ahead, with the follower arriving at the leader's entry speed and
+/// the leader at the speed it has by then (a fixed point, found in a few iterations). A queue
+/// that starts together thus discharges at its real headway, not at the one its slow start
+/// would suggest.
+fn headway_s(cx: &Context, j: usize, v_l: f64, r: Rates) -> f64 {
     let sc = &cx.config.safety;
-    let rho = sc.response_time_s;
-    let v = v_l.max(1.0);
-    let v_end = v + rho * sc.rss_accel_max_mps2;
-    let d_rss = (v * rho
-        + 0.5 * sc.rss_accel_max_mps2 * rho * rho
-        + v_end * v_end / (2.0 * sc.rss_brake_min_mps2)
-        - v * v / (2.0 * sc.rss_brake_max_mps2))
-        .max(0.0)
-        + sc.standstill_gap_m;
-    (d_rss + cx.agents[j].params.length_m) / v
+    let len = cx.agents[j].params.length_m;
+    let v_l = v_l.max(CREEP_MPS);
+    let mut v_f = v_l;
+    let mut tau = 0.0;
+    for _ in 0..4 {
+        let gap = rss_gap_m(sc, v_l, v_f) + len;
+        tau = time_to_travel(gap, v_l, r.accel_mps2, r.v_max_mps, 0.0);
+        v_f = (v_l * v_l + 2.0 * r.accel_mps2 * gap)
+            .sqrt()
+            .min(r.v_max_mps);
+    }
+    tau
 }
 
 /// The conflict areas a vehicle has not left, with the times it occupies them when it is at

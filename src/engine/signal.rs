@@ -178,6 +178,7 @@ pub fn signal_commands(cx: &Context, plan: &SignalPlan, now_s: f64) -> Proposal 
         accel_mps2: accel,
         order,
         planned_arrival_s: vec![None; n],
+        floor_mps2: vec![None; n],
     }
 }
 

@@ -945,14 +945,21 @@ fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Propo
 }
 
 /// A vehicle that must wait is held to its slot's profile (in its box; never faster than the
-/// game's command), except where the safety layer sent its own command; the supervisor then
-/// keeps the slots' order.
+/// game's command), and one that a later vehicle's slot is timed on keeps its plan's pace
+/// (`Proposal::floor_mps2`): inside the zone it clears at the comfortable rate, at its slot's
+/// time it goes on its fastest profile. Elsewhere the game's command stands. The safety
+/// layer's own commands are left alone; the supervisor then keeps the slots' order.
 fn hold_to_slots(t: &Tick, plan: &Proposal, fallback: &[Fallback], u: &mut [[f64; 2]]) {
     for i in 0..t.n() {
-        if plan.planned_arrival_s[i].is_some() && fallback[i] != Fallback::SafeStop {
-            let a = &t.agents[i];
-            let slot = plan.accel_mps2[i].clamp(a.accel_box.0, a.accel_box.1);
-            u[i][0] = u[i][0].min(slot);
+        if fallback[i] == Fallback::SafeStop {
+            continue;
+        }
+        let (lo, hi) = t.agents[i].accel_box;
+        if plan.planned_arrival_s[i].is_some() {
+            u[i][0] = u[i][0].min(plan.accel_mps2[i].clamp(lo, hi));
+        }
+        if let Some(floor) = plan.floor_mps2[i] {
+            u[i][0] = u[i][0].max(floor.clamp(lo, hi));
         }
     }
 }

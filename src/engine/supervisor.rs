@@ -32,7 +32,7 @@
 
 use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
-use crate::config::Config;
+use crate::config::{Config, SafetyConfig};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -190,6 +190,19 @@ pub fn is_committed(config: &Config, x: &Intersection, a: &Agent) -> bool {
     let v = a.state.speed_mps;
     a.class != VehicleClass::RV
         || (v >= STANDING_MPS && stop_distance(v, -b_max, sc.response_time_s, b_max) > edge - a.s_m)
+}
+
+/// The RSS safe distance (bumper to bumper) of a rear vehicle at `vr` behind a front one at
+/// `vf`, plus the standstill gap: the rear may accelerate for the response time, then brakes
+/// at least at the minimum rate, while the front brakes at most at the maximum.
+pub(crate) fn rss_gap_m(sc: &SafetyConfig, vr: f64, vf: f64) -> f64 {
+    let rho = sc.response_time_s;
+    let a_acc = sc.rss_accel_max_mps2;
+    let vr_end = vr + rho * a_acc;
+    (vr * rho + 0.5 * a_acc * rho * rho + vr_end * vr_end / (2.0 * sc.rss_brake_min_mps2)
+        - vf * vf / (2.0 * sc.rss_brake_max_mps2))
+        .max(0.0)
+        + sc.standstill_gap_m
 }
 
 /// Below this speed a vehicle counts as standing.
@@ -705,14 +718,7 @@ impl Rules<'_> {
         };
         let gap = s_l - l.offset_m - s_j - 0.5 * (aj.params.length_m + al.params.length_m);
         let a_acc = sc.rss_accel_max_mps2;
-        let b_min = sc.rss_brake_min_mps2;
-        let dmin = |vr: f64, vf: f64| {
-            let vr_end = vr + rho * a_acc;
-            (vr * rho + 0.5 * a_acc * rho * rho + vr_end * vr_end / (2.0 * b_min)
-                - vf * vf / (2.0 * b_max))
-                .max(0.0)
-                + sc.standstill_gap_m
-        };
+        let dmin = |vr: f64, vf: f64| rss_gap_m(sc, vr, vf);
         let safe_after = |a: f64| {
             let vr1 = (vj + a * rho).max(0.0);
             let vf1 = (vf - b_max * rho).max(0.0);
