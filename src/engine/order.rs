@@ -10,11 +10,13 @@
 //! J_i = k_e(κ_i)·(T_i − T_i^min) + k_s(κ_i)·(v_i − v_i^arr)⁺² / (2·b_c), the time it gives up
 //! and the speed it must shed to meet its slot.
 //!
-//! - **noncooperative**: each vehicle claims by its own earliest arrival (ties: the more
-//!   efficiency-minded, then the id). Nobody gives way of its own accord: no vehicle can move
-//!   ahead by changing its own plan, so the claim order is the equilibrium among orders.
-//! - **grand**: adjacent swaps of the claim order that lower the sum Σ J_i.
-//! - **fuzzy**: the same swaps, each kept only if it is individually rational in the fuzzy
+//! - **noncooperative**: the claim order, list scheduling: one place at a time, the vehicle that
+//!   can reach the zone first given the slots already claimed. Nobody gives way of its own
+//!   accord and each takes the earliest slot still open to it, so no vehicle can move ahead by
+//!   changing its own plan: the claim order is the equilibrium among orders.
+//! - **grand**: a rollout over the claim order: each of the first places goes to the vehicle
+//!   whose choice there, with the rest completed the claim's way, gives the least Σ J_i.
+//! - **fuzzy**: the same, each choice kept only if it is individually rational in the fuzzy
 //!   sense: no vehicle loses more against its claim-order cost than its participation's share
 //!   of the coalition's gains, J_i − J_i^claim ≤ p_i·G⁺ with G⁺ = Σ_j max(0, J_j^claim − J_j).
 //!   So p ≡ 0 keeps the claim order and p ≡ 1 is the grand coalition's.
@@ -24,7 +26,7 @@
 //! before it, so nobody starves.
 
 use super::schedule::Timing;
-use super::schedule::{approach, commands, time_slots, update_requests, Context, Pass, Proposal};
+use super::schedule::{approach, commands, update_requests, Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
 
 /// How a mode chooses among passing orders.
@@ -37,12 +39,15 @@ pub enum OrderObjective {
     Coalition,
 }
 
+/// Slot timings the coalition's look-ahead may evaluate in one tick (estimated before each
+/// place; a deterministic budget: no clock in the engine). With 64 vehicles in the zone this
+/// leaves one or two places to the look-ahead, with 20 all of `REORDER_WINDOW`.
+const ROLLOUT_BUDGET: usize = 8_000;
 /// Improvements smaller than this (s) or than 2 % of the cost never reorder (no chattering).
 const REORDER_EPS: f64 = 0.05;
-/// The uncommitted vehicles, from the front, whose order the search may change.
+/// The most places, from the front, the coalition's look-ahead chooses; the rest follow the
+/// claim's way.
 const REORDER_WINDOW: usize = 12;
-/// Passes of adjacent swaps over the window (a deterministic budget: no clock in the engine).
-const REORDER_PASSES: usize = 3;
 
 /// The game's modes with planned slots: the order the mode's objective prefers (see the module
 /// doc), then the same slot timing and profiles as `fcfs`.
@@ -54,55 +59,201 @@ pub fn game_slots(
 ) -> Proposal {
     let r = Rates::from_config(cx.config);
     let requests = update_requests(cx, state);
-    let mut order = claim_order(cx, requests.clone(), r);
-    if objective == OrderObjective::Coalition {
-        improve_order(cx, &mut order, r, participation);
-    }
+    let claim = Plan::claim(cx, r, requests.clone());
+    let mut order = match objective {
+        OrderObjective::Claim => claim.order,
+        OrderObjective::Coalition => {
+            let claim_costs = claim.costs(cx, r);
+            rollout(cx, r, requests.clone(), participation, &claim_costs)
+        }
+    };
     bound_passing(cx, &mut order, &requests);
     commands(cx, order)
 }
 
-/// Committed vehicles first (in request order); then, one at a time, the vehicle that can
-/// reach the zone first given the slots already claimed (ties: larger k_e, then id), among
-/// those whose lane leader has claimed. This is list scheduling: a follower that can cross
-/// right behind its leader claims before a cross-stream vehicle that would have to wait for
-/// the leader to clear, so platoons form where the traffic allows, and the zone is never left
-/// idle while someone could use it.
-fn claim_order(cx: &Context, granted: Vec<usize>, r: Rates) -> Vec<usize> {
-    let (first, mut rest): (Vec<usize>, Vec<usize>) =
-        granted.into_iter().partition(|&i| !cx.approaching(i));
-    let mut pass = Pass::new(cx, r);
-    for &i in &first {
-        let t = pass.time_next(i);
-        pass.place(i, t);
+/// An order under construction: the forward pass so far, the order it holds and the vehicles
+/// still to place.
+#[derive(Clone)]
+struct Plan<'c> {
+    pass: Pass<'c>,
+    order: Vec<usize>,
+    rest: Vec<usize>,
+    /// Per agent: still in `rest`.
+    to_place: Vec<bool>,
+}
+
+impl<'c> Plan<'c> {
+    /// Committed vehicles placed first (in request order); the rest still to place.
+    fn start(cx: &'c Context<'c>, r: Rates, granted: Vec<usize>) -> Self {
+        let (first, rest): (Vec<usize>, Vec<usize>) =
+            granted.into_iter().partition(|&i| !cx.approaching(i));
+        let mut to_place = vec![false; cx.agents.len()];
+        for &i in &rest {
+            to_place[i] = true;
+        }
+        let mut plan = Plan {
+            pass: Pass::new(cx, r),
+            order: Vec::new(),
+            rest,
+            to_place,
+        };
+        for i in first {
+            plan.place_committed(i);
+        }
+        plan
     }
-    let mut order = first;
-    while !rest.is_empty() {
-        let free = |i: usize| cx.agents[i].leader.is_none_or(|l| !rest.contains(&l.agent));
-        let best = rest
+
+    /// The claim order (noncooperative): committed vehicles first; then, one at a time, the
+    /// vehicle that can reach the zone first given the slots already claimed (ties: larger k_e,
+    /// then id), among those whose lane leader has claimed. This is list scheduling: a follower
+    /// that can cross right behind its leader claims before a cross-stream vehicle that would
+    /// have to wait for the leader to clear, so platoons form where the traffic allows, and the
+    /// zone is never left idle while someone could use it.
+    fn claim(cx: &'c Context<'c>, r: Rates, granted: Vec<usize>) -> Self {
+        let mut plan = Plan::start(cx, r, granted);
+        plan.complete(cx);
+        plan
+    }
+
+    fn place_committed(&mut self, i: usize) {
+        let t = self.pass.time_next(i);
+        self.pass.place(i, t);
+        self.order.push(i);
+    }
+
+    /// The vehicles that may go next: those whose lane leader is not still to place.
+    fn free(&self, cx: &Context) -> Vec<usize> {
+        let waiting = |l: usize| self.to_place[l];
+        let free: Vec<usize> = self
+            .rest
             .iter()
-            .enumerate()
-            .filter(|&(_, &i)| free(i))
-            .map(|(k, &i)| (k, i, pass.time_next(i)))
-            .min_by(|(_, a, ta), (_, b, tb)| {
+            .copied()
+            .filter(|&i| cx.agents[i].leader.is_none_or(|l| !waiting(l.agent)))
+            .collect();
+        // A leader is always still to place before its follower, so one is free; the
+        // fallback only keeps the planner total.
+        if free.is_empty() {
+            self.rest.first().copied().into_iter().collect()
+        } else {
+            free
+        }
+    }
+
+    /// The free vehicle that can reach the zone first (the claim's choice).
+    fn earliest(&self, cx: &Context) -> Option<(usize, Timing)> {
+        self.free(cx)
+            .into_iter()
+            .map(|i| (i, self.pass.time_next(i)))
+            .min_by(|(a, ta), (b, tb)| {
                 arrival_of(ta)
                     .total_cmp(&arrival_of(tb))
                     .then(cx.agents[*b].k_e.total_cmp(&cx.agents[*a].k_e))
                     .then(cx.ids[*a].cmp(cx.ids[*b]))
-            });
-        // A leader is always in `rest` before its follower, so a free one exists; the
-        // fallback only keeps the loop total.
-        let (k, i, t) = best.unwrap_or_else(|| (0, rest[0], pass.time_next(rest[0])));
-        rest.remove(k);
-        pass.place(i, t);
-        order.push(i);
+            })
     }
-    order
+
+    /// Places `i` next with `timing`.
+    fn place(&mut self, i: usize, timing: Timing) {
+        if let Some(k) = self.rest.iter().position(|&j| j == i) {
+            self.rest.remove(k);
+        }
+        self.to_place[i] = false;
+        self.pass.place(i, timing);
+        self.order.push(i);
+    }
+
+    /// Places everyone left the claim's way.
+    fn complete(&mut self, cx: &Context) {
+        while let Some((i, t)) = self.earliest(cx) {
+            self.place(i, t);
+        }
+    }
+
+    /// Every vehicle's plan cost J_i (indexed by agent; 0 for those not placed).
+    fn costs(&self, cx: &Context, r: Rates) -> Vec<f64> {
+        let mut c = vec![0.0; cx.agents.len()];
+        for (&i, t) in self.order.iter().zip(self.pass.timings()) {
+            c[i] = plan_cost(cx, r, i, t);
+        }
+        c
+    }
 }
 
 /// A planned arrival (s from now), 0 for a vehicle already past its slot's start.
 fn arrival_of(t: &Timing) -> f64 {
     t.arrival.map_or(0.0, |(at, _)| at)
+}
+
+/// The plan cost of vehicle `i` under `timing` (see the module doc).
+fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
+    let Some((target, v_arr)) = timing.arrival else {
+        return 0.0;
+    };
+    let a = &cx.agents[i];
+    let v = a.state.speed_mps;
+    let earliest = approach(cx.to_entry_m(i), v, r.v_max_mps, r).arrive_s;
+    let shed = (v - v_arr).max(0.0);
+    a.k_e * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
+}
+
+/// The coalition's order (grand, fuzzy): list scheduling with a look-ahead. For each of the
+/// first `REORDER_WINDOW` places, every free vehicle is tried, the rest completed the claim's
+/// way, and the one whose completed order has the least Σ J_i goes there, if that order is
+/// individually rational in the fuzzy sense (no vehicle loses more against its claim cost than
+/// p_i·G⁺) and beats the claim's own choice by more than max(`REORDER_EPS`, 2 %). So the
+/// coalition's order is never costlier than the claim's, p ≡ 0 keeps the claim order, and a
+/// platoon may go before a lone vehicle that could have been first (the smallest total wait).
+fn rollout<'c>(
+    cx: &'c Context<'c>,
+    r: Rates,
+    granted: Vec<usize>,
+    p: &[f64],
+    claim: &[f64],
+) -> Vec<usize> {
+    let rational = |c: &[f64]| {
+        let gains: f64 = claim.iter().zip(c).map(|(k, c)| (k - c).max(0.0)).sum();
+        c.iter()
+            .zip(claim)
+            .zip(p)
+            .all(|((c, k), p)| c - k <= p * gains + 1e-9)
+    };
+    let total = |plan: &Plan<'c>| -> f64 { plan.costs(cx, r).iter().sum() };
+    let completed = |plan: &Plan<'c>, i: usize, t: Timing| -> (Plan<'c>, Plan<'c>) {
+        let mut next = plan.clone();
+        next.place(i, t);
+        let mut done = next.clone();
+        done.complete(cx);
+        (next, done)
+    };
+    let mut plan = Plan::start(cx, r, granted);
+    let mut budget = ROLLOUT_BUDGET;
+    for _ in 0..REORDER_WINDOW {
+        // Each candidate's completion times about every free vehicle at every remaining place.
+        let free = plan.free(cx).len();
+        let cost = free * free * plan.rest.len();
+        if cost > budget {
+            break;
+        }
+        budget -= cost;
+        let Some((g, tg)) = plan.earliest(cx) else {
+            break;
+        };
+        let (mut best_next, greedy_done) = completed(&plan, g, tg);
+        let mut best = total(&greedy_done);
+        let bar = best - REORDER_EPS.max(0.02 * best);
+        for i in plan.free(cx).into_iter().filter(|&i| i != g) {
+            let t = plan.pass.time_next(i);
+            let (next, done) = completed(&plan, i, t);
+            let w = total(&done);
+            if w < bar && w < best && rational(&done.costs(cx, r)) {
+                best = w;
+                best_next = next;
+            }
+        }
+        plan = best_next;
+    }
+    plan.complete(cx);
+    plan.order
 }
 
 /// Moves every follower after its lane leader (a stable fix-up of an order).
@@ -156,70 +307,6 @@ fn bound_passing_in(
             }
             order.swap(at - 1, at);
             at -= 1;
-        }
-    }
-}
-
-/// The plan cost of every vehicle in `order` (see the module doc).
-fn plan_costs(cx: &Context, order: &[usize], r: Rates) -> Vec<f64> {
-    time_slots(cx, order, r)
-        .iter()
-        .zip(order)
-        .map(|(t, &i)| {
-            let a = &cx.agents[i];
-            let Some((target, v_arr)) = t.arrival else {
-                return 0.0;
-            };
-            let v = a.state.speed_mps;
-            let earliest = approach(cx.to_entry_m(i), v, r.v_max_mps, r).arrive_s;
-            let shed = (v - v_arr).max(0.0);
-            a.k_e * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
-        })
-        .collect()
-}
-
-/// Adjacent swaps in the window that lower Σ J_i, each kept only if it is individually
-/// rational in the fuzzy sense (see the module doc).
-fn improve_order(cx: &Context, order: &mut [usize], r: Rates, p: &[f64]) {
-    let n = cx.agents.len();
-    let per_agent = |o: &[usize]| -> Vec<f64> {
-        let mut c = vec![0.0; n];
-        for (cost, &i) in plan_costs(cx, o, r).iter().zip(o) {
-            c[i] = *cost;
-        }
-        c
-    };
-    let claim = per_agent(order);
-    let rational = |c: &[f64]| {
-        let gains: f64 = (0..n).map(|j| (claim[j] - c[j]).max(0.0)).sum();
-        (0..n).all(|i| c[i] - claim[i] <= p[i] * gains + 1e-9)
-    };
-    let total = |c: &[f64]| -> f64 { c.iter().sum() };
-    let start = order
-        .iter()
-        .position(|&i| cx.approaching(i))
-        .unwrap_or(order.len());
-    let end = (start + REORDER_WINDOW).min(order.len());
-    let mut best = total(&claim);
-    for _ in 0..REORDER_PASSES {
-        let mut improved = false;
-        for k in start..end.saturating_sub(1) {
-            let (a, b) = (order[k], order[k + 1]);
-            if cx.agents[b].leader.is_some_and(|l| l.agent == a) {
-                continue; // lane order is fixed
-            }
-            order.swap(k, k + 1);
-            let c = per_agent(order);
-            let w = total(&c);
-            if w < best - REORDER_EPS.max(0.02 * best) && rational(&c) {
-                best = w;
-                improved = true;
-            } else {
-                order.swap(k, k + 1);
-            }
-        }
-        if !improved {
-            break;
         }
     }
 }

@@ -112,6 +112,9 @@ pub enum Meet {
     Stop { arrive_speed_mps: f64 },
 }
 
+/// How closely [`meet`] finds the held speed (17 halvings of the speed range).
+const MEET_TOLERANCE_MPS: f64 = 1e-4;
+
 /// The profile that reaches the entry `d` metres on at `target_s` (or at its earliest).
 pub fn meet(d: f64, v0: f64, target_s: f64, r: Rates) -> Meet {
     let fastest = approach(d, v0, r.v_max_mps, r);
@@ -126,7 +129,7 @@ pub fn meet(d: f64, v0: f64, target_s: f64, r: Rates) -> Meet {
         };
     }
     let (mut lo, mut hi) = (CREEP_MPS, r.v_max_mps);
-    for _ in 0..40 {
+    while hi - lo > MEET_TOLERANCE_MPS {
         let mid = 0.5 * (lo + hi);
         if approach(d, v0, mid, r).arrive_s > target_s {
             lo = mid;
@@ -374,11 +377,15 @@ pub(super) fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing>
 
 /// The forward pass one vehicle at a time: the timings of the vehicles placed so far, so that
 /// an order can be built by asking what each candidate would get next (`engine::order`).
+#[derive(Clone)]
 pub(super) struct Pass<'c> {
     cx: &'c Context<'c>,
     r: Rates,
     timings: Vec<Timing>,
-    by_agent: BTreeMap<usize, usize>,
+    /// Per agent, its place in `timings`.
+    placed: Vec<Option<usize>>,
+    /// Per conflict point, the placed vehicles' routes and planned exits there.
+    exits: Vec<Vec<(usize, usize, f64)>>,
 }
 
 impl<'c> Pass<'c> {
@@ -387,7 +394,8 @@ impl<'c> Pass<'c> {
             cx,
             r,
             timings: Vec::new(),
-            by_agent: BTreeMap::new(),
+            placed: vec![None; cx.agents.len()],
+            exits: vec![Vec::new(); cx.x.conflict_points.len()],
         }
     }
 
@@ -396,8 +404,7 @@ impl<'c> Pass<'c> {
     pub(super) fn time_next(&self, j: usize) -> Timing {
         let cx = self.cx;
         if cx.approaching(j) {
-            let gap = cx.config.safety.gap_min_s;
-            time_one(cx, j, self.r, gap, &self.timings, &self.by_agent)
+            self.time_approaching(j)
         } else {
             let a = &cx.agents[j];
             let floor = cx.config.safety.cz_min_speed_mps;
@@ -409,90 +416,84 @@ impl<'c> Pass<'c> {
         }
     }
 
+    /// The timings placed so far, in order.
+    pub(super) fn timings(&self) -> &[Timing] {
+        &self.timings
+    }
+
     /// Places `j` next with the timing [`Pass::time_next`] gave it.
     pub(super) fn place(&mut self, j: usize, timing: Timing) {
-        self.by_agent.insert(j, self.timings.len());
+        let route = self.cx.agents[j].route;
+        for s in &timing.slots {
+            self.exits[s.point].push((j, route, s.out_s));
+        }
+        self.placed[j] = Some(self.timings.len());
         self.timings.push(timing);
     }
-}
 
-fn time_one(
-    cx: &Context,
-    j: usize,
-    r: Rates,
-    gap: f64,
-    done: &[Timing],
-    by_agent: &BTreeMap<usize, usize>,
-) -> Timing {
-    let a = &cx.agents[j];
-    let d = cx.to_entry_m(j);
-    let v = a.state.speed_mps;
-    let mut target = approach(d, v, r.v_max_mps, r).arrive_s;
-    // The lane leader's arrival plus the time the follower needs behind it.
-    let behind_leader = a.leader.and_then(|l| {
-        let (t_l, v_l) = done[*by_agent.get(&l.agent)?].arrival?;
-        Some((l.agent, t_l + headway_s(cx, j, v_l, r)))
-    });
-    if let Some((_, t)) = behind_leader {
-        target = target.max(t);
-    }
-    let mut slots = Vec::new();
-    for _ in 0..6 {
-        let v_arr = arrival_speed(d, v, target, r);
-        slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
-        let need = target + conflict_wait_s(cx, j, &slots, gap, done, by_agent).0;
-        if need <= target + 1e-3 {
-            break;
+    /// An approaching vehicle's earliest arrival behind its lane leader with every conflict
+    /// area on its route free of the placed vehicles' occupancy by the gap.
+    fn time_approaching(&self, j: usize) -> Timing {
+        let (cx, r) = (self.cx, self.r);
+        let gap = cx.config.safety.gap_min_s;
+        let a = &cx.agents[j];
+        let d = cx.to_entry_m(j);
+        let v = a.state.speed_mps;
+        let mut target = approach(d, v, r.v_max_mps, r).arrive_s;
+        // The lane leader's arrival plus the time the follower needs behind it.
+        let behind_leader = a.leader.and_then(|l| {
+            let (t_l, v_l) = self.timings[self.placed[l.agent]?].arrival?;
+            Some((l.agent, t_l + headway_s(cx, j, v_l, r)))
+        });
+        if let Some((_, t)) = behind_leader {
+            target = target.max(t);
         }
-        target = need;
-    }
-    let mut waits_for = conflict_wait_s(cx, j, &slots, gap + BINDING_S, done, by_agent).1;
-    if let Some((l, t)) = behind_leader {
-        if target <= t + BINDING_S {
-            waits_for.push(l);
-        }
-    }
-    Timing {
-        arrival: Some((target, arrival_speed(d, v, target, r))),
-        slots,
-        waits_for,
-    }
-}
-
-/// A vehicle enters this close after what binds it (s): it is waiting for that one.
-const BINDING_S: f64 = 0.1;
-
-/// How much later than planned in `slots` vehicle `j` must be to find every conflict area on
-/// its route free of the earlier vehicles' occupancy by `gap`, and which of them its plan
-/// touches (those it must wait for).
-fn conflict_wait_s(
-    cx: &Context,
-    j: usize,
-    slots: &[Slot],
-    gap: f64,
-    done: &[Timing],
-    by_agent: &BTreeMap<usize, usize>,
-) -> (f64, Vec<usize>) {
-    let route = cx.agents[j].route;
-    let mut wait = 0.0f64;
-    let mut touched = Vec::new();
-    for s in slots {
-        let other = cx.x.conflict_points[s.point].other(route);
-        for (&i, &k) in by_agent {
-            if cx.agents[i].route != other {
-                continue;
+        let mut slots = Vec::new();
+        for _ in 0..6 {
+            let v_arr = arrival_speed(d, v, target, r);
+            slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
+            let need = target + self.conflict_wait_s(j, &slots, gap).0;
+            if need <= target + 1e-3 {
+                break;
             }
-            if let Some(o) = done[k].slots.iter().find(|o| o.point == s.point) {
-                let clear = o.out_s + EXIT_MARGIN_S + gap;
-                if s.in_s < clear {
+            target = need;
+        }
+        let mut waits_for = self.conflict_wait_s(j, &slots, gap + BINDING_S).1;
+        if let Some((l, t)) = behind_leader {
+            if target <= t + BINDING_S {
+                waits_for.push(l);
+            }
+        }
+        Timing {
+            arrival: Some((target, arrival_speed(d, v, target, r))),
+            slots,
+            waits_for,
+        }
+    }
+
+    /// How much later than planned in `slots` vehicle `j` must be to find every conflict area
+    /// on its route free of the placed vehicles' occupancy by `gap`, and which of them its plan
+    /// touches (those it must wait for).
+    fn conflict_wait_s(&self, j: usize, slots: &[Slot], gap: f64) -> (f64, Vec<usize>) {
+        let route = self.cx.agents[j].route;
+        let mut wait = 0.0f64;
+        let mut touched = Vec::new();
+        for s in slots {
+            let other = self.cx.x.conflict_points[s.point].other(route);
+            for &(i, r_i, out_s) in &self.exits[s.point] {
+                let clear = out_s + EXIT_MARGIN_S + gap;
+                if r_i == other && s.in_s < clear {
                     wait = wait.max(clear - s.in_s);
                     touched.push(i);
                 }
             }
         }
+        (wait, touched)
     }
-    (wait, touched)
 }
+
+/// A vehicle enters this close after what binds it (s): it is waiting for that one.
+const BINDING_S: f64 = 0.1;
 
 /// The speed at the entry of the profile that meets `target` (a creep for one that stops first).
 fn arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
@@ -572,7 +573,8 @@ mod tests {
     fn a_later_arrival_slows_early_and_crosses_fast() {
         let m = meet(40.0, 8.0, 8.0, R);
         let Meet::Drive(a) = m else { panic!("{m:?}") };
-        assert!((a.arrive_s - 8.0).abs() < 1e-6, "{a:?}");
+        // Within what the held speed's tolerance (MEET_TOLERANCE_MPS) allows: a few µs.
+        assert!((a.arrive_s - 8.0).abs() < 1e-4, "{a:?}");
         assert!(a.accel_now_mps2 < 0.0, "slows first: {a:?}");
         assert!(a.arrive_speed_mps > 6.0, "crosses fast: {a:?}");
     }

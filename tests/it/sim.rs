@@ -508,3 +508,43 @@ fn lossy_links(options: &mut SimOptions) {
     options.decision_loss = 0.1;
     options.position_noise_m = 0.05;
 }
+
+/// On identical saturated traffic the order planner serves at least what the fixed-time light
+/// serves (docs/BASELINES.md, "Game-ordered slots"): platoons, and vehicles that others wait
+/// for keeping their plan's pace. Before list scheduling and the pace rule the game's modes
+/// served about 1,900 veh/h here against the light's 2,900.
+#[test]
+fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let served = |mode: GameMode, seed: u64| {
+        let sc = build("random", &x, Some(600.0), seed).unwrap();
+        let options = SimOptions {
+            mode,
+            seed,
+            duration_s: Some(300.0),
+            warmup_s: 100.0,
+            ..Default::default()
+        };
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        assert_safe(&r, &format!("{mode} seed {seed} at 600 veh/h"));
+        r.throughput_vph
+    };
+    let mut compared = 0;
+    for seed in 0..2 {
+        let light = served(GameMode::Signal, seed);
+        assert!(
+            light > 2_000.0,
+            "seed {seed}: the light serves {light} veh/h"
+        );
+        for mode in [GameMode::Noncooperative, GameMode::Fuzzy] {
+            let planner = served(mode, seed);
+            assert!(
+                planner >= light,
+                "seed {seed}: {mode} serves {planner} veh/h, the light {light}"
+            );
+            compared += 1;
+        }
+    }
+    assert_eq!(compared, 4);
+}
