@@ -32,10 +32,10 @@ use super::schedule::{Rates, ScheduleState};
 /// How a mode chooses among passing orders.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum OrderObjective {
-    /// Each vehicle claims by its own earliest arrival (noncooperative).
+    /// Each vehicle claims the earliest slot still open to it (noncooperative).
     Claim,
-    /// Swaps that lower Σ J_i, within each vehicle's participation-bounded concession (fuzzy;
-    /// grand with p ≡ 1).
+    /// A look-ahead over the claim order that lowers Σ J_i, within each vehicle's
+    /// participation-bounded concession (fuzzy; grand with p ≡ 1).
     Coalition,
 }
 
