@@ -519,6 +519,15 @@ impl Config {
                 expected: "at least safety.rss_brake_min_mps2 and safety.brake_mps2".into(),
             });
         }
+        // The supervisor's hardest braking is a command like any other: it must stay within
+        // the commanded-acceleration limit every decision promises (ARCHITECTURE.md).
+        if s.rss_brake_max_mps2 > self.limits.accel_max_mps2 {
+            return Err(ConfigError::OutOfRange {
+                key: "safety.rss_brake_max_mps2",
+                value: s.rss_brake_max_mps2.to_string(),
+                expected: "at most limits.accel_max_mps2".into(),
+            });
+        }
         check_f(
             "safety.standstill_gap_m",
             self.safety.standstill_gap_m,
@@ -1156,6 +1165,14 @@ mod tests {
         assert!(e.to_string().contains("limits.speed_max_mps"), "{e}");
         let e = Config::from_toml_str("[game]\nmax_sweeps = 0\n").unwrap_err();
         assert!(e.to_string().contains("game.max_sweeps"), "{e}");
+    }
+
+    #[test]
+    fn the_hardest_braking_must_be_a_commandable_acceleration() {
+        let e = Config::from_toml_str("[limits]\naccel_max_mps2 = 6.0\n").unwrap_err();
+        assert!(e.to_string().contains("safety.rss_brake_max_mps2"), "{e}");
+        let ok = "[limits]\naccel_max_mps2 = 6.0\n[safety]\nrss_brake_max_mps2 = 6.0\n";
+        assert!(Config::from_toml_str(ok).is_ok());
     }
 
     #[test]

@@ -110,16 +110,23 @@ fn limits_hold(e: &Engine, snap: &Snapshot, prev_accel: &dyn Fn(&str) -> f64, ou
         assert!(d.steer_rad.abs() <= steer_lim + 1e-12, "{d:?}");
         // The game's decisions keep the jerk limit, measured from the acceleration the vehicle
         // can actually have (none when standing still, or at the speed limit); the supervisor
-        // may brake harder (comfort yields to safety), and then says why.
-        if !d.overridden() {
-            let v = speed_of(snap, &d.vehicle_id);
-            let mut a_prev =
-                prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
-            if v < 0.05 {
-                a_prev = a_prev.max(0.0);
-            } else if v > c.limits.speed_max_mps - 0.05 {
-                a_prev = a_prev.min(0.0);
-            }
+        // may brake harder (comfort yields to safety), and then says why, but it only ever
+        // lowers a decision: an overridden one never gains acceleration faster than the limit.
+        let v = speed_of(snap, &d.vehicle_id);
+        let mut a_prev =
+            prev_accel(&d.vehicle_id).clamp(-c.limits.accel_max_mps2, c.limits.accel_max_mps2);
+        if v < 0.05 {
+            a_prev = a_prev.max(0.0);
+        } else if v > c.limits.speed_max_mps - 0.05 {
+            a_prev = a_prev.min(0.0);
+        }
+        if d.overridden() {
+            assert!(
+                d.accel_mps2 <= a_prev + jerk_step + 1e-9,
+                "overridden upwards: {} after {a_prev}",
+                d.accel_mps2
+            );
+        } else {
             assert!(
                 (d.accel_mps2 - a_prev).abs() <= jerk_step + 1e-9,
                 "jerk: {} after {a_prev}",
