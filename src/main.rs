@@ -357,11 +357,14 @@ fn parse_backend(s: &str) -> Result<QpBackend, String> {
     }
 }
 
+/// The configuration a command runs with: the embedded default, the file merged over it, and the
+/// `RSU_…` environment overrides over both, for every command alike (so `check-config` judges
+/// what `serve` would run).
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
-    match path {
-        Some(p) => Config::from_file(p).with_context(|| format!("config {}", p.display())),
-        None => Ok(Config::default()),
-    }
+    Config::from_file_with_env(path.as_deref(), std::env::vars()).with_context(|| match path {
+        Some(p) => format!("config {}", p.display()),
+        None => "the embedded configuration with RSU_… overrides".to_string(),
+    })
 }
 
 fn main() {
@@ -1003,7 +1006,7 @@ fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {
 }
 
 fn check_config(file: &std::path::Path, format: Format) -> Result<()> {
-    let config = Config::from_file(file)?;
+    let config = load_config(&Some(file.to_path_buf()))?;
     let x = Intersection::from_config(&config)?;
     if format == Format::Json {
         println!("{}", serde_json::to_string_pretty(&x)?);

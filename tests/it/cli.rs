@@ -67,6 +67,36 @@ fn bad_config_fails_naming_the_key() {
     }
 }
 
+/// Every command that reads a configuration applies the `RSU_…` overrides, so `check-config`
+/// judges what `serve` would run, and `sim` runs what it was told.
+#[test]
+fn environment_overrides_apply_to_every_command() {
+    let f = temp_file("plain.toml", "[game]\nmax_sweeps = 12\n");
+    let mut checked = 0;
+    for args in [
+        vec!["check-config", f.to_str().unwrap()],
+        vec![
+            "sim",
+            "--scenario",
+            "paper-case1-a",
+            "--config",
+            f.to_str().unwrap(),
+        ],
+        vec!["sim", "--scenario", "paper-case1-a"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_rsu"))
+            .args(&args)
+            .env("RSU_GAME_MAX_SWEEPS", "0")
+            .output()
+            .expect("rsu runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} ran with max_sweeps = 0");
+        assert!(err.contains("game.max_sweeps"), "{args:?}: {err}");
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+}
+
 #[test]
 fn geometry_that_cannot_be_driven_is_refused() {
     // Steering that cannot follow even a 30 m arc makes the left turns impossible.
