@@ -5,7 +5,7 @@
 //! latency of the first decision computed from it is measured from when it *should* have been
 //! sent.
 
-use super::fleet::{Outgoing, World};
+use super::fleet::{Next, Outgoing, World};
 use super::stats::{DecisionTiming, Stats};
 use super::LoadError;
 use crate::traffic::HeldDecision;
@@ -331,9 +331,15 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
                 return End::Done;
             }
             intended = ticker.tick() => {
-                let out = ctx.world().report(slot, &s.id);
-                let Some(out) = out else {
+                let next = ctx.world().report(slot, &s.id);
+                let out = match next {
+                    Next::Report(out) => out,
+                    Next::Wait => {
+                        ctx.stats.report_withheld();
+                        continue;
+                    }
                     // Past the far edge: leave.
+                    Next::Done => {
                     let _ = ws.send(Message::Text(r#"{"type":"bye"}"#.into())).await;
                     let _ = tokio::time::timeout(Duration::from_secs(1), async {
                         while let Some(Ok(m)) = ws.next().await {
@@ -341,6 +347,7 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
                         }
                     }).await;
                     return End::Done;
+                    }
                 };
                 let text = state_json(&out, true).to_string();
                 if ws.send(Message::Text(text.into())).await.is_err() {
@@ -397,10 +404,17 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
             }
             i = ticker.tick() => i,
         };
-        let out = ctx.world().report(slot, &s.id);
-        let Some(out) = out else {
-            leave_http(ctx, &s.id).await;
-            return End::Done;
+        let next = ctx.world().report(slot, &s.id);
+        let out = match next {
+            Next::Report(out) => out,
+            Next::Wait => {
+                ctx.stats.report_withheld();
+                continue;
+            }
+            Next::Done => {
+                leave_http(ctx, &s.id).await;
+                return End::Done;
+            }
         };
         let mut req = ctx
             .http

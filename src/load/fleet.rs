@@ -1,16 +1,32 @@
 //! The shared world of a load run: one slot per client, each holding the vehicle that client
 //! currently is. Vehicles come from the simulator's `ArrivalStream` (Poisson per approach lane
-//! with `--demand-vph`, otherwise drawn as soon as a client is free), wait on their approach
-//! lane until the entry is clear (the simulator's rule), then drive with `SimVehicle` under the
-//! decisions their client received (or the expiry rule), and are done at the far edge.
+//! with `--demand-vph`, otherwise drawn as soon as a client is free) and wait on their approach
+//! lane, first come first served, as the simulator's arrivals do.
 //!
-//! A queued vehicle stands stopped behind the decision-zone edge, one car length and a gap per
-//! place in the queue, along the entry's heading; when the queue moves up it creeps forward at
-//! most `QUEUE_CREEP_MPS`, so its reports never jump. One task steps the whole world every few
-//! milliseconds of wall time, so collisions (footprint overlap, `rects_overlap`) are checked
-//! among all vehicles at one instant.
+//! Every vehicle that reports follows its decisions. The daemon checks each report against its
+//! last commands; one that stands while told to drive is flagged non-compliant, told to stop,
+//! and every other vehicle yields to it (`engine::supervisor`). The world used to hold every
+//! waiting vehicle, reporting, in a queue outside the zone until its lane's entry was clear: the
+//! daemon, deciding for them too, told them to drive, flagged them, and vehicles in the zone
+//! yielded to them while they waited for the zone to clear, so the traffic stalled
+//! (docs/PERFORMANCE.md, "Soak"). Nor can the waiting vehicles simply drive under their
+//! decisions: the daemon takes a vehicle on another route of the same lane as a leader only
+//! near the zone's edge, so it drove a queue several cars long into itself.
+//!
+//! So, per lane, only the *front* vehicle is in the world before the edge: placed standing at
+//! the hold line `QUEUE_HEAD_M` before the edge (or a car's spacing behind the last vehicle that
+//! entered from its lane), it reports; until its first decision the world creeps it up (at most
+//! `QUEUE_CREEP_MPS`, so its reports never jump), never past the hold line; from its first
+//! decision on it drives under its decisions (`SimVehicle`, with the expiry rule when they run
+//! out, and before the edge a stop at the hold line if it can brake there). The vehicles behind
+//! it wait unplaced and silent (their clients connected, sending nothing), like the simulator's
+//! waiting arrivals, and the next is placed when the front has entered. A front vehicle the
+//! daemon refuses (a full table, say) therefore never drives into the zone undecided: it leaves
+//! after `UNADMITTED_LEAVE_S` at the hold line and the next takes its place.
+//!
+//! One task steps the whole world every few milliseconds of wall time, so collisions
+//! (footprint overlap, `rects_overlap`) are checked among all placed vehicles at one instant.
 
-use crate::engine::geometry::Vec2;
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::{Intersection, VehicleReport};
 use crate::sim::measures::rects_overlap;
@@ -18,32 +34,60 @@ use crate::sim::scenario::{Arrival, ArrivalStream};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle};
 use std::collections::{BTreeSet, VecDeque};
 
-/// Gap between queued vehicles (m).
+/// Gap kept behind the last vehicle that entered when the next is placed (m).
 const QUEUE_GAP_M: f64 = 1.5;
-/// Distance of the head of a queue behind the decision-zone edge (m).
+/// Distance of the hold line behind the decision-zone edge (m): a vehicle without a valid
+/// decision does not go past it on its own.
 const QUEUE_HEAD_M: f64 = 1.0;
-/// How fast a queued car gathers speed as the queue moves up (m/s²).
+/// How fast a front vehicle without a decision gathers speed as it creeps up (m/s²).
 const QUEUE_ACCEL_MPS2: f64 = 2.0;
-/// How long a queue head waits for the daemon's first decision before it leaves (s).
+/// How long a front vehicle waits at the hold line for the daemon's first decision before it
+/// leaves (s).
 const UNADMITTED_LEAVE_S: f64 = 2.0;
-/// Fastest a queued vehicle moves up (m/s).
+/// Fastest a front vehicle without a decision creeps up (m/s).
 const QUEUE_CREEP_MPS: f64 = 3.0;
+/// The gentlest braking of a stop at the hold line (m/s²), as in the expiry rule.
+const STOP_BRAKE_MIN_MPS2: f64 = 0.5;
+
+/// Where a vehicle of the run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Behind its lane's front vehicle: not placed, not reporting.
+    Waiting,
+    /// Its lane's front vehicle, placed and reporting, not yet decided for: moved by the world
+    /// up to the hold line.
+    Front,
+    /// Decided for at least once: drives under its decisions.
+    Driving,
+}
 
 /// One vehicle of the run.
 #[derive(Debug, Clone)]
 pub struct Car {
     pub sim: SimVehicle,
     pub lane: usize,
-    /// Distance behind the entry while queued; `None` once in the decision zone.
-    pub queued_behind_m: Option<f64>,
+    pub stage: Stage,
+    /// Past the decision-zone edge.
+    pub entered: bool,
     pub held: Option<HeldDecision>,
     /// Seq of the last report built.
     pub seq: u64,
-    /// Past the far edge: the client says goodbye and frees the slot.
+    /// Past the far edge (or left unadmitted): the client says goodbye and frees the slot.
     pub done: bool,
     expired: bool,
-    /// Since when it has stood at the head of its queue without a decision.
+    /// Since when it has stood at the hold line without a decision.
     waiting_at_head_since_s: Option<f64>,
+}
+
+/// What a slot's client does at its next report time.
+#[derive(Debug, Clone)]
+pub enum Next {
+    /// Send this report.
+    Report(Outgoing),
+    /// Send nothing: the vehicle waits behind its lane's front vehicle.
+    Wait,
+    /// The vehicle is done (or the slot is not `id` any more): say goodbye.
+    Done,
 }
 
 /// A report to send: the state and its seq.
@@ -66,7 +110,7 @@ pub struct World {
     slots: Vec<Option<Car>>,
     /// Slots whose client gave up (no more vehicles for them).
     retired: Vec<bool>,
-    /// Per lane, the queued slots, head first.
+    /// Per lane, the waiting slots, first come first.
     queues: Vec<VecDeque<usize>>,
     next_lane: usize,
     collided: BTreeSet<(String, String)>,
@@ -127,14 +171,20 @@ impl World {
         self.slots[slot].as_ref()
     }
 
-    /// The next report of the slot's vehicle `id`, or `None` if it is done (or not `id`).
-    pub fn report(&mut self, slot: usize, id: &str) -> Option<Outgoing> {
-        let c = self.slots[slot].as_mut().filter(|c| c.sim.id == id)?;
+    /// What the slot's vehicle `id` sends now: its next report, nothing while it waits, or
+    /// its goodbye once done (or when the slot is no longer `id`).
+    pub fn report(&mut self, slot: usize, id: &str) -> Next {
+        let Some(c) = self.slots[slot].as_mut().filter(|c| c.sim.id == id) else {
+            return Next::Done;
+        };
         if c.done {
-            return None;
+            return Next::Done;
+        }
+        if c.stage == Stage::Waiting {
+            return Next::Wait;
         }
         c.seq += 1;
-        Some(Outgoing {
+        Next::Report(Outgoing {
             seq: c.seq,
             report: c.sim.report(&self.x, 0.0),
         })
@@ -170,35 +220,21 @@ impl World {
         self.stream.waiting.iter().map(|w| w.len() as u64).sum()
     }
 
-    fn entry_pose(&self, route: usize, behind_m: f64) -> (Vec2, f64) {
-        let path = &self.x.routes[route].path;
-        let h = path.heading_at(0.0);
-        let p = path
-            .point_at(0.0)
-            .minus(Vec2::from_heading(h).scale(behind_m));
-        (p, h)
+    /// Vehicles waiting, unplaced, behind their lanes' front vehicles.
+    pub fn waiting(&self) -> usize {
+        self.queues.iter().map(VecDeque::len).sum()
     }
 
+    /// A new vehicle at the back of its lane's queue.
     fn new_car(&mut self, slot: usize, a: Arrival, lane: usize) {
         let id = format!("{}{}", self.id_prefix, a.id);
-        let mut sim = SimVehicle::on_route(id, &self.x, a.route, 0.0, 0.0, a.kappa, self.params);
-        // At its place in the queue, or a car's spacing behind the last queued car if that one
-        // has not moved up yet.
-        let last_behind = self.queues[lane]
-            .back()
-            .and_then(|&s| self.slots[s].as_ref())
-            .and_then(|c| c.queued_behind_m);
-        let behind = (QUEUE_HEAD_M + self.queues[lane].len() as f64 * self.spacing_m())
-            .max(last_behind.map_or(0.0, |b| b + self.spacing_m()));
-        let (p, h) = self.entry_pose(a.route, behind);
-        sim.state.x_m = p.x;
-        sim.state.y_m = p.y;
-        sim.state.heading_rad = h;
+        let sim = SimVehicle::on_route(id, &self.x, a.route, 0.0, 0.0, a.kappa, self.params);
         self.queues[lane].push_back(slot);
         self.slots[slot] = Some(Car {
             sim,
             lane,
-            queued_behind_m: Some(behind),
+            stage: Stage::Waiting,
+            entered: false,
             held: None,
             seq: 0,
             done: false,
@@ -217,25 +253,11 @@ impl World {
         let dt = (t_s - self.t_s).clamp(0.0, 0.1);
         self.t_s = t_s;
         self.assign(t_s);
-        self.move_queues(dt);
-        self.enter(t_s);
-        let (x, rule, v_max) = (&self.x, self.rule, self.speed_max_mps);
-        for c in self.slots.iter_mut().flatten() {
-            if c.queued_behind_m.is_some() || c.done {
-                continue;
-            }
-            let valid = c.held.as_ref().is_some_and(|d| now_s <= d.valid_until_s);
-            if !valid && c.held.is_some() && !c.expired {
-                self.expiry_rule_applied += 1;
-            }
-            c.expired = !valid && c.held.is_some();
-            c.sim.control(now_s, c.held.as_ref(), x, &rule);
-            c.sim.advance(dt, v_max);
-            if c.sim.route_s_m(x) >= x.routes[c.sim.route].path.length_m {
-                c.done = true;
-                self.completed += 1;
-            }
-        }
+        self.place_fronts();
+        self.start_decided();
+        self.creep_fronts(dt);
+        self.leave_unadmitted(t_s);
+        self.drive(dt, now_s);
         self.check_collisions();
     }
 
@@ -274,142 +296,169 @@ impl World {
         }
     }
 
-    fn move_queues(&mut self, dt_s: f64) {
-        let spacing = self.spacing_m();
+    /// A lane whose vehicles have all entered the zone (or left) takes the first waiting one
+    /// as its front: placed standing at the hold line, or a car's spacing behind the last
+    /// vehicle that entered from the lane if that one is not far enough in yet.
+    fn place_fronts(&mut self) {
         for lane in 0..self.queues.len() {
-            // The head keeps a car's spacing behind the last vehicle that entered from this
-            // lane (it may still be crawling just inside the edge): two cars never overlap.
+            let on_lane = || {
+                self.slots
+                    .iter()
+                    .flatten()
+                    .filter(move |c| c.lane == lane && c.stage != Stage::Waiting && !c.done)
+            };
+            if on_lane().any(|c| !c.entered) {
+                continue;
+            }
+            let last_in_s = on_lane()
+                .map(|c| c.sim.route_s_m(&self.x))
+                .fold(f64::INFINITY, f64::min);
+            let Some(slot) = self.queues[lane].pop_front() else {
+                continue;
+            };
+            let behind = QUEUE_HEAD_M.max(self.spacing_m() - last_in_s);
+            let Some(c) = self.slots[slot].as_mut() else {
+                continue;
+            };
+            let path = &self.x.routes[c.sim.route].path;
+            let h = path.heading_at(0.0);
+            let p = path.point_at(-behind);
+            c.sim.state.x_m = p.x;
+            c.sim.state.y_m = p.y;
+            c.sim.state.heading_rad = h;
+            c.sim.state.speed_mps = 0.0;
+            c.stage = Stage::Front;
+        }
+    }
+
+    /// A front vehicle the daemon has decided for drives from here on, from where it stands
+    /// and at the speed it creeps (a report may not jump).
+    fn start_decided(&mut self) {
+        for c in self.slots.iter_mut().flatten() {
+            if c.stage == Stage::Front && c.held.is_some() {
+                c.stage = Stage::Driving;
+                c.waiting_at_head_since_s = None;
+            }
+        }
+    }
+
+    /// A front vehicle not yet decided for creeps up to the hold line, or to a car's spacing
+    /// behind the last vehicle that entered from its lane (it may still be crawling just inside
+    /// the edge): it never goes past the hold line on its own.
+    fn creep_fronts(&mut self, dt_s: f64) {
+        let spacing = self.spacing_m();
+        for slot in 0..self.slots.len() {
+            let Some(c) = self.slots[slot].as_ref() else {
+                continue;
+            };
+            if c.stage != Stage::Front || c.done {
+                continue;
+            }
+            let lane = c.lane;
             let last_in_s = self
                 .slots
                 .iter()
                 .flatten()
-                .filter(|c| c.lane == lane && c.queued_behind_m.is_none() && !c.done)
-                .map(|c| c.sim.route_s_m(&self.x))
+                .filter(|o| o.lane == lane && o.stage == Stage::Driving && !o.done)
+                .map(|o| o.sim.route_s_m(&self.x))
                 .fold(f64::INFINITY, f64::min);
-            let head_m = QUEUE_HEAD_M.max(spacing - last_in_s);
-            for (k, &slot) in self.queues[lane].iter().enumerate() {
-                let target = head_m + k as f64 * spacing;
-                let Some(c) = self.slots[slot].as_mut() else {
-                    continue;
-                };
-                let Some(behind) = c.queued_behind_m else {
-                    continue;
-                };
-                // Speeds change as a car's can (the daemon checks reports against physics):
-                // gather speed at QUEUE_ACCEL_MPS2 and brake as hard to stop at the place.
-                let room = (behind - target).max(0.0);
-                let v = QUEUE_CREEP_MPS
-                    .min(c.sim.state.speed_mps + QUEUE_ACCEL_MPS2 * dt_s)
-                    .min((2.0 * QUEUE_ACCEL_MPS2 * room).sqrt());
-                let moved = (v * dt_s).min(room);
-                let now = behind - moved;
-                let path = &self.x.routes[c.sim.route].path;
-                let h = path.heading_at(0.0);
-                let p = path.point_at(0.0).minus(Vec2::from_heading(h).scale(now));
-                c.queued_behind_m = Some(now);
-                c.sim.state.x_m = p.x;
-                c.sim.state.y_m = p.y;
-                c.sim.state.heading_rad = h;
-                c.sim.state.speed_mps = if dt_s > 0.0 { moved / dt_s } else { 0.0 };
-            }
-        }
-    }
-
-    /// The head of each queue enters when the entry is clear (as in `sim::run`): the last
-    /// vehicle in the zone on its lane is far enough in, and the daemon knows the head.
-    fn enter(&mut self, t_s: f64) {
-        for lane in 0..self.queues.len() {
-            let Some(&head) = self.queues[lane].front() else {
+            let target = QUEUE_HEAD_M.max(spacing - last_in_s);
+            let x = &self.x;
+            let Some(c) = self.slots[slot].as_mut() else {
                 continue;
             };
-            if self.leaves_unadmitted(head, t_s) {
-                continue;
-            }
-            // The head enters once it is at the front and the daemon has decided for it at
-            // least once: a vehicle the daemon refuses (a full table, say) waits here instead of
-            // driving into the zone undecided, unseen by everyone else.
-            let ready = self.slots[head].as_ref().is_some_and(|c| {
-                c.held.is_some() && c.queued_behind_m.is_some_and(|b| b <= QUEUE_HEAD_M + 1e-6)
-            });
-            if !ready {
-                continue;
-            }
-            let last = self
-                .slots
-                .iter()
-                .flatten()
-                .filter(|c| c.lane == lane && c.queued_behind_m.is_none() && !c.done)
-                .map(|c| (c.sim.route_s_m(&self.x), c.sim.state.speed_mps))
-                .min_by(|a, b| a.0.total_cmp(&b.0));
-            let entry_speed = self.stream_entry_speed();
-            let clear =
-                last.is_none_or(|(s, _)| s >= self.params.length_m + 1.5 * entry_speed + 2.0);
-            if !clear {
-                continue;
-            }
-            self.queues[lane].pop_front();
-            let Some(c) = self.slots[head].as_mut() else {
-                continue;
-            };
-            // It goes on at the speed it had in the queue: a report may not jump in speed.
-            let speed = c.sim.state.speed_mps;
-            let sim = SimVehicle::on_route(
-                c.sim.id.clone(),
-                &self.x,
-                c.sim.route,
-                0.0,
-                speed,
-                c.sim.kappa,
-                self.params,
-            );
-            c.sim = sim;
-            c.queued_behind_m = None;
-            self.entered += 1;
+            let behind = -c.sim.route_s_m(x);
+            // Speeds change as a car's can (the daemon checks reports against physics):
+            // gather speed at QUEUE_ACCEL_MPS2 and brake as hard to stop at the place.
+            let room = (behind - target).max(0.0);
+            let v = QUEUE_CREEP_MPS
+                .min(c.sim.state.speed_mps + QUEUE_ACCEL_MPS2 * dt_s)
+                .min((2.0 * QUEUE_ACCEL_MPS2 * room).sqrt());
+            let moved = (v * dt_s).min(room);
+            let p = x.routes[c.sim.route].path.point_at(moved - behind);
+            c.sim.state.x_m = p.x;
+            c.sim.state.y_m = p.y;
+            c.sim.state.speed_mps = if dt_s > 0.0 { moved / dt_s } else { 0.0 };
         }
     }
 
-    /// A queue head the daemon has not decided for within `UNADMITTED_LEAVE_S` (it refuses the
-    /// vehicle: a full table, say) leaves instead of blocking its lane for ever: the client says
-    /// goodbye and the slot takes the next arrival.
-    fn leaves_unadmitted(&mut self, head: usize, t_s: f64) -> bool {
-        let Some(c) = self.slots[head].as_mut() else {
-            return false;
-        };
-        let at_front = c.queued_behind_m.is_some_and(|b| b <= QUEUE_HEAD_M + 1e-6);
-        if !at_front || c.held.is_some() || c.done {
-            c.waiting_at_head_since_s = None;
-            return false;
+    /// A front vehicle at the hold line that the daemon has not decided for within
+    /// `UNADMITTED_LEAVE_S` (it refuses the vehicle: a full table, say) leaves instead of
+    /// blocking its lane for ever: the client says goodbye and the slot takes the next arrival.
+    fn leave_unadmitted(&mut self, t_s: f64) {
+        let x = &self.x;
+        for c in self.slots.iter_mut().flatten() {
+            if c.stage != Stage::Front || c.done {
+                continue;
+            }
+            if -c.sim.route_s_m(x) > QUEUE_HEAD_M + 1e-6 {
+                c.waiting_at_head_since_s = None;
+                continue;
+            }
+            let since = *c.waiting_at_head_since_s.get_or_insert(t_s);
+            if t_s - since >= UNADMITTED_LEAVE_S {
+                c.done = true;
+                self.left_unadmitted += 1;
+            }
         }
-        let since = *c.waiting_at_head_since_s.get_or_insert(t_s);
-        if t_s - since < UNADMITTED_LEAVE_S {
-            return false;
-        }
-        c.done = true;
-        self.left_unadmitted += 1;
-        true
     }
 
-    /// Queue heads that left because the daemon never decided for them.
+    /// Front vehicles that left because the daemon never decided for them.
     pub fn left_unadmitted(&self) -> u64 {
         self.left_unadmitted
     }
 
-    fn stream_entry_speed(&self) -> f64 {
-        self.stream.entry_speed_mps()
+    /// The driving vehicles apply their decisions, or the expiry rule (before the edge: a stop
+    /// at the hold line if they can brake there), move, enter and finish.
+    fn drive(&mut self, dt_s: f64, now_s: f64) {
+        let (x, rule, v_max) = (&self.x, self.rule, self.speed_max_mps);
+        for c in self.slots.iter_mut().flatten() {
+            if c.stage != Stage::Driving || c.done {
+                continue;
+            }
+            let valid = c.held.as_ref().is_some_and(|d| now_s <= d.valid_until_s);
+            if !valid && !c.expired {
+                self.expiry_rule_applied += 1;
+            }
+            c.expired = !valid;
+            let hold = if valid || c.entered {
+                None
+            } else {
+                let room = -QUEUE_HEAD_M - c.sim.route_s_m(x);
+                hold_accel_mps2(c.sim.state.speed_mps, room, rule.brake_max_mps2)
+            };
+            match hold {
+                Some(a) => {
+                    c.sim.accel_mps2 = a;
+                    c.sim.steer_rad = c.sim.lane_keeping_steer(x);
+                }
+                None => c.sim.control(now_s, c.held.as_ref(), x, &rule),
+            }
+            c.sim.advance(dt_s, v_max);
+            let s = c.sim.route_s_m(x);
+            if !c.entered && s >= 0.0 {
+                c.entered = true;
+                self.entered += 1;
+            }
+            if s >= x.routes[c.sim.route].path.length_m {
+                c.done = true;
+                self.completed += 1;
+            }
+        }
     }
 
     fn check_collisions(&mut self) {
-        let driving: Vec<&Car> = self
+        let placed: Vec<&Car> = self
             .slots
             .iter()
             .flatten()
-            .filter(|c| c.queued_behind_m.is_none() && !c.done)
+            .filter(|c| c.stage != Stage::Waiting && !c.done)
             .collect();
         let (len, wid) = (self.params.length_m, self.params.width_m);
         let mut hits = Vec::new();
-        for i in 0..driving.len() {
-            for j in i + 1..driving.len() {
-                let (a, b) = (&driving[i].sim, &driving[j].sim);
+        for i in 0..placed.len() {
+            for j in i + 1..placed.len() {
+                let (a, b) = (&placed[i].sim, &placed[j].sim);
                 if a.position().dist(b.position()) >= len + wid {
                     continue;
                 }
@@ -433,4 +482,18 @@ impl World {
             }
         }
     }
+}
+
+/// Before the edge without a valid decision: the braking that stops a vehicle at `speed_mps`
+/// within `room_m` (to the hold line), if it needs at most `brake_mps2`; otherwise `None`, and
+/// the protocol's expiry rule applies as inside the zone. Standing, it stays.
+fn hold_accel_mps2(speed_mps: f64, room_m: f64, brake_mps2: f64) -> Option<f64> {
+    if speed_mps <= 0.0 {
+        return Some(0.0);
+    }
+    if room_m <= 0.01 {
+        return None;
+    }
+    let need = speed_mps * speed_mps / (2.0 * room_m);
+    (need <= brake_mps2).then_some(-need.max(STOP_BRAKE_MIN_MPS2))
 }

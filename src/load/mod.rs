@@ -1,9 +1,10 @@
 //! `rsu load`: scripted vehicle clients against a running daemon, closed loop. N clients run
-//! in one tokio process; each *is* a vehicle of a shared simulated world ([`fleet`]): it queues
-//! on its approach lane, enters the decision zone when the entry is clear, moves with the
-//! simulator's `SimVehicle` under the decisions it receives (or the expiry rule), reports at the
-//! report rate ([`client`]), leaves at the far edge and is replaced by a new vehicle with a new
-//! id. [`stats`] keeps the HDR histograms and builds the JSON summary.
+//! in one tokio process; each *is* a vehicle of a shared simulated world ([`fleet`]): it waits,
+//! silent, behind its approach lane's front vehicle; as the front vehicle it reports at the
+//! report rate ([`client`]) and, from the daemon's first decision on, moves with the
+//! simulator's `SimVehicle` under the decisions it receives (or the expiry rule) into and
+//! through the zone; it leaves at the far edge and is replaced by a new vehicle with a new id.
+//! [`stats`] keeps the HDR histograms and builds the JSON summary.
 //!
 //! Geometry: the clients build the intersection from the configuration (the embedded default
 //! or `--config`) and check it against the server's `GET /v1/intersection`, which is
@@ -269,31 +270,10 @@ pub async fn run_secure(
     check_server(&http, &target.http_base, &x, check_token.as_deref()).await?;
 
     let mut rng = SplitMix64::new(opts.seed ^ 0x10AD_10AD);
-    let stream = ArrivalStream::new(
-        &x,
-        RandomTraffic {
-            demand_vph: opts.demand_vph.unwrap_or(600.0),
-            seed: opts.seed,
-            kappa_spread: 0.8,
-            entry_speed_mps: 6.0,
-        },
-    );
     // Ids unique across runs against the same server (it remembers a vehicle's last seq for
     // tick.drop_after_ms): a tag from the clock, then the arrival's number.
     let tag = (client::unix_ms() as u64 / 100) % 0x10_0000;
-    let world = World::new(
-        x,
-        default_params(config),
-        config.limits.speed_max_mps,
-        ExpiryRule {
-            brake_max_mps2: config.safety.brake_mps2,
-            stop_margin_m: config.safety.stop_margin_m,
-        },
-        stream,
-        opts.demand_vph.is_none(),
-        opts.vehicles,
-        format!("L{tag:05x}-"),
-    );
+    let world = world(config, x, opts, format!("L{tag:05x}-"));
     let period = Duration::from_secs_f64(1.0 / opts.report_hz);
     let long_poll_ms = u64::from(config.server.long_poll_timeout_ms);
     let ctx = Arc::new(Ctx {
@@ -392,6 +372,33 @@ pub async fn run_secure(
         },
         counts,
     ))
+}
+
+/// The simulated world of a run: `opts.vehicles` slots, arrivals seeded by `opts.seed` (with
+/// `opts.demand_vph` per approach lane, or saturated), vehicle ids starting with `id_prefix`.
+pub fn world(config: &Config, x: Intersection, opts: &LoadOptions, id_prefix: String) -> World {
+    let stream = ArrivalStream::new(
+        &x,
+        RandomTraffic {
+            demand_vph: opts.demand_vph.unwrap_or(600.0),
+            seed: opts.seed,
+            kappa_spread: 0.8,
+            entry_speed_mps: 6.0,
+        },
+    );
+    World::new(
+        x,
+        default_params(config),
+        config.limits.speed_max_mps,
+        ExpiryRule {
+            brake_max_mps2: config.safety.brake_mps2,
+            stop_margin_m: config.safety.stop_margin_m,
+        },
+        stream,
+        opts.demand_vph.is_none(),
+        opts.vehicles,
+        id_prefix,
+    )
 }
 
 /// The server answers, and its intersection is the one the clients drive.

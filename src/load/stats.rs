@@ -20,6 +20,8 @@ fn histogram() -> Histogram<u64> {
 /// Counters and histograms shared by every client of a run.
 pub struct Stats {
     pub reports_sent: AtomicU64,
+    /// Report times at which a vehicle sent nothing: it waited behind its lane's front vehicle.
+    pub reports_withheld: AtomicU64,
     pub decisions_received: AtomicU64,
     inner: Mutex<Inner>,
 }
@@ -58,6 +60,7 @@ impl Default for Stats {
     fn default() -> Self {
         Stats {
             reports_sent: AtomicU64::new(0),
+            reports_withheld: AtomicU64::new(0),
             decisions_received: AtomicU64::new(0),
             inner: Mutex::new(Inner {
                 latency_us: histogram(),
@@ -82,6 +85,10 @@ impl Stats {
 
     pub fn report_sent(&self) {
         self.reports_sent.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn report_withheld(&self) {
+        self.reports_withheld.fetch_add(1, Ordering::Relaxed);
     }
 
     pub fn decision(&self, t: DecisionTiming) {
@@ -163,6 +170,7 @@ impl Stats {
             report_hz: head.report_hz,
             reports_per_s_requested: head.vehicles as f64 * head.report_hz,
             reports_per_s_achieved: reports_sent as f64 / d,
+            reports_withheld: self.reports_withheld.load(Ordering::Relaxed),
             demand_vph: head.demand_vph,
             completed_per_h: world.completed as f64 * 3600.0 / d,
             late_decisions: s.late_decisions,
@@ -239,6 +247,10 @@ pub struct Summary {
     pub report_hz: f64,
     pub reports_per_s_requested: f64,
     pub reports_per_s_achieved: f64,
+    /// Report times at which a vehicle sent nothing because it waited, unplaced, behind its
+    /// lane's front vehicle (`fleet`): with `reports_sent` about `reports_per_s_requested` times
+    /// the duration.
+    pub reports_withheld: u64,
     /// Requested demand per approach lane (veh/h); `null`: saturated.
     pub demand_vph: Option<f64>,
     pub completed_per_h: f64,
@@ -278,10 +290,12 @@ impl Summary {
             self.vehicles, self.protocol, self.duration_s, self.report_hz, self.seed
         ));
         o.push_str(&format!(
-            "reports sent {}  ({:.0}/s of {:.0}/s requested)  decisions received {}\n",
+            "reports sent {}  ({:.0}/s of {:.0}/s requested)  withheld while waiting {}  \
+             decisions received {}\n",
             self.reports_sent,
             self.reports_per_s_achieved,
             self.reports_per_s_requested,
+            self.reports_withheld,
             self.decisions_received
         ));
         o.push_str(&format!(
