@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Soak: `rsu load` against `rsu serve` on a free loopback port for DURATION_S seconds, sampling
 # the server's resident memory (VmRSS of /proc/PID/status) and its /metrics (tick errors,
-# overruns, skipped ticks) every SAMPLE_S seconds, then printing errors, overruns and RSS after
-# the warm-up against RSS at the end (growth %). Not in CI (docs/PERFORMANCE.md, "Soak").
+# overruns, skipped ticks) every SAMPLE_S seconds, then printing errors, overruns, RSS after
+# the warm-up against RSS at the end (growth %), the load world's vehicles entered and completed
+# and the daemon's mean table size. Not in CI (docs/PERFORMANCE.md, "Soak").
 #
 # Usage: tools/soak.sh [DURATION_S] [VEHICLES]          (defaults: 3600 s, 200 vehicles)
 # Environment: RSU (binary, default target/release/rsu), WARMUP_S (default 300),
@@ -112,6 +113,9 @@ summary = {
     "decisions_received": load.get("decisions_received"),
     "reports_sent": load.get("reports_sent"),
     "vehicles_served": load.get("vehicles_served"),
+    "vehicles_entered": load.get("vehicles_entered"),
+    "vehicles_completed": load.get("completed"),
+    "reports_withheld": load.get("reports_withheld"),
     "ticks": last["ticks"],
     "tick_errors": last["tick_errors"],
     "overruns": last["overruns"],
@@ -124,6 +128,8 @@ summary = {
     "rss_peak_kib": peak,
     "rss_growth_pct": round(growth, 2),
     "load1_max": max(r["load1"] for r in rows),
+    "load1_mean": round(sum(r["load1"] for r in rows) / len(rows), 2),
+    "vehicles_in_table_mean": round(sum(r["vehicles"] for r in running) / len(running), 1),
 }
 json.dump(summary, open(f"{out}/summary.json", "w"), indent=2)
 print(json.dumps(summary, indent=2))
