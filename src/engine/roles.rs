@@ -75,9 +75,18 @@ pub fn assign_roles(
         // Candidates: vehicles on this route (the whole route shared), then on each route that
         // shares a stretch of lane with it.
         let same = std::iter::once((route, f64::NEG_INFINITY, f64::INFINITY, 0.0));
+        // A lane shared from both routes' beginnings is shared before them too: the incoming
+        // lane goes on upstream, and a vehicle queued there behind one bound elsewhere must
+        // still see it as its leader.
         let shared = x.shared_of_route[route].iter().map(|&s| {
             let s = &x.shared_segments[s];
-            (s.other, s.from_m, s.separate_at_m, s.offset_m)
+            let from_start = s.from_m <= 1e-6 && s.from_m + s.offset_m <= 1e-6;
+            let from = if from_start {
+                f64::NEG_INFINITY
+            } else {
+                s.from_m
+            };
+            (s.other, from, s.separate_at_m, s.offset_m)
         });
         for (other, from, to, offset) in same.chain(shared) {
             for &k in &on_route[other] {

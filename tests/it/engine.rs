@@ -314,6 +314,55 @@ fn report(id: &str) -> VehicleReport {
     }
 }
 
+/// Two vehicles queued on the same incoming lane before the decision zone, bound for different
+/// movements: the rear one has the front one as its leader (the lane goes on upstream of the
+/// routes' start). Before, only a car within a body length of the start counted, and a load
+/// test's queued cars drove into each other.
+#[test]
+fn a_lane_is_shared_before_its_routes_begin() {
+    let mut e = engine(GameMode::Fuzzy);
+    let mut checked = 0;
+    for (front_route, rear_route) in [
+        ("M1-inside-straight", "M1-inside-left"),
+        ("M1-inside-left", "M1-inside-straight"),
+        ("M1-outside-right", "M1-outside-straight"),
+    ] {
+        let mut front = report("front");
+        front.route = front_route.into();
+        front.y_m = if front_route.contains("outside") {
+            -6.0
+        } else {
+            -2.0
+        };
+        front.x_m = -70.0;
+        front.speed_mps = 0.0;
+        let mut rear = front.clone();
+        rear.id = "rear".into();
+        rear.route = rear_route.into();
+        rear.x_m = -77.0;
+        rear.speed_mps = 3.0;
+        let snap = Snapshot {
+            tick: 1,
+            vehicles: vec![front, rear],
+        };
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        let d = out
+            .decisions
+            .iter()
+            .find(|d| d.vehicle_id == "rear")
+            .unwrap();
+        assert_eq!(
+            d.leader.as_deref(),
+            Some("front"),
+            "{front_route} ahead of {rear_route}"
+        );
+        assert!(d.accel_mps2 < 0.0, "closing on a standing leader: {d:?}");
+        checked += 1;
+        e.reset();
+    }
+    assert_eq!(checked, 3);
+}
+
 #[test]
 fn invalid_snapshots_are_error_values() {
     let mut e = engine(GameMode::Fuzzy);
