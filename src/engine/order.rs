@@ -80,6 +80,9 @@ struct Plan<'c> {
     rest: Vec<usize>,
     /// Per agent: still in `rest`.
     to_place: Vec<bool>,
+    /// Per agent, the timing it would get if placed next, while no placement since has
+    /// touched it (a memo: it is what `Pass::time_next` would return).
+    next: Vec<Option<Timing>>,
 }
 
 impl<'c> Plan<'c> {
@@ -96,6 +99,7 @@ impl<'c> Plan<'c> {
             order: Vec::new(),
             rest,
             to_place,
+            next: vec![None; cx.agents.len()],
         };
         for i in first {
             plan.place_committed(i);
@@ -140,32 +144,55 @@ impl<'c> Plan<'c> {
     }
 
     /// The free vehicle that can reach the zone first (the claim's choice).
-    fn earliest(&self, cx: &Context) -> Option<(usize, Timing)> {
-        self.free(cx)
-            .into_iter()
-            .map(|i| (i, self.pass.time_next(i)))
+    fn earliest(&mut self, cx: &Context) -> Option<(usize, Timing)> {
+        let free = self.free(cx);
+        for &i in &free {
+            if self.next[i].is_none() {
+                self.next[i] = Some(self.pass.time_next(i));
+            }
+        }
+        free.into_iter()
+            .filter_map(|i| Some((i, self.next[i].as_ref()?)))
             .min_by(|(a, ta), (b, tb)| {
                 arrival_of(ta)
                     .total_cmp(&arrival_of(tb))
                     .then(cx.agents[*b].k_e.total_cmp(&cx.agents[*a].k_e))
                     .then(cx.ids[*a].cmp(cx.ids[*b]))
             })
+            .map(|(i, t)| (i, t.clone()))
     }
 
-    /// Places `i` next with `timing`.
-    fn place(&mut self, i: usize, timing: Timing) {
+    /// Places `i` next with `timing`. The memo of every vehicle whose timing `i` can change
+    /// (its lane follower, and those on routes that cross, merge with or diverge from `i`'s)
+    /// is dropped.
+    fn place(&mut self, cx: &Context, i: usize, timing: Timing) {
         if let Some(k) = self.rest.iter().position(|&j| j == i) {
             self.rest.remove(k);
         }
         self.to_place[i] = false;
         self.pass.place(i, timing);
         self.order.push(i);
+        self.next[i] = None;
+        let route = cx.agents[i].route;
+        let conflicting = |r: usize| {
+            cx.x.conflicts_of_route[route]
+                .iter()
+                .any(|&k| cx.x.conflict_points[k].other(route) == r)
+        };
+        for j in 0..self.next.len() {
+            if self.next[j].is_some()
+                && (cx.agents[j].leader.is_some_and(|l| l.agent == i)
+                    || conflicting(cx.agents[j].route))
+            {
+                self.next[j] = None;
+            }
+        }
     }
 
     /// Places everyone left the claim's way.
     fn complete(&mut self, cx: &Context) {
         while let Some((i, t)) = self.earliest(cx) {
-            self.place(i, t);
+            self.place(cx, i, t);
         }
     }
 
@@ -220,7 +247,7 @@ fn rollout<'c>(
     let total = |plan: &Plan<'c>| -> f64 { plan.costs(cx, r).iter().sum() };
     let completed = |plan: &Plan<'c>, i: usize, t: Timing| -> (Plan<'c>, Plan<'c>) {
         let mut next = plan.clone();
-        next.place(i, t);
+        next.place(cx, i, t);
         let mut done = next.clone();
         done.complete(cx);
         (next, done)
@@ -242,7 +269,10 @@ fn rollout<'c>(
         let mut best = total(&greedy_done);
         let bar = best - REORDER_EPS.max(0.02 * best);
         for i in plan.free(cx).into_iter().filter(|&i| i != g) {
-            let t = plan.pass.time_next(i);
+            // `earliest` has just timed every free vehicle.
+            let t = plan.next[i]
+                .clone()
+                .unwrap_or_else(|| plan.pass.time_next(i));
             let (next, done) = completed(&plan, i, t);
             let w = total(&done);
             if w < bar && w < best && rational(&done.costs(cx, r)) {
