@@ -802,8 +802,8 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
         s.conflicts,
         s.conflicts_per_1000_vehicles
     );
-    println!("min TTC per pair (s): {}", q(&s.min_ttc_s));
-    println!("PET per pair (s):     {}", q(&s.pet_s));
+    println!("min TTC per compliant pair (s): {}", q(&s.min_ttc_s));
+    println!("PET per compliant pair (s):     {}", q(&s.pet_s));
     println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
     if !s.failures.is_empty() {
         println!("failing runs (demand, seed, lossy): {:?}", s.failures);

@@ -3,13 +3,14 @@
 //! distribution of minimum TTC and post-encroachment time, steady-state throughput and delay.
 //! Runs are spread over the machine's cores (`pool`).
 
-use super::measures::{nearest_rank, Spread};
+use super::measures::{nearest_rank, PairSummary, Spread};
 use super::pool::run_jobs;
 use super::scenario::build;
 use super::{run, SimOptions, SimResult};
 use crate::config::{Config, ConfigError};
 use crate::engine::Intersection;
 use serde::Serialize;
+use std::collections::BTreeSet;
 
 /// One campaign's set-up.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,7 +74,8 @@ pub struct CampaignSummary {
     pub throughput_vph_mean: f64,
     /// Delay of every vehicle of every run that arrived after the warm-up and left.
     pub delay_s: Spread,
-    /// Per conflicting pair: its minimum TTC, and its post-encroachment time.
+    /// Per conflicting pair of compliant vehicles (an adversary's pairs are left out, as its
+    /// collisions are): its minimum TTC, and its post-encroachment time.
     pub min_ttc_s: Option<Quantiles>,
     pub pet_s: Option<Quantiles>,
     pub solve_ms_p99_max: f64,
@@ -188,8 +190,9 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         if r.collisions > 0 || r.gridlocks > 0 {
             sum.failures.push(*job);
         }
-        ttc.extend(r.pairs.iter().filter_map(|p| p.min_ttc_s));
-        pet.extend(r.pairs.iter().filter_map(|p| p.pet_s));
+        let compliant = compliant_pairs(r);
+        ttc.extend(compliant.iter().filter_map(|p| p.min_ttc_s));
+        pet.extend(compliant.iter().filter_map(|p| p.pet_s));
         delays.extend(
             r.vehicles
                 .iter()
@@ -209,4 +212,45 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     sum.min_ttc_s = Quantiles::of(ttc);
     sum.pet_s = Quantiles::of(pet);
     sum
+}
+/// The pairs of `r` in which both vehicles are compliant: the safety record is about them, as
+/// its collision count is (an adversary that ignores its decisions can drive into anyone).
+fn compliant_pairs(r: &SimResult) -> Vec<&PairSummary> {
+    let adversaries: BTreeSet<&str> = r
+        .vehicles
+        .iter()
+        .filter(|v| !v.compliant)
+        .map(|v| v.id.as_str())
+        .collect();
+    r.pairs
+        .iter()
+        .filter(|p| !adversaries.contains(p.a.as_str()) && !adversaries.contains(p.b.as_str()))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::scenario::Behaviour;
+
+    #[test]
+    fn an_adversarys_pairs_are_left_out_of_the_safety_record() {
+        let cfg = Config::default();
+        let x = Intersection::from_config(&cfg).unwrap();
+        let sc = build("paper-case3", &x, None, 0).unwrap();
+        let options = SimOptions {
+            adversaries: vec![("V1".to_string(), Behaviour::IgnoresDecisions)],
+            ..Default::default()
+        };
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        let with_v1 = r
+            .pairs
+            .iter()
+            .filter(|p| p.a == "V1" || p.b == "V1")
+            .count();
+        assert!(with_v1 > 0, "V1 has conflicting pairs");
+        let kept = compliant_pairs(&r);
+        assert!(kept.iter().all(|p| p.a != "V1" && p.b != "V1"));
+        assert_eq!(kept.len() + with_v1, r.pairs.len());
+    }
 }
