@@ -102,7 +102,8 @@ impl<'c> Plan<'c> {
             next: vec![None; cx.agents.len()],
         };
         for i in first {
-            plan.place_committed(i);
+            let t = plan.pass.time_next(i);
+            plan.place(cx, i, t);
         }
         plan
     }
@@ -117,12 +118,6 @@ impl<'c> Plan<'c> {
         let mut plan = Plan::start(cx, r, granted);
         plan.complete(cx);
         plan
-    }
-
-    fn place_committed(&mut self, i: usize) {
-        let t = self.pass.time_next(i);
-        self.pass.place(i, t);
-        self.order.push(i);
     }
 
     /// The vehicles that may go next: those whose lane leader is not still to place.
