@@ -3,7 +3,8 @@
 //!
 //! A thin layer: [`state`] keeps the latest accepted report of each vehicle, [`tick`] turns them
 //! into a snapshot every period and runs the engine on its own thread, [`ws`] and [`http`] move
-//! messages, [`wire`] is the only place that knows JSON, [`problem`] renders refusals. The
+//! messages, [`wire`] is the only place that knows JSON, [`refusal`] says in the table's terms
+//! why a report was refused, and [`problem`] renders every refusal with its status. The
 //! engine itself (`crate::engine`) stays pure: the clock is read here and passed to it as a
 //! [`tick::DeadlineBudget`].
 //!
@@ -16,6 +17,7 @@ pub mod healthcheck;
 pub mod http;
 pub mod metrics;
 pub mod problem;
+pub mod refusal;
 pub mod state;
 pub mod tick;
 pub mod wire;

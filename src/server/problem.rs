@@ -5,6 +5,7 @@
 //! `type` URI), a status, a human `detail` and, where one field is at fault, its name. Nothing
 //! internal (no stack trace, no token) ever appears in a rejection.
 
+use super::refusal::{Refusal, RefusalKind};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
@@ -77,6 +78,23 @@ impl Rejection {
             detail: &self.detail,
             code: self.code,
             field: self.field.as_deref(),
+        }
+    }
+}
+
+/// The status of each kind of refusal by the vehicle table: the report is unacceptable (422),
+/// a limit is reached (429), or it conflicts with the table (409).
+impl From<Refusal> for Rejection {
+    fn from(r: Refusal) -> Rejection {
+        let status = match r.kind() {
+            RefusalKind::Unacceptable => StatusCode::UNPROCESSABLE_ENTITY,
+            RefusalKind::Limit => StatusCode::TOO_MANY_REQUESTS,
+            RefusalKind::Conflict => StatusCode::CONFLICT,
+        };
+        let rejection = Rejection::new(status, r.code(), r.to_string());
+        match r.field() {
+            Some(f) => rejection.with_field(f),
+            None => rejection,
         }
     }
 }

@@ -9,6 +9,7 @@
 use super::auth::Credential;
 use super::metrics::Metrics;
 use super::problem::Rejection;
+use super::refusal::Refusal;
 use super::wire::{DecisionMsg, ReportRef, StateReport};
 use crate::config::{Config, GameMode};
 use crate::engine::geometry::footprint::rects_overlap;
@@ -17,7 +18,6 @@ use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
 use crate::engine::{reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot};
 use crate::recorder::Recorder;
 use axum::extract::ws::Utf8Bytes;
-use axum::http::StatusCode;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::net::IpAddr;
@@ -220,20 +220,20 @@ impl Shared {
         self.next_conn.fetch_add(1, Ordering::Relaxed)
     }
 
-    /// Checks a parsed report against time, sequence, rate, capacity (in all and per holder)
-    /// and ownership, and stores it. On refusal nothing changes (and the refusal is counted by
-    /// its code).
+    /// Checks a parsed report against time, sequence, route, rate, capacity (in all and per
+    /// holder) and ownership, and stores it. On refusal nothing changes (and the refusal is
+    /// counted by its code); the transports map the [`Refusal`] to their status.
     pub fn accept(
         &self,
         r: StateReport,
         owner: Owner,
         holder: &Holder,
         now_ms: u64,
-    ) -> Result<Accepted, Rejection> {
+    ) -> Result<Accepted, Refusal> {
         let id = r.vehicle_id.clone();
         let out = self.accept_inner(r, owner, holder, now_ms);
         if let Some(rec) = lock(&self.recorder).as_ref() {
-            let code = out.as_ref().err().map(|e| e.code);
+            let code = out.as_ref().err().map(Refusal::code);
             rec.report(&id, code.is_none(), code, now_ms);
         }
         match &out {
@@ -243,15 +243,19 @@ impl Shared {
                     self.metrics.count("rsu_reports_implausible_total", 1);
                 }
             }
-            Err(e) => self.reject_counted(e),
+            Err(e) => self.count_rejected(e.code()),
         }
         out
     }
 
     /// Counts a refused report by its code.
     pub fn reject_counted(&self, e: &Rejection) {
+        self.count_rejected(e.code);
+    }
+
+    fn count_rejected(&self, code: &'static str) {
         self.metrics
-            .count_labelled("rsu_reports_rejected_total", "reason", e.code);
+            .count_labelled("rsu_reports_rejected_total", "reason", code);
     }
 
     fn accept_inner(
@@ -260,31 +264,20 @@ impl Shared {
         owner: Owner,
         holder: &Holder,
         now_ms: u64,
-    ) -> Result<Accepted, Rejection> {
+    ) -> Result<Accepted, Refusal> {
         let s = &self.config.server;
         if r.sent_at_ms > now_ms + u64::from(s.clock_skew_tolerance_ms) {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "from_future",
-                format!(
-                    "sent_at_ms is {} ms ahead of the server clock (tolerance {} ms)",
-                    r.sent_at_ms - now_ms,
-                    s.clock_skew_tolerance_ms
-                ),
-            )
-            .with_field("sent_at_ms"));
+            return Err(Refusal::FromFuture {
+                ahead_ms: r.sent_at_ms - now_ms,
+                tolerance_ms: s.clock_skew_tolerance_ms,
+            });
         }
         let age_ms = now_ms.saturating_sub(r.sent_at_ms);
         if age_ms > u64::from(s.max_report_age_ms) {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "too_old",
-                format!(
-                    "the report is {age_ms} ms old (at most {} ms)",
-                    s.max_report_age_ms
-                ),
-            )
-            .with_field("sent_at_ms"));
+            return Err(Refusal::TooOld {
+                age_ms,
+                max_ms: s.max_report_age_ms,
+            });
         }
         self.map_match(&r)?;
         let mut table = lock(&self.table);
@@ -293,28 +286,14 @@ impl Shared {
             // tick.max_vehicles entries) only when a new vehicle would enter it.
             let per_peer = s.max_vehicles_per_peer as usize;
             if table.values().filter(|e| e.holder == *holder).count() >= per_peer {
-                return Err(Rejection::new(
-                    StatusCode::TOO_MANY_REQUESTS,
-                    "too_many_vehicles_from_peer",
-                    format!(
-                        "this {} already holds {per_peer} vehicles (server.max_vehicles_per_peer); \
-                         one must leave or expire first",
-                        match holder {
-                            Holder::Credential(_) => "credential",
-                            Holder::Peer(_) => "peer address",
-                        }
-                    ),
-                ));
+                return Err(Refusal::TooManyFromHolder {
+                    per_holder: per_peer,
+                    credential: matches!(holder, Holder::Credential(_)),
+                });
             }
             let max_vehicles = self.config.tick.max_vehicles as usize;
             if table.len() >= max_vehicles {
-                return Err(Rejection::new(
-                    StatusCode::TOO_MANY_REQUESTS,
-                    "too_many_vehicles",
-                    format!(
-                        "the server already tracks {max_vehicles} vehicles (tick.max_vehicles)"
-                    ),
-                ));
+                return Err(Refusal::TooManyVehicles { max: max_vehicles });
             }
         }
         let burst = f64::from(s.report_burst);
@@ -349,37 +328,22 @@ impl Shared {
         // A new session (a restart, a new trip) starts its sequence anew.
         let new_session = r.session.is_some() && r.session != e.latest.session;
         if !fresh && !new_session && r.seq <= e.latest.seq {
-            return Err(Rejection::new(
-                StatusCode::CONFLICT,
-                "stale_seq",
-                format!(
-                    "seq {} is not above the last accepted seq {} (duplicate or out of order)",
-                    r.seq, e.latest.seq
-                ),
-            )
-            .with_field("seq"));
+            return Err(Refusal::StaleSeq {
+                seq: r.seq,
+                last: e.latest.seq,
+            });
         }
         if !fresh && !new_session && r.sent_at_ms < e.latest.sent_at_ms {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "time_went_back",
-                format!(
-                    "sent_at_ms {} is before the previous report's {} although seq rose",
-                    r.sent_at_ms, e.latest.sent_at_ms
-                ),
-            )
-            .with_field("sent_at_ms"));
+            return Err(Refusal::TimeWentBack {
+                sent_at_ms: r.sent_at_ms,
+                previous_ms: e.latest.sent_at_ms,
+            });
         }
         if !fresh && !new_session && self.changed_approach(&e.latest, &r) {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "route_changed",
-                format!(
-                    "route {} starts on another approach than {}, which the vehicle is still on",
-                    r.report.route, e.latest.report.route
-                ),
-            )
-            .with_field("route"));
+            return Err(Refusal::RouteChanged {
+                route: r.report.route.clone(),
+                previous: e.latest.report.route.clone(),
+            });
         }
         let elapsed_s = now_ms.saturating_sub(e.tokens_at_ms) as f64 / 1000.0;
         let tokens = (e.tokens + elapsed_s * s.max_reports_per_s).min(burst);
@@ -389,14 +353,10 @@ impl Shared {
             if fresh {
                 table.remove(&r.vehicle_id);
             }
-            return Err(Rejection::new(
-                StatusCode::TOO_MANY_REQUESTS,
-                "rate_limited",
-                format!(
-                    "more than {} reports per second (burst {})",
-                    s.max_reports_per_s, s.report_burst
-                ),
-            ));
+            return Err(Refusal::RateLimited {
+                per_s: s.max_reports_per_s,
+                burst: s.report_burst,
+            });
         }
         e.tokens = tokens - 1.0;
         e.tokens_at_ms = now_ms;
@@ -448,7 +408,7 @@ impl Shared {
     /// Map matching: the report must lie on its declared route (sideways within
     /// `server.max_lateral_offset_m`, heading within `server.max_heading_error_deg`, along it
     /// within `server.max_route_distance_m` of either end).
-    fn map_match(&self, r: &StateReport) -> Result<(), Rejection> {
+    fn map_match(&self, r: &StateReport) -> Result<(), Refusal> {
         let s = &self.config.server;
         let x = &self.intersection;
         let Some(route) = x.route_index(&r.report.route).map(|i| &x.routes[i]) else {
@@ -463,33 +423,23 @@ impl Shared {
             || p.s_m < -reach
             || p.s_m > route.path.length_m + reach
         {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "off_route",
-                format!(
-                    "the position is {:.1} m beside route {} at {:.1} m along it (at most {} m \
-                     beside, within {reach} m of its ends)",
-                    p.lateral_m.abs(),
-                    route.id,
-                    p.s_m,
-                    s.max_lateral_offset_m
-                ),
-            )
-            .with_field("x_m"));
+            return Err(Refusal::OffRoute {
+                route: route.id.to_string(),
+                lateral_m: p.lateral_m.abs(),
+                along_m: p.s_m,
+                max_lateral_m: s.max_lateral_offset_m,
+                reach_m: reach,
+            });
         }
         let err_deg = wrap_angle(r.report.heading_rad - p.heading_rad)
             .abs()
             .to_degrees();
         if err_deg > s.max_heading_error_deg {
-            return Err(Rejection::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "wrong_heading",
-                format!(
-                    "the heading is {err_deg:.0}° off route {} there (at most {}°)",
-                    route.id, s.max_heading_error_deg
-                ),
-            )
-            .with_field("heading_rad"));
+            return Err(Refusal::WrongHeading {
+                route: route.id.to_string(),
+                error_deg: err_deg,
+                max_deg: s.max_heading_error_deg,
+            });
         }
         Ok(())
     }
@@ -800,13 +750,10 @@ fn overlaps_another(table: &BTreeMap<String, Entry>, r: &StateReport, config: &C
     })
 }
 
-fn taken(id: &str) -> Rejection {
-    Rejection::new(
-        StatusCode::CONFLICT,
-        "vehicle_taken",
-        format!("vehicle {id} is bound to another open WebSocket"),
-    )
-    .with_field("vehicle_id")
+fn taken(id: &str) -> Refusal {
+    Refusal::Taken {
+        vehicle_id: id.to_string(),
+    }
 }
 
 /// Age of an entry's latest report: from the earlier of its send time and its arrival, so a

@@ -441,7 +441,7 @@ fn handle_text(
             let id = report.vehicle_id.clone();
             let accepted = shared
                 .accept(*report, Owner::Ws(who.conn), who.holder, now_ms())
-                .map_err(|r| (r, seq))?;
+                .map_err(|r| (Rejection::from(r), seq))?;
             if bound.is_none() || rx.is_none() {
                 *bound = Some(id);
                 let mut fresh = accepted.decisions;
