@@ -10,42 +10,10 @@ use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::{Engine, Snapshot, Unlimited};
 use crate::scenarios::PaperCase;
+use crate::stats::TimeSummary;
 use crate::traffic::{SimVehicle, SplitMix64};
 use serde::Serialize;
 use std::time::Instant;
-
-/// Summary of per-tick solve times in milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct TimeSummary {
-    pub mean: f64,
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
-impl TimeSummary {
-    /// Summarises samples (milliseconds); all zero when there are none.
-    pub fn of(samples: &[f64]) -> TimeSummary {
-        if samples.is_empty() {
-            return TimeSummary {
-                mean: 0.0,
-                p50: 0.0,
-                p99: 0.0,
-                max: 0.0,
-            };
-        }
-        let mut v = samples.to_vec();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let rank = |q: f64| v[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
-        TimeSummary {
-            mean: v.iter().sum::<f64>() / n as f64,
-            p50: rank(0.5),
-            p99: rank(0.99),
-            max: v[n - 1],
-        }
-    }
-}
 
 /// The result for one configuration.
 #[derive(Debug, Clone, PartialEq, Serialize)]

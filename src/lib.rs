@@ -23,4 +23,5 @@ pub mod recorder;
 pub mod scenarios;
 pub mod server;
 pub mod sim;
+pub mod stats;
 pub mod traffic;

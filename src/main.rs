@@ -774,7 +774,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
-    let q = |q: &Option<intersection_manager::sim::campaign::Quantiles>| {
+    let q = |q: &Option<intersection_manager::stats::LowQuantiles>| {
         q.map_or("-".to_string(), |q| {
             format!(
                 "min {:.2}  p1 {:.2}  p5 {:.2}  median {:.2}  (n = {})",

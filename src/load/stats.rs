@@ -4,6 +4,7 @@
 //! superseded, reports rejected by reason and errors by kind; and the summary of
 //! `rsu load --format json` (its fields are in README, `rsu load`).
 
+use crate::stats::histogram_quantile;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -134,13 +135,7 @@ impl Stats {
 
     pub fn summary(&self, head: SummaryHead, world: WorldCounts) -> Summary {
         let s = self.lock();
-        let ms = |h: &Histogram<u64>, q: f64| {
-            if h.is_empty() {
-                0.0
-            } else {
-                h.value_at_quantile(q) as f64 / 1000.0
-            }
-        };
+        let ms = |h: &Histogram<u64>, q: f64| histogram_quantile(h, q) as f64 / 1000.0;
         let max = |h: &Histogram<u64>| h.max() as f64 / 1000.0;
         let reports_sent = self.reports_sent.load(Ordering::Relaxed);
         let errors = s.errors.values().sum::<u64>() + s.rejected.values().sum::<u64>();

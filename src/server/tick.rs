@@ -15,10 +15,10 @@
 
 use super::state::{now_ms, Shared};
 use super::wire::MonitorFrame;
-use crate::bench::TimeSummary;
 use crate::config::GameMode;
 use crate::engine::{Budget, Engine, Snapshot, SnapshotError, SolveStatus, TickOutput};
 use crate::recorder::{Recorder, Source, TickEntry};
+use crate::stats::TimeSummary;
 use axum::extract::ws::Utf8Bytes;
 use std::sync::mpsc;
 use std::sync::Arc;

@@ -3,12 +3,13 @@
 //! distribution of minimum TTC and post-encroachment time, steady-state throughput and delay.
 //! Runs are spread over the machine's cores (`pool`).
 
-use super::measures::{nearest_rank, PairSummary, Spread};
+use super::measures::PairSummary;
 use super::pool::run_jobs;
 use super::scenario::build;
 use super::{run, SimOptions, SimResult};
 use crate::config::{Config, ConfigError};
 use crate::engine::Intersection;
+use crate::stats::{LowQuantiles, Spread};
 use serde::Serialize;
 use std::collections::BTreeSet;
 
@@ -24,32 +25,6 @@ pub struct CampaignSpec {
     pub threads: usize,
     /// Mode, warm-up, adversary rate and link of every run.
     pub base: SimOptions,
-}
-
-/// Quantiles of a sample, from its low end (small TTCs and PETs are the risky ones).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Quantiles {
-    pub min: f64,
-    pub p01: f64,
-    pub p05: f64,
-    pub p50: f64,
-    pub count: usize,
-}
-
-impl Quantiles {
-    fn of(mut v: Vec<f64>) -> Option<Quantiles> {
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        Some(Quantiles {
-            min: v[0],
-            p01: nearest_rank(&v, 0.01),
-            p05: nearest_rank(&v, 0.05),
-            p50: nearest_rank(&v, 0.5),
-            count: v.len(),
-        })
-    }
 }
 
 /// The summary of a campaign.
@@ -76,8 +51,8 @@ pub struct CampaignSummary {
     pub delay_s: Spread,
     /// Per conflicting pair of compliant vehicles (an adversary's pairs are left out, as its
     /// collisions are): its minimum TTC, and its post-encroachment time.
-    pub min_ttc_s: Option<Quantiles>,
-    pub pet_s: Option<Quantiles>,
+    pub min_ttc_s: Option<LowQuantiles>,
+    pub pet_s: Option<LowQuantiles>,
     pub solve_ms_p99_max: f64,
     /// Simulated seconds per wall second of one run, over all runs (per worker thread).
     pub sim_speed_x: f64,
@@ -209,8 +184,8 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     }
     sum.sim_speed_x = sum.simulated_s / f64::max(wall_s, 1e-9);
     sum.delay_s = Spread::of(delays);
-    sum.min_ttc_s = Quantiles::of(ttc);
-    sum.pet_s = Quantiles::of(pet);
+    sum.min_ttc_s = LowQuantiles::of(ttc);
+    sum.pet_s = LowQuantiles::of(pet);
     sum
 }
 /// The pairs of `r` in which both vehicles are compliant: the safety record is about them, as

@@ -6,11 +6,12 @@
 //! where a run-by-run mean would hide the tail (delay p95, conflicts per 1000 vehicles, min PET).
 
 use super::campaign::run_job;
-use super::measures::{level_of_service, nearest_rank};
+use super::measures::level_of_service;
 use super::pool::run_jobs;
 use super::SimOptions;
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::Intersection;
+use crate::stats::{mean_and_standard_error, Sorted};
 use serde::Serialize;
 use std::path::Path;
 
@@ -191,33 +192,19 @@ pub fn compare(
     Ok(CompareSummary { results })
 }
 
-/// Mean and standard error of the mean (none below two values).
-fn mean_se(v: &[f64]) -> (f64, Option<f64>) {
-    if v.is_empty() {
-        return (0.0, None);
-    }
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    if v.len() < 2 {
-        return (mean, None);
-    }
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    (mean, Some((var / n).sqrt()))
-}
-
 /// One row from its runs.
 fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) -> CompareRow {
     let sum = |f: fn(&Digest) -> u32| runs.iter().map(|g| f(g)).sum::<u32>();
     let min = |f: fn(&Digest) -> Option<f64>| runs.iter().filter_map(|g| f(g)).reduce(f64::min);
     let (throughput_vph, throughput_vph_se) =
-        mean_se(&runs.iter().map(|g| g.throughput_vph).collect::<Vec<_>>());
+        mean_and_standard_error(&runs.iter().map(|g| g.throughput_vph).collect::<Vec<_>>());
     let seed_means: Vec<f64> = runs.iter().filter_map(|g| g.delay_mean_s).collect();
-    let (delay_mean, delay_se) = mean_se(&seed_means);
-    let mut pooled: Vec<f64> = runs
-        .iter()
-        .flat_map(|g| g.delays_s.iter().copied())
-        .collect();
-    pooled.sort_by(f64::total_cmp);
+    let (delay_mean, delay_se) = mean_and_standard_error(&seed_means);
+    let pooled = Sorted::new(
+        runs.iter()
+            .flat_map(|g| g.delays_s.iter().copied())
+            .collect(),
+    );
     let aggressive: Vec<f64> = runs
         .iter()
         .flat_map(|g| g.aggressive_delays_s.iter().copied())
@@ -255,11 +242,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         delay_s: DelayRow {
             mean: delay_mean,
             mean_se: delay_se,
-            p95: if pooled.is_empty() {
-                0.0
-            } else {
-                nearest_rank(&pooled, 0.95)
-            },
+            p95: pooled.quantile(0.95).unwrap_or(0.0),
         },
         aggressive_delay_s,
         los,

@@ -40,45 +40,6 @@ pub const LOS_UNSIGNALISED_S: [f64; 5] = [10.0, 15.0, 25.0, 35.0, 50.0];
 /// level F.
 pub const LOS_F_WAITING_SHARE: f64 = 0.05;
 
-/// The nearest-rank quantile `q` ∈ [0, 1] of an ascending, non-empty sample: the one rank rule
-/// every summary of the simulator uses.
-pub fn nearest_rank(sorted: &[f64], q: f64) -> f64 {
-    let n = sorted.len();
-    sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1]
-}
-
-/// A sample's size, mean and upper quantiles (all zero for an empty sample: `count` says so).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Spread {
-    pub count: usize,
-    pub mean: f64,
-    pub p50: f64,
-    pub p95: f64,
-    pub max: f64,
-}
-
-impl Spread {
-    pub fn of(mut v: Vec<f64>) -> Spread {
-        if v.is_empty() {
-            return Spread {
-                count: 0,
-                mean: 0.0,
-                p50: 0.0,
-                p95: 0.0,
-                max: 0.0,
-            };
-        }
-        v.sort_by(f64::total_cmp);
-        Spread {
-            count: v.len(),
-            mean: v.iter().sum::<f64>() / v.len() as f64,
-            p50: nearest_rank(&v, 0.5),
-            p95: nearest_rank(&v, 0.95),
-            max: v[v.len() - 1],
-        }
-    }
-}
-
 /// The HCM level of service ("A" … "F") of a mean control delay: the signalised table for the
 /// fixed-time signal, the unsignalised one for every other mode; "F" whatever the delay when
 /// more than 5 % of the arrivals could not even enter (demand above capacity).
@@ -910,15 +871,6 @@ mod tests {
             assert_eq!(level_of_service(mode, d, w), want, "{mode} {d} {w}");
         }
         assert_eq!(cases.len(), 13);
-    }
-
-    #[test]
-    fn spread_and_nearest_rank() {
-        let s = Spread::of((1..=100).map(f64::from).rev().collect());
-        assert_eq!((s.count, s.p50, s.p95, s.max), (100, 50.0, 95.0, 100.0));
-        assert!((s.mean - 50.5).abs() < 1e-12);
-        assert_eq!(Spread::of(Vec::new()).count, 0);
-        assert_eq!(nearest_rank(&[7.0], 0.95), 7.0);
     }
 
     #[test]

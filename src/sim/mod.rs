@@ -13,7 +13,6 @@ mod pool;
 pub mod scenario;
 pub mod steady;
 
-use crate::bench::TimeSummary;
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::State;
@@ -21,10 +20,11 @@ use crate::engine::{
     reckoning_horizon_s, retention, Decision, Engine, Fallback, Intersection, Retention, Snapshot,
     Unlimited, VehicleReport,
 };
+use crate::stats::{Spread, TimeSummary};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
     longest_queue_veh, path_ttc_s, rects_overlap, relations, Collision, GridlockDetector, Mover,
-    PairSummary, PairTrack, Spread, VehicleSummary, VehicleTrack, ZoneSample, LONG_STOP_S,
+    PairSummary, PairTrack, VehicleSummary, VehicleTrack, ZoneSample, LONG_STOP_S,
 };
 use scenario::{Arrival, ArrivalStream, Behaviour, Scenario};
 use serde::Serialize;

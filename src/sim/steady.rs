@@ -5,8 +5,9 @@
 //! virtual queue of `ArrivalStream::waiting`) is part of it, for vehicles that arrived after the
 //! warm-up and left; the level of service grades the mean delay by the HCM's tables.
 
-use super::measures::{level_of_service, nearest_rank, Spread, VehicleSummary};
+use super::measures::{level_of_service, VehicleSummary};
 use crate::config::GameMode;
+use crate::stats::{Sorted, Spread};
 use serde::Serialize;
 
 /// A run's steady-state figures.
@@ -34,7 +35,7 @@ pub(crate) fn steady_state(
     end_s: f64,
     vehicles: &[VehicleSummary],
     waiting_arrivals_s: &[f64],
-    mut queue_veh: Vec<f64>,
+    queue_veh: Vec<f64>,
 ) -> SteadyState {
     let measured_h = (end_s - warmup_s) / 3600.0;
     let left = vehicles
@@ -76,16 +77,11 @@ pub(crate) fn steady_state(
     } else {
         None
     };
-    queue_veh.sort_by(f64::total_cmp);
     SteadyState {
         throughput_vph,
         delay_s,
         los,
-        queue_length_p95_veh: if queue_veh.is_empty() {
-            0.0
-        } else {
-            nearest_rank(&queue_veh, 0.95)
-        },
+        queue_length_p95_veh: Sorted::new(queue_veh).quantile(0.95).unwrap_or(0.0),
         arrived_after_warmup: arrived as u32,
         waiting_after_warmup: waiting as u32,
     }
