@@ -16,12 +16,7 @@ use std::hint::black_box;
 fn case3_at(config: &Config, ticks: usize) -> (Engine, Snapshot) {
     let mut engine = Engine::new(config.clone()).unwrap();
     let x = engine.intersection().clone();
-    let p = VehicleParams {
-        front_axle_m: config.vehicle.front_axle_m,
-        rear_axle_m: config.vehicle.rear_axle_m,
-        length_m: config.vehicle.length_m,
-        width_m: config.vehicle.width_m,
-    };
+    let p = VehicleParams::from_config(&config.vehicle);
     let case = paper_case("paper-case3").unwrap();
     let mut vehicles: Vec<SimVehicle> = case
         .vehicles

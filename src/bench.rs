@@ -64,15 +64,6 @@ impl Samples {
     }
 }
 
-fn params(config: &Config) -> VehicleParams {
-    VehicleParams {
-        front_axle_m: config.vehicle.front_axle_m,
-        rear_axle_m: config.vehicle.rear_axle_m,
-        length_m: config.vehicle.length_m,
-        width_m: config.vehicle.width_m,
-    }
-}
-
 /// Times `ticks` closed-loop ticks over `vehicles`, calling `respawn` after each move.
 fn run_loop(
     config: &Config,
@@ -149,7 +140,7 @@ pub fn run_dense(
         lanes[idx].push(ri);
         lane_of_route[ri] = idx;
     }
-    let p = params(config);
+    let p = VehicleParams::from_config(&config.vehicle);
     let per_lane = n.div_ceil(lanes.len()).max(1);
     let spacing_for = |entry: f64| ((entry - 2.0) / per_lane as f64).clamp(p.length_m + 1.0, 12.0);
     let mut vehicles = Vec::with_capacity(n);
@@ -216,7 +207,7 @@ pub fn run_case(
 ) -> Result<BenchResult, ConfigError> {
     let engine = Engine::new(config.clone())?;
     let x = engine.intersection().clone();
-    let p = params(config);
+    let p = VehicleParams::from_config(&config.vehicle);
     let vehicles: Vec<SimVehicle> = case
         .vehicles
         .iter()

@@ -208,12 +208,7 @@ impl VehicleReport {
     /// speed is clipped to `speed_max_mps` (the daemon allows any physical speed, the
     /// simulator its vehicles' limit).
     pub fn dead_reckoned(&self, defaults: &VehicleConfig, dt_s: f64, speed_max_mps: f64) -> State {
-        let params = VehicleParams {
-            front_axle_m: defaults.front_axle_m,
-            rear_axle_m: defaults.rear_axle_m,
-            length_m: self.length_m.unwrap_or(defaults.length_m),
-            width_m: self.width_m.unwrap_or(defaults.width_m),
-        };
+        let params = VehicleParams::from_config(defaults).with_size(self.length_m, self.width_m);
         let s = State {
             x_m: self.x_m,
             y_m: self.y_m,

@@ -281,12 +281,7 @@ impl Engine {
     /// reference (its reported acceleration when the engine has not commanded it yet).
     fn agent_of(&self, r: &VehicleReport, vi: usize, route: usize, state: State) -> Agent {
         let config = &self.config;
-        let params = VehicleParams {
-            front_axle_m: config.vehicle.front_axle_m,
-            rear_axle_m: config.vehicle.rear_axle_m,
-            length_m: r.length_m.unwrap_or(config.vehicle.length_m),
-            width_m: r.width_m.unwrap_or(config.vehicle.width_m),
-        };
+        let params = VehicleParams::from_config(&config.vehicle).with_size(r.length_m, r.width_m);
         let a_prev = self
             .memory
             .get(&r.id)

@@ -8,6 +8,7 @@
 //! tan β / l_r per metre of longitudinal travel. Speed is clipped to [0, v_max].
 
 use super::geometry::Vec2;
+use crate::config::VehicleConfig;
 use serde::{Deserialize, Serialize};
 
 /// Geometry of one vehicle.
@@ -22,6 +23,26 @@ pub struct VehicleParams {
 }
 
 impl VehicleParams {
+    /// The configured vehicle (`[vehicle]`): the one way every layer makes a vehicle's
+    /// geometry from the configuration.
+    pub fn from_config(config: &VehicleConfig) -> VehicleParams {
+        VehicleParams {
+            front_axle_m: config.front_axle_m,
+            rear_axle_m: config.rear_axle_m,
+            length_m: config.length_m,
+            width_m: config.width_m,
+        }
+    }
+
+    /// The same vehicle with the length and width a report gives, where it gives them.
+    pub fn with_size(self, length_m: Option<f64>, width_m: Option<f64>) -> VehicleParams {
+        VehicleParams {
+            length_m: length_m.unwrap_or(self.length_m),
+            width_m: width_m.unwrap_or(self.width_m),
+            ..self
+        }
+    }
+
     pub fn wheelbase_m(&self) -> f64 {
         self.front_axle_m + self.rear_axle_m
     }

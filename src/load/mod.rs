@@ -25,8 +25,9 @@ pub mod fleet;
 pub mod stats;
 
 use crate::config::Config;
+use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::Intersection;
-use crate::sim::scenario::{default_params, ArrivalStream, RandomTraffic};
+use crate::sim::scenario::{ArrivalStream, RandomTraffic};
 use crate::traffic::{ExpiryRule, SplitMix64};
 use client::Ctx;
 use fleet::World;
@@ -388,7 +389,7 @@ pub fn world(config: &Config, x: Intersection, opts: &LoadOptions, id_prefix: St
     );
     World::new(
         x,
-        default_params(config),
+        VehicleParams::from_config(&config.vehicle),
         config.limits.speed_max_mps,
         ExpiryRule {
             brake_max_mps2: config.safety.brake_mps2,

@@ -15,7 +15,7 @@ pub mod steady;
 
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
-use crate::engine::vehicle_model::State;
+use crate::engine::vehicle_model::{State, VehicleParams};
 use crate::engine::{
     reckoning_horizon_s, retention, Decision, Engine, Fallback, Intersection, Retention, Snapshot,
     Unlimited, VehicleReport,
@@ -255,7 +255,7 @@ pub fn run_recorded(
     let cfg = effective_config(config, scenario, options);
     let mut engine = Engine::new(cfg.clone())?;
     let x = engine.intersection().clone();
-    let params = scenario::default_params(&cfg);
+    let params = VehicleParams::from_config(&cfg.vehicle);
     let period = cfg.tick.period_s();
     let dt = options.substep_s.clamp(1e-3, period);
     let steps_per_tick = (period / dt).round().max(1.0) as u64;

@@ -1,7 +1,6 @@
 //! The built-in scenarios of the simulator: the paper's cases (fixed initial states) and seeded
 //! random traffic (Poisson arrivals per approach lane).
 
-use crate::config::Config;
 use crate::engine::Intersection;
 use crate::scenarios::{paper_case, paper_case_names, PaperCase};
 use crate::traffic::SplitMix64;
@@ -234,15 +233,5 @@ impl ArrivalStream {
             .iter()
             .position(|(r, _)| r.contains(&route))
             .expect("every route starts on a lane")
-    }
-}
-
-/// Default vehicle parameters from the configuration.
-pub fn default_params(config: &Config) -> crate::engine::vehicle_model::VehicleParams {
-    crate::engine::vehicle_model::VehicleParams {
-        front_axle_m: config.vehicle.front_axle_m,
-        rear_axle_m: config.vehicle.rear_axle_m,
-        length_m: config.vehicle.length_m,
-        width_m: config.vehicle.width_m,
     }
 }

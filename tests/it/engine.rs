@@ -34,12 +34,7 @@ fn case(name: &str, e: &Engine) -> Snapshot {
 /// Moves every vehicle of `snap` by one tick under the decisions, as an ideal vehicle would.
 fn drive(e: &Engine, snap: &Snapshot, out: &TickOutput) -> Snapshot {
     let c = e.config();
-    let p = VehicleParams {
-        front_axle_m: c.vehicle.front_axle_m,
-        rear_axle_m: c.vehicle.rear_axle_m,
-        length_m: c.vehicle.length_m,
-        width_m: c.vehicle.width_m,
-    };
+    let p = VehicleParams::from_config(&c.vehicle);
     let mut next = snap.clone();
     next.tick += 1;
     for v in &mut next.vehicles {

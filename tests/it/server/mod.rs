@@ -308,13 +308,7 @@ impl Driver {
     pub fn new(s: &TestServer, id: &str, route: &str, before_cz_m: f64, speed_mps: f64) -> Driver {
         let x = &s.intersection;
         let r = x.route_index(route).unwrap();
-        let c = &s.config.vehicle;
-        let params = VehicleParams {
-            front_axle_m: c.front_axle_m,
-            rear_axle_m: c.rear_axle_m,
-            length_m: c.length_m,
-            width_m: c.width_m,
-        };
+        let params = VehicleParams::from_config(&s.config.vehicle);
         let s_m = x.routes[r].cz_entry_s_m - before_cz_m;
         Driver {
             sim: SimVehicle::on_route(id.into(), x, r, s_m, speed_mps, 0.0, params),
@@ -336,12 +330,7 @@ impl Driver {
             0.0,
             r.speed_mps,
             r.kappa,
-            VehicleParams {
-                front_axle_m: c.front_axle_m,
-                rear_axle_m: c.rear_axle_m,
-                length_m: c.length_m,
-                width_m: c.width_m,
-            },
+            VehicleParams::from_config(c),
         );
         sim.state.x_m = r.x_m;
         sim.state.y_m = r.y_m;
