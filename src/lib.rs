@@ -15,6 +15,7 @@
 //! assert!(out.decisions.iter().all(|d| d.fallback == Fallback::None));
 //! ```
 
+pub mod arrivals;
 pub mod bench;
 pub mod config;
 pub mod engine;

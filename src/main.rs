@@ -2,12 +2,12 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use intersection_manager::arrivals::Behaviour;
 use intersection_manager::bench::{run_case, run_dense, BenchResult};
 use intersection_manager::config::{Config, GameMode, QpBackend};
 use intersection_manager::engine::Intersection;
 use intersection_manager::scenarios::paper_case;
 use intersection_manager::sim::adversary::parse_adversary;
-use intersection_manager::sim::scenario::Behaviour;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 

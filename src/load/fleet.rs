@@ -1,5 +1,5 @@
 //! The shared world of a load run: one slot per client, each holding the vehicle that client
-//! currently is. Vehicles come from the simulator's `ArrivalStream` (Poisson per approach lane
+//! currently is. Vehicles come from `arrivals::ArrivalStream`, as in the simulator (Poisson per approach lane
 //! with `--demand-vph`, otherwise drawn as soon as a client is free) and wait on their approach
 //! lane, first come first served, as the simulator's arrivals do.
 //!
@@ -27,10 +27,10 @@
 //! One task steps the whole world every few milliseconds of wall time, so collisions
 //! (footprint overlap, `rects_overlap`) are checked among all placed vehicles at one instant.
 
+use crate::arrivals::{Arrival, ArrivalStream};
+use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::{Intersection, VehicleReport};
-use crate::sim::measures::rects_overlap;
-use crate::sim::scenario::{Arrival, ArrivalStream};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle};
 use std::collections::{BTreeSet, VecDeque};
 

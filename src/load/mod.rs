@@ -24,10 +24,10 @@ pub mod client;
 pub mod fleet;
 pub mod stats;
 
+use crate::arrivals::{ArrivalStream, RandomTraffic};
 use crate::config::Config;
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::Intersection;
-use crate::sim::scenario::{ArrivalStream, RandomTraffic};
 use crate::traffic::{ExpiryRule, SplitMix64};
 use client::Ctx;
 use fleet::World;

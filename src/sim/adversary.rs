@@ -3,7 +3,7 @@
 //! only on (seed, vehicle id), never on the order in which vehicles happen to enter, so every
 //! control mode meets the same adversaries in the same demand.
 
-use super::scenario::{Arrival, Behaviour};
+use crate::arrivals::{Arrival, Behaviour};
 use crate::traffic::SplitMix64;
 
 /// The latest a drawn `silent` adversary falls silent after its arrival (s).

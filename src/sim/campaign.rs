@@ -206,7 +206,7 @@ fn compliant_pairs(r: &SimResult) -> Vec<&PairSummary> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::scenario::Behaviour;
+    use crate::arrivals::Behaviour;
 
     #[test]
     fn an_adversarys_pairs_are_left_out_of_the_safety_record() {

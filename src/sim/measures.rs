@@ -9,6 +9,7 @@
 //! long queue at oversaturation), and every rate says what it is per.
 
 use crate::config::GameMode;
+use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{ConflictKind, Path, Vec2};
 use crate::engine::Intersection;
 use serde::Serialize;
@@ -390,8 +391,6 @@ impl PairTrack {
             .reduce(f64::min)
     }
 }
-
-pub use crate::engine::geometry::footprint::rects_overlap;
 
 /// A vehicle as the TTC sees it: where it is on its route and how fast it goes.
 #[derive(Debug, Clone, Copy, PartialEq)]

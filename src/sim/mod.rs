@@ -13,7 +13,9 @@ mod pool;
 pub mod scenario;
 pub mod steady;
 
+use crate::arrivals::{incoming_lanes, Arrival, ArrivalStream, Behaviour, RandomTraffic};
 use crate::config::{Config, ConfigError, GameMode};
+use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::{State, VehicleParams};
 use crate::engine::{
@@ -23,10 +25,10 @@ use crate::engine::{
 use crate::stats::{Spread, TimeSummary};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
-    longest_queue_veh, path_ttc_s, rects_overlap, relations, Collision, GridlockDetector, Mover,
-    PairSummary, PairTrack, VehicleSummary, VehicleTrack, ZoneSample, LONG_STOP_S,
+    longest_queue_veh, path_ttc_s, relations, Collision, GridlockDetector, Mover, PairSummary,
+    PairTrack, VehicleSummary, VehicleTrack, ZoneSample, LONG_STOP_S,
 };
-use scenario::{Arrival, ArrivalStream, Behaviour, Scenario};
+use scenario::Scenario;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
@@ -267,7 +269,7 @@ pub fn run_recorded(
         stop_margin_m: cfg.safety.stop_margin_m,
     };
     let validity_s = f64::from(cfg.tick.decision_validity_ticks) * period;
-    let lane_of_route = scenario::incoming_lanes(&x);
+    let lane_of_route = incoming_lanes(&x);
     let mut rng = SplitMix64::new(options.seed ^ 0xC0FF_EE00);
     let gauss = |rng: &mut SplitMix64| {
         let u1 = rng.uniform(1e-12, 1.0);
@@ -279,7 +281,7 @@ pub fn run_recorded(
     let mut stream = scenario.random.map(|r| {
         ArrivalStream::new(
             &x,
-            scenario::RandomTraffic {
+            RandomTraffic {
                 seed: options.seed,
                 ..r
             },

@@ -2,10 +2,11 @@
 //! traffic over many seeds at two demands, and adversarial vehicles, with zero collisions among
 //! compliant vehicles and zero gridlocks (long stops in queues are not failures).
 
+use intersection_manager::arrivals::Behaviour;
 use intersection_manager::config::{Config, GameMode};
 use intersection_manager::engine::Intersection;
 use intersection_manager::scenarios::paper_case_names;
-use intersection_manager::sim::scenario::{build, Behaviour};
+use intersection_manager::sim::scenario::build;
 use intersection_manager::sim::{run, SimOptions, SimResult};
 
 fn sim(
