@@ -13,6 +13,7 @@ pub mod cost;
 pub mod decision;
 pub mod game;
 pub mod geometry;
+pub mod kinematics;
 pub mod order;
 pub mod qp;
 pub mod risk_field;

@@ -5,7 +5,7 @@
 //! error value naming the vehicle and the field, never a panic.
 
 use super::geometry::{Intersection, Vec2};
-use super::supervisor::stop_distance;
+use super::kinematics::stop_distance;
 use super::vehicle_model::{advance, State, VehicleParams};
 use crate::config::{Config, VehicleConfig};
 use serde::{Deserialize, Serialize};

@@ -32,6 +32,7 @@
 
 use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
+pub use super::kinematics::{distance_during, stop_distance, time_to_travel};
 use crate::config::{Config, SafetyConfig};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -207,61 +208,6 @@ pub(crate) fn rss_gap_m(sc: &SafetyConfig, vr: f64, vf: f64) -> f64 {
 
 /// Below this speed a vehicle counts as standing.
 const STANDING_MPS: f64 = 0.05;
-
-/// Distance to stand still from speed `v` when `a` is applied for `rho` seconds and then the
-/// vehicle brakes at `b`.
-pub fn stop_distance(v: f64, a: f64, rho: f64, b: f64) -> f64 {
-    let v = v.max(0.0);
-    let v_end = v + a * rho;
-    if v_end <= 0.0 {
-        // Stands still within the response time.
-        if a < 0.0 {
-            v * v / (-2.0 * a)
-        } else {
-            0.0
-        }
-    } else {
-        v * rho + 0.5 * a * rho * rho + v_end * v_end / (2.0 * b)
-    }
-}
-
-/// Time to cover `d` metres from speed `v` at constant `a`, with the speed kept in
-/// [`floor`, `v_max`]; infinite if the vehicle stops first.
-pub fn time_to_travel(d: f64, v: f64, a: f64, v_max: f64, floor: f64) -> f64 {
-    if d <= 0.0 {
-        return 0.0;
-    }
-    let v = v.clamp(0.0, v_max);
-    // Phase 1: accelerate or brake towards the bound the acceleration points at.
-    let bound = if a > 0.0 { v_max } else { floor.min(v) };
-    if a == 0.0 || (a > 0.0 && v >= v_max) || (a < 0.0 && v <= bound) {
-        return if v > 0.0 { d / v } else { f64::INFINITY };
-    }
-    let t_b = (bound - v) / a;
-    let d_b = v * t_b + 0.5 * a * t_b * t_b;
-    if d_b >= d {
-        // Reached within phase 1: solve ½at² + vt − d = 0.
-        let disc = v * v + 2.0 * a * d;
-        if disc < 0.0 {
-            return f64::INFINITY;
-        }
-        return (-v + disc.sqrt()) / a;
-    }
-    if bound <= 0.0 {
-        return f64::INFINITY;
-    }
-    t_b + (d - d_b) / bound
-}
-
-/// Distance covered in `t` from speed `v` at constant `a`, stopping at zero speed.
-pub fn distance_during(v: f64, a: f64, t: f64) -> f64 {
-    let v = v.max(0.0);
-    if a < 0.0 && v + a * t < 0.0 {
-        v * v / (-2.0 * a)
-    } else {
-        v * t + 0.5 * a * t * t
-    }
-}
 
 /// Largest `a` in [lo, hi] with `ok(a)`, for `ok` monotone (true below some threshold).
 fn largest(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
