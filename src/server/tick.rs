@@ -175,8 +175,32 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         } = done;
         shared.set_mode_in_force(mode);
         let issued_at_ms = now_ms();
-        let output = match output {
-            Ok(out) => Some(out),
+        let result = match output {
+            Ok(out) => {
+                let msgs =
+                    shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs);
+                broadcast_frame(
+                    &shared,
+                    tick,
+                    issued_at_ms,
+                    mode,
+                    solve,
+                    &snapshot,
+                    &msgs,
+                    Some(&out.report),
+                    None,
+                );
+                record(
+                    &shared,
+                    &out,
+                    &msgs,
+                    solve,
+                    started.elapsed(),
+                    period,
+                    window,
+                );
+                Ok(out)
+            }
             Err(e) => {
                 warn!(tick, error = %e, "tick without decisions");
                 shared.metrics.count("rsu_tick_errors_total", 1);
@@ -196,42 +220,9 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
                     None,
                     Some(e.clone()),
                 );
-                let entry = TickEntry {
-                    tick,
-                    at_ms: issued_at_ms,
-                    mode_request,
-                    mode,
-                    solve_ms: solve.as_secs_f64() * 1e3,
-                    engine_reset: reset,
-                    snapshot,
-                    result: Err(e),
-                };
-                record_tick(&shared, recorder.as_ref(), entry);
-                continue;
+                Err(e)
             }
         };
-        let Some(out) = output else { continue };
-        let msgs = shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs);
-        broadcast_frame(
-            &shared,
-            tick,
-            issued_at_ms,
-            mode,
-            solve,
-            &snapshot,
-            &msgs,
-            Some(&out.report),
-            None,
-        );
-        record(
-            &shared,
-            &out,
-            &msgs,
-            solve,
-            started.elapsed(),
-            period,
-            window,
-        );
         let entry = TickEntry {
             tick,
             at_ms: issued_at_ms,
@@ -240,7 +231,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             solve_ms: solve.as_secs_f64() * 1e3,
             engine_reset: reset,
             snapshot,
-            result: Ok(out),
+            result,
         };
         record_tick(&shared, recorder.as_ref(), entry);
     }
