@@ -62,6 +62,17 @@ impl Ctx {
         self.world.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// What the vehicle `id` of `slot` does at this report time ([`World::report`]), over
+    /// either protocol; a report withheld (the vehicle waits behind its lane's front one) is
+    /// counted here.
+    fn next_report(&self, slot: usize, id: &str) -> Next {
+        let next = self.world().report(slot, id);
+        if matches!(next, Next::Wait) {
+            self.stats.report_withheld();
+        }
+        next
+    }
+
     /// The bearer token vehicle `id` presents: its own JWT, or the fleet token.
     pub fn bearer(&self, id: &str) -> Option<String> {
         match &self.jwt {
@@ -331,13 +342,9 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
                 return End::Done;
             }
             intended = ticker.tick() => {
-                let next = ctx.world().report(slot, &s.id);
-                let out = match next {
+                let out = match ctx.next_report(slot, &s.id) {
                     Next::Report(out) => out,
-                    Next::Wait => {
-                        ctx.stats.report_withheld();
-                        continue;
-                    }
+                    Next::Wait => continue,
                     // Past the far edge: leave.
                     Next::Done => {
                     let _ = ws.send(Message::Text(r#"{"type":"bye"}"#.into())).await;
@@ -404,13 +411,9 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
             }
             i = ticker.tick() => i,
         };
-        let next = ctx.world().report(slot, &s.id);
-        let out = match next {
+        let out = match ctx.next_report(slot, &s.id) {
             Next::Report(out) => out,
-            Next::Wait => {
-                ctx.stats.report_withheld();
-                continue;
-            }
+            Next::Wait => continue,
             Next::Done => {
                 leave_http(ctx, &s.id).await;
                 return End::Done;
