@@ -223,17 +223,30 @@ impl Peer {
     }
 }
 
-/// The close code for a read error, when the peer broke the protocol (1002), sent text that is
-/// not UTF-8 (1007) or a message over `max_frame_bytes` (1009); `None` for a transport error
-/// (nothing can be sent).
-fn close_for(e: axum::Error) -> Option<(u16, &'static str, &'static str)> {
+/// How a read error ends a socket, for either channel: with a close frame when the peer broke
+/// the protocol (1002), sent text that is not UTF-8 (1007) or a message over `max_frame_bytes`
+/// (1009), counted by reason; without one for a transport error (nothing can be sent).
+fn close_for(shared: &Shared, e: axum::Error) -> Ending {
     let inner = e.into_inner();
-    match inner.downcast_ref::<tungstenite::Error>()? {
-        tungstenite::Error::Utf8(_) => Some((CLOSE_INVALID_DATA, "invalid UTF-8", "utf8")),
-        tungstenite::Error::Protocol(_) => Some((CLOSE_PROTOCOL, "protocol error", "protocol")),
-        tungstenite::Error::Capacity(_) => Some((CLOSE_TOO_BIG, "message too big", "too_big")),
-        _ => None,
-    }
+    let (code, reason, metric) = match inner.downcast_ref::<tungstenite::Error>()? {
+        tungstenite::Error::Utf8(_) => (CLOSE_INVALID_DATA, "invalid UTF-8", "utf8"),
+        tungstenite::Error::Protocol(_) => (CLOSE_PROTOCOL, "protocol error", "protocol"),
+        tungstenite::Error::Capacity(_) => (CLOSE_TOO_BIG, "message too big", "too_big"),
+        _ => return None,
+    };
+    shared
+        .metrics
+        .count_labelled("rsu_ws_closed_total", "reason", metric);
+    Some((code, reason))
+}
+
+/// How a socket ends, for either channel, when the peer did not answer a ping within
+/// `ws_pong_timeout_ms` (counted).
+fn no_pong(shared: &Shared) -> Ending {
+    shared
+        .metrics
+        .count_labelled("rsu_ws_closed_total", "reason", "pong_timeout");
+    Some((CLOSE_POLICY, "no pong"))
 }
 
 /// `GET /v1/ws`.
@@ -305,10 +318,7 @@ async fn vehicle_loop(
                 _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
                 _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
                     Ok(true) => {}
-                    Ok(false) => {
-                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "pong_timeout");
-                        break 'run Some((CLOSE_POLICY, "no pong"));
-                    }
+                    Ok(false) => break 'run no_pong(&shared),
                     Err(g) => { gone(&shared, g); break 'run None; }
                 },
                 changed = next_decision(&mut rx) => {
@@ -344,13 +354,7 @@ async fn vehicle_loop(
                         Some(Ok(_)) => continue, // ping/pong: answered by the library
                         Some(Err(e)) => {
                             debug!(error = %e, "vehicle socket read error");
-                            match close_for(e) {
-                                Some((code, reason, metric)) => {
-                                    shared.metrics.count_labelled("rsu_ws_closed_total", "reason", metric);
-                                    break 'run Some((code, reason));
-                                }
-                                None => break 'run None,
-                            }
+                            break 'run close_for(&shared, e);
                         }
                     };
                     let who = Speaker { credential: &credential, holder: &holder, conn };
@@ -508,10 +512,7 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
                 _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
                 _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
                     Ok(true) => {}
-                    Ok(false) => {
-                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "pong_timeout");
-                        break 'run Some((CLOSE_POLICY, "no pong"));
-                    }
+                    Ok(false) => break 'run no_pong(&shared),
                     Err(_) => break 'run None,
                 },
                 frame = frames.recv() => {
@@ -537,10 +538,7 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
                 }
                 msg = peer.recv() => match msg {
                     Some(Ok(Message::Close(_))) | None => break 'run None,
-                    Some(Err(e)) => break 'run close_for(e).map(|(code, reason, metric)| {
-                        shared.metrics.count_labelled("rsu_ws_closed_total", "reason", metric);
-                        (code, reason)
-                    }),
+                    Some(Err(e)) => break 'run close_for(&shared, e),
                     Some(Ok(_)) => {} // read-only channel: anything else is ignored
                 },
             }
