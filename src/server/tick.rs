@@ -175,32 +175,8 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         } = done;
         shared.set_mode_in_force(mode);
         let issued_at_ms = now_ms();
-        let result = match output {
-            Ok(out) => {
-                let msgs =
-                    shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs);
-                broadcast_frame(
-                    &shared,
-                    tick,
-                    issued_at_ms,
-                    mode,
-                    solve,
-                    &snapshot,
-                    &msgs,
-                    Some(&out.report),
-                    None,
-                );
-                record(
-                    &shared,
-                    &out,
-                    &msgs,
-                    solve,
-                    started.elapsed(),
-                    period,
-                    window,
-                );
-                Ok(out)
-            }
+        let msgs = match &output {
+            Ok(out) => shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs),
             Err(e) => {
                 warn!(tick, error = %e, "tick without decisions");
                 shared.metrics.count("rsu_tick_errors_total", 1);
@@ -209,20 +185,30 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
                     s.failing_ticks += 1;
                     s.last_tick_done = Some(Instant::now());
                 });
-                broadcast_frame(
-                    &shared,
-                    tick,
-                    issued_at_ms,
-                    mode,
-                    solve,
-                    &snapshot,
-                    &[],
-                    None,
-                    Some(e.clone()),
-                );
-                Err(e)
+                Vec::new()
             }
         };
+        broadcast_frame(
+            &shared,
+            tick,
+            issued_at_ms,
+            mode,
+            solve,
+            &snapshot,
+            &msgs,
+            &output,
+        );
+        if let Ok(out) = &output {
+            record(
+                &shared,
+                out,
+                &msgs,
+                solve,
+                started.elapsed(),
+                period,
+                window,
+            );
+        }
         let entry = TickEntry {
             tick,
             at_ms: issued_at_ms,
@@ -231,7 +217,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             solve_ms: solve.as_secs_f64() * 1e3,
             engine_reset: reset,
             snapshot,
-            result,
+            result: output,
         };
         record_tick(&shared, recorder.as_ref(), entry);
     }
@@ -254,7 +240,8 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
 }
 
-/// Sends the tick's frame to the monitor sockets (serialised once, only if someone listens).
+/// Sends the tick's frame to the monitor sockets (serialised once, only if someone listens):
+/// the decisions sent and the solver's report, or the step's error.
 #[allow(clippy::too_many_arguments)]
 fn broadcast_frame(
     shared: &Shared,
@@ -264,8 +251,7 @@ fn broadcast_frame(
     solve: Duration,
     snapshot: &Snapshot,
     decisions: &[super::wire::DecisionMsg],
-    report: Option<&crate::engine::TickReport>,
-    error: Option<String>,
+    output: &Result<TickOutput, String>,
 ) {
     if shared.monitor_tx.receiver_count() == 0 {
         return;
@@ -278,8 +264,8 @@ fn broadcast_frame(
         solve_ms: solve.as_secs_f64() * 1e3,
         snapshot,
         decisions,
-        report,
-        error,
+        report: output.as_ref().ok().map(|out| &out.report),
+        error: output.as_ref().err().cloned(),
     };
     if let Ok(text) = serde_json::to_string(&frame) {
         let _ = shared.monitor_tx.send(Utf8Bytes::from(text));
