@@ -10,42 +10,10 @@ use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::{Engine, Snapshot, Unlimited};
 use crate::scenarios::PaperCase;
+use crate::stats::TimeSummary;
 use crate::traffic::{SimVehicle, SplitMix64};
 use serde::Serialize;
 use std::time::Instant;
-
-/// Summary of per-tick solve times in milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct TimeSummary {
-    pub mean: f64,
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
-impl TimeSummary {
-    /// Summarises samples (milliseconds); all zero when there are none.
-    pub fn of(samples: &[f64]) -> TimeSummary {
-        if samples.is_empty() {
-            return TimeSummary {
-                mean: 0.0,
-                p50: 0.0,
-                p99: 0.0,
-                max: 0.0,
-            };
-        }
-        let mut v = samples.to_vec();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let rank = |q: f64| v[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
-        TimeSummary {
-            mean: v.iter().sum::<f64>() / n as f64,
-            p50: rank(0.5),
-            p99: rank(0.99),
-            max: v[n - 1],
-        }
-    }
-}
 
 /// The result for one configuration.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -93,15 +61,6 @@ impl Samples {
             players_mean: self.players as f64 / t,
             fallbacks: self.fallbacks,
         }
-    }
-}
-
-fn params(config: &Config) -> VehicleParams {
-    VehicleParams {
-        front_axle_m: config.vehicle.front_axle_m,
-        rear_axle_m: config.vehicle.rear_axle_m,
-        length_m: config.vehicle.length_m,
-        width_m: config.vehicle.width_m,
     }
 }
 
@@ -181,7 +140,7 @@ pub fn run_dense(
         lanes[idx].push(ri);
         lane_of_route[ri] = idx;
     }
-    let p = params(config);
+    let p = VehicleParams::from_config(&config.vehicle);
     let per_lane = n.div_ceil(lanes.len()).max(1);
     let spacing_for = |entry: f64| ((entry - 2.0) / per_lane as f64).clamp(p.length_m + 1.0, 12.0);
     let mut vehicles = Vec::with_capacity(n);
@@ -248,7 +207,7 @@ pub fn run_case(
 ) -> Result<BenchResult, ConfigError> {
     let engine = Engine::new(config.clone())?;
     let x = engine.intersection().clone();
-    let p = params(config);
+    let p = VehicleParams::from_config(&config.vehicle);
     let vehicles: Vec<SimVehicle> = case
         .vehicles
         .iter()

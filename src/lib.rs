@@ -15,6 +15,7 @@
 //! assert!(out.decisions.iter().all(|d| d.fallback == Fallback::None));
 //! ```
 
+pub mod arrivals;
 pub mod bench;
 pub mod config;
 pub mod engine;
@@ -23,4 +24,5 @@ pub mod recorder;
 pub mod scenarios;
 pub mod server;
 pub mod sim;
+pub mod stats;
 pub mod traffic;

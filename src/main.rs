@@ -2,12 +2,12 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use intersection_manager::arrivals::Behaviour;
 use intersection_manager::bench::{run_case, run_dense, BenchResult};
 use intersection_manager::config::{Config, GameMode, QpBackend};
 use intersection_manager::engine::Intersection;
 use intersection_manager::scenarios::paper_case;
 use intersection_manager::sim::adversary::parse_adversary;
-use intersection_manager::sim::scenario::Behaviour;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 
@@ -774,7 +774,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
-    let q = |q: &Option<intersection_manager::sim::campaign::Quantiles>| {
+    let q = |q: &Option<intersection_manager::stats::LowQuantiles>| {
         q.map_or("-".to_string(), |q| {
             format!(
                 "min {:.2}  p1 {:.2}  p5 {:.2}  median {:.2}  (n = {})",
