@@ -30,6 +30,7 @@ pub use decision::{Decision, Fallback, Isolated, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
 pub use snapshot::{
-    reckoning_horizon_s, retention, Retention, Silent, Snapshot, SnapshotError, VehicleReport,
+    reckoning_horizon_s, retention, tick_view, Retention, Silent, Snapshot, SnapshotError,
+    TickView, VehicleReport,
 };
 pub use step::Engine;

@@ -117,6 +117,47 @@ pub fn reckoning_horizon_s(age_ms: f64, stale_after_ms: u32) -> f64 {
     }
 }
 
+/// What a tick makes of a vehicle's latest report.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TickView {
+    /// Forgotten ([`Retention::Remove`]).
+    Remove,
+    /// A standing ghost ([`Retention::Ghost`]).
+    Ghost(VehicleReport),
+    /// The report dead-reckoned to now, with its age.
+    Live(VehicleReport),
+}
+
+/// The one rule by which the daemon and the simulator turn a vehicle's latest report into its
+/// entry in the next snapshot: [`retention`] after `silent_ms` without a report, else the report
+/// dead-reckoned over [`reckoning_horizon_s`] of its `age_ms` (speed capped at `speed_cap_mps`),
+/// carrying that age.
+pub fn tick_view(
+    last: &VehicleReport,
+    silent_ms: f64,
+    age_ms: f64,
+    x: &Intersection,
+    config: &Config,
+    speed_cap_mps: f64,
+) -> TickView {
+    match retention(last, silent_ms, x, config) {
+        Retention::Remove => TickView::Remove,
+        Retention::Ghost(g) => TickView::Ghost(g),
+        Retention::Report => {
+            let horizon_s = reckoning_horizon_s(age_ms, config.tick.stale_after_ms);
+            let s = last.dead_reckoned(&config.vehicle, horizon_s, speed_cap_mps);
+            TickView::Live(VehicleReport {
+                x_m: s.x_m,
+                y_m: s.y_m,
+                heading_rad: s.heading_rad,
+                speed_mps: s.speed_mps,
+                report_age_ms: age_ms,
+                ..last.clone()
+            })
+        }
+    }
+}
+
 /// The input of one tick.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Snapshot {

@@ -15,7 +15,7 @@ use crate::config::{Config, GameMode};
 use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{wrap_angle, Vec2};
 use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
-use crate::engine::{reckoning_horizon_s, retention, Decision, Intersection, Retention, Snapshot};
+use crate::engine::{retention, tick_view, Decision, Intersection, Retention, Snapshot, TickView};
 use crate::recorder::Recorder;
 use axum::extract::ws::Utf8Bytes;
 use serde::Serialize;
@@ -567,48 +567,41 @@ impl Shared {
                 sent_at_ms: e.latest.sent_at_ms,
                 implausible,
             };
-            match retention(
+            let age_ms = report_age_ms(e, now_ms) as f64;
+            let view = tick_view(
                 &e.latest.report,
                 silent_ms,
+                age_ms,
                 &self.intersection,
                 &self.config,
-            ) {
-                Retention::Remove => return false,
-                Retention::Ghost(_)
+                SPEED_MAX_MPS,
+            );
+            match view {
+                TickView::Remove => false,
+                TickView::Ghost(_)
                     if !e.proven
                         && silent_ms
                             > f64::from(t.drop_after_ms)
                                 + f64::from(self.config.server.unproven_ghost_keep_ms) =>
                 {
-                    return false
+                    false
                 }
-                Retention::Ghost(g) => {
+                TickView::Ghost(g) => {
                     vehicles.push(g);
                     refs.push(report_ref(false));
-                    return true;
+                    true
                 }
-                Retention::Report => {}
+                TickView::Live(mut v) => {
+                    // An implausible report is used as stale (its age past the stale limit).
+                    let implausible = e.implausible_until_ms > now_ms;
+                    if implausible {
+                        v.report_age_ms = age_ms.max(f64::from(t.stale_after_ms) + 1.0);
+                    }
+                    vehicles.push(v);
+                    refs.push(report_ref(implausible));
+                    true
+                }
             }
-            let age_ms = report_age_ms(e, now_ms);
-            let horizon_s = reckoning_horizon_s(age_ms as f64, t.stale_after_ms);
-            let moved =
-                e.latest
-                    .report
-                    .dead_reckoned(&self.config.vehicle, horizon_s, SPEED_MAX_MPS);
-            let implausible = e.implausible_until_ms > now_ms;
-            let mut v = e.latest.report.clone();
-            v.x_m = moved.x_m;
-            v.y_m = moved.y_m;
-            v.heading_rad = moved.heading_rad;
-            v.speed_mps = moved.speed_mps;
-            v.report_age_ms = if implausible {
-                (age_ms as f64).max(f64::from(t.stale_after_ms) + 1.0)
-            } else {
-                age_ms as f64
-            };
-            vehicles.push(v);
-            refs.push(report_ref(implausible));
-            true
         });
         let expired = before - table.len();
         drop(table);

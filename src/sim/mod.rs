@@ -19,8 +19,8 @@ use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::{State, VehicleParams};
 use crate::engine::{
-    reckoning_horizon_s, retention, Decision, Engine, Fallback, Intersection, Retention, Snapshot,
-    Unlimited, VehicleReport,
+    tick_view, Decision, Engine, Fallback, Intersection, Snapshot, TickView, Unlimited,
+    VehicleReport,
 };
 use crate::stats::{Spread, TimeSummary};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
@@ -402,24 +402,13 @@ pub fn run_recorded(
                 .iter()
                 .filter_map(|l| {
                     let (ts, r) = l.last_report.as_ref()?;
-                    let age = (t - ts).max(0.0);
-                    // Like the daemon: a vehicle silent too long is forgotten, or kept as a
-                    // ghost where the expiry rule leaves it.
-                    match retention(r, age * 1000.0, &x, &cfg) {
-                        Retention::Report => {}
-                        Retention::Ghost(g) => return Some(g),
-                        Retention::Remove => return None,
+                    let age_ms = (t - ts).max(0.0) * 1000.0;
+                    // The daemon's rule: a vehicle silent too long is forgotten, or kept as a
+                    // ghost where the expiry rule leaves it; the rest dead-reckoned.
+                    match tick_view(r, age_ms, age_ms, &x, &cfg, v_max) {
+                        TickView::Remove => None,
+                        TickView::Ghost(v) | TickView::Live(v) => Some(v),
                     }
-                    let horizon_s = reckoning_horizon_s(age * 1000.0, cfg.tick.stale_after_ms);
-                    let s = r.dead_reckoned(&cfg.vehicle, horizon_s, v_max);
-                    Some(VehicleReport {
-                        x_m: s.x_m,
-                        y_m: s.y_m,
-                        heading_rad: s.heading_rad,
-                        speed_mps: s.speed_mps,
-                        report_age_ms: age * 1000.0,
-                        ..r.clone()
-                    })
                 })
                 .collect();
             let snapshot = Snapshot {
