@@ -17,6 +17,12 @@ use serde::Serialize;
 pub trait Budget {
     /// True when the solver must stop and return its best iterate.
     fn exhausted(&mut self) -> bool;
+    /// True when a wall-clock budget's deadline has passed, so that work after the game (the
+    /// order planner's look-ahead) stops too. Counting budgets never say so, and asking does
+    /// not spend them: a run under [`Unlimited`] or [`BestResponseBudget`] is unchanged.
+    fn past_deadline(&mut self) -> bool {
+        false
+    }
 }
 
 /// No budget beyond the configured iteration caps.

@@ -25,6 +25,7 @@
 //! no vehicle has more than `safety.max_overtaken` vehicles that requested after it planned
 //! before it, so nobody starves.
 
+use super::game::Budget;
 use super::schedule::Timing;
 use super::schedule::{approach, commands, update_requests, Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
@@ -50,25 +51,28 @@ const REORDER_EPS: f64 = 0.05;
 const REORDER_WINDOW: usize = 12;
 
 /// The game's modes with planned slots: the order the mode's objective prefers (see the module
-/// doc), then the same slot timing and profiles as `fcfs`.
+/// doc), then the same slot timing and profiles as `fcfs`. Also whether the coalition's
+/// look-ahead was cut short by a wall-clock budget (`Budget::past_deadline`; the places it did
+/// not choose then follow the claim's way).
 pub fn game_slots(
     cx: &Context,
     state: &mut ScheduleState,
     objective: OrderObjective,
     participation: &[f64],
-) -> Proposal {
+    budget: &mut dyn Budget,
+) -> (Proposal, bool) {
     let r = Rates::from_config(cx.config);
     let requests = update_requests(cx, state);
     let claim = Plan::claim(cx, r, requests.clone());
-    let mut order = match objective {
-        OrderObjective::Claim => claim.order,
+    let (mut order, cut) = match objective {
+        OrderObjective::Claim => (claim.order, false),
         OrderObjective::Coalition => {
             let claim_costs = claim.costs(cx, r);
-            rollout(cx, r, requests.clone(), participation, &claim_costs)
+            rollout(cx, r, requests.clone(), participation, &claim_costs, budget)
         }
     };
     bound_passing(cx, &mut order, &requests);
-    commands(cx, order)
+    (commands(cx, order), cut)
 }
 
 /// An order under construction: the forward pass so far, the order it holds and the vehicles
@@ -225,13 +229,15 @@ fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
 /// p_i·G⁺) and beats the claim's own choice by more than max(`REORDER_EPS`, 2 %). So the
 /// coalition's order is never costlier than the claim's, p ≡ 0 keeps the claim order, and a
 /// platoon may go before a lone vehicle that could have been first (the smallest total wait).
+/// A wall-clock deadline ends the look-ahead between places (true in the result).
 fn rollout<'c>(
     cx: &'c Context<'c>,
     r: Rates,
     granted: Vec<usize>,
     p: &[f64],
     claim: &[f64],
-) -> Vec<usize> {
+    deadline: &mut dyn Budget,
+) -> (Vec<usize>, bool) {
     let rational = |c: &[f64]| {
         let gains: f64 = claim.iter().zip(c).map(|(k, c)| (k - c).max(0.0)).sum();
         c.iter()
@@ -249,7 +255,15 @@ fn rollout<'c>(
     };
     let mut plan = Plan::start(cx, r, granted);
     let mut budget = ROLLOUT_BUDGET;
+    let mut cut = false;
     for _ in 0..REORDER_WINDOW {
+        if plan.rest.is_empty() {
+            break;
+        }
+        if deadline.past_deadline() {
+            cut = true;
+            break;
+        }
         // Each candidate's completion times about every free vehicle at every remaining place.
         let free = plan.free(cx).len();
         let cost = free * free * plan.rest.len();
@@ -278,7 +292,7 @@ fn rollout<'c>(
         plan = best_next;
     }
     plan.complete(cx);
-    plan.order
+    (plan.order, cut)
 }
 
 /// Moves every follower after its lane leader (a stable fix-up of an order).

@@ -447,7 +447,14 @@ impl Engine {
         let v_s = t.costs(&nc.preds);
         let mut settled = coalition(&t, &mut solver, &nc, &v_s, &start_mode);
         let mut u = safe_commands(&t, &mut settled);
-        let planned = plan_slots(&t, &mut self.schedule, &settled.p);
+        let planned = plan_slots(&t, &mut self.schedule, &settled.p, &mut *solver.budget);
+        let planned = planned.map(|(plan, cut)| {
+            if cut {
+                // The tick's work was cut at the wall-clock budget, as a game cut there is.
+                settled.status = SolveStatus::BudgetExhausted;
+            }
+            plan
+        });
         if let Some(plan) = &planned {
             hold_to_slots(&t, plan, &settled.fallback, &mut u);
         }
@@ -917,8 +924,14 @@ fn safe_commands(t: &Tick, s: &mut Settled) -> Vec<[f64; 2]> {
 /// The order planner (`engine::order`, `schedule.game_slots`, on by default): the game's modes
 /// plan conflict-area slots in the order their objective prefers (each vehicle's claim when
 /// noncooperative; the summed plan cost within the fuzzy rationality budget in the cooperative
-/// modes). None when off or in a baseline mode.
-fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Proposal> {
+/// modes), and whether a wall-clock deadline cut the cooperative modes' look-ahead. None when
+/// off or in a baseline mode.
+fn plan_slots(
+    t: &Tick,
+    schedule: &mut ScheduleState,
+    p: &[f64],
+    budget: &mut dyn Budget,
+) -> Option<(Proposal, bool)> {
     if !(t.mode.is_game() && t.config.schedule.game_slots) {
         return None;
     }
@@ -936,7 +949,7 @@ fn plan_slots(t: &Tick, schedule: &mut ScheduleState, p: &[f64]) -> Option<Propo
         held: &t.held,
         in_zone: &t.in_zone,
     };
-    Some(game_slots(&cx, schedule, objective, p))
+    Some(game_slots(&cx, schedule, objective, p, budget))
 }
 
 /// A vehicle that must wait is held to its slot's profile (in its box; never faster than the

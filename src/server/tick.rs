@@ -38,6 +38,9 @@ impl Budget for DeadlineBudget {
     fn exhausted(&mut self) -> bool {
         Instant::now() >= self.deadline
     }
+    fn past_deadline(&mut self) -> bool {
+        self.exhausted()
+    }
 }
 
 struct Job {

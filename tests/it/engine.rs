@@ -615,6 +615,51 @@ fn an_exhausted_budget_returns_the_best_iterate_so_far() {
     assert_ne!(out.report.status, SolveStatus::BudgetExhausted);
 }
 
+/// A wall-clock budget whose deadline has passed (the game itself left to finish): the
+/// coalition's look-ahead over the order stops there too, the tick says it was cut short, and
+/// every vehicle is still decided within its limits. A counting budget never stops it.
+#[test]
+fn a_passed_deadline_cuts_the_order_planners_look_ahead() {
+    struct PastDeadline;
+    impl intersection_manager::engine::Budget for PastDeadline {
+        fn exhausted(&mut self) -> bool {
+            false
+        }
+        fn past_deadline(&mut self) -> bool {
+            true
+        }
+    }
+    let mut checked = 0;
+    for name in ["paper-case1-a", "paper-case2"] {
+        for mode in [GameMode::Grand, GameMode::Fuzzy] {
+            let mut e = engine(mode);
+            let snap = case(name, &e);
+            let out = e.step(&snap, &mut PastDeadline).unwrap();
+            assert_eq!(
+                out.report.status,
+                SolveStatus::BudgetExhausted,
+                "{name} {mode:?}"
+            );
+            assert_eq!(out.decisions.len(), snap.vehicles.len());
+            limits_hold(&e, &snap, &|_| 0.0, &out);
+            let mut e = engine(mode);
+            let out = e.step(&snap, &mut Unlimited).unwrap();
+            assert_ne!(out.report.status, SolveStatus::BudgetExhausted, "{name}");
+            let out = engine(mode)
+                .step(&snap, &mut BestResponseBudget(10_000))
+                .unwrap();
+            assert_ne!(out.report.status, SolveStatus::BudgetExhausted, "{name}");
+            checked += 1;
+        }
+    }
+    // Noncooperative has no look-ahead to cut.
+    let mut e = engine(GameMode::Noncooperative);
+    let snap = case("paper-case1-a", &e);
+    let out = e.step(&snap, &mut PastDeadline).unwrap();
+    assert_ne!(out.report.status, SolveStatus::BudgetExhausted);
+    assert_eq!(checked, 4);
+}
+
 /// Stop-ability is judged at the contested conflict area (docs/MODEL.md §8.3): in paper Case 3
 /// the left-turners start at the zone's edge, too close to stop before it, and where no speed
 /// above the in-zone floor keeps the time gap the later one yields inside the zone by slowing
