@@ -9,13 +9,12 @@ use super::auth;
 use super::problem::Rejection;
 use super::state::{now_ms, Holder, Owner, Shared};
 use super::tick::summary;
-use super::wire::{self, DecisionMsg};
+use super::wire::{self, StateAnswer};
 use axum::body::Body;
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
-use serde::Serialize;
 use serde_json::{json, Value};
 use std::sync::Arc;
 use std::time::Duration;
@@ -76,15 +75,6 @@ fn wait_next(query: Option<&str>) -> Result<bool, Rejection> {
         }
     }
     Ok(wait)
-}
-
-/// `POST /v1/vehicles/{id}/state[?wait=next]`.
-#[derive(Serialize)]
-struct StateAnswer {
-    vehicle_id: String,
-    report_seq: u64,
-    implausible: bool,
-    decision: Option<DecisionMsg>,
 }
 
 pub async fn post_state(

@@ -10,7 +10,7 @@ use super::auth::Credential;
 use super::metrics::Metrics;
 use super::problem::Rejection;
 use super::refusal::Refusal;
-use super::wire::{DecisionMsg, ReportRef, StateReport};
+use super::wire::{DecisionMsg, ReportRef, ReportedState, StateReport, VehicleView};
 use crate::config::{Config, GameMode};
 use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{wrap_angle, Vec2};
@@ -18,7 +18,6 @@ use crate::engine::snapshot::ranges::SPEED_MAX_MPS;
 use crate::engine::{retention, tick_view, Decision, Intersection, Retention, Snapshot, TickView};
 use crate::recorder::Recorder;
 use axum::extract::ws::Utf8Bytes;
-use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::net::IpAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -114,40 +113,6 @@ pub struct TickStatus {
     pub fallbacks_safe_stop: u64,
     pub class_counts: [u32; 3],
     pub stale: u32,
-}
-
-/// A vehicle as `GET /v1/vehicles` shows it.
-#[derive(Debug, Clone, Serialize)]
-pub struct VehicleView {
-    pub vehicle_id: String,
-    pub route: String,
-    /// From the vehicle's latest decision (none before its first tick).
-    pub class: Option<&'static str>,
-    pub connected: bool,
-    pub stale: bool,
-    /// Silent past `tick.drop_after_ms` and kept as a standing obstacle (`engine::retention`).
-    pub ghost: bool,
-    pub implausible: bool,
-    pub report_seq: u64,
-    pub report_sent_at_ms: u64,
-    pub report_age_ms: u64,
-    pub reports_accepted: u64,
-    pub state: ReportedState,
-    pub decision: Option<DecisionMsg>,
-}
-
-/// The reported state, as sent.
-#[derive(Debug, Clone, Serialize)]
-pub struct ReportedState {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub heading_rad: f64,
-    pub speed_mps: f64,
-    pub accel_mps2: f64,
-    pub steer_rad: f64,
-    pub kappa: f64,
-    pub length_m: Option<f64>,
-    pub width_m: Option<f64>,
 }
 
 /// Everything the handlers and the tick loop share.

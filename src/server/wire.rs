@@ -512,3 +512,46 @@ pub fn parse_mode(v: &Value) -> Result<GameMode, Rejection> {
         None => Err(Rejection::field("mode", "missing")),
     }
 }
+
+/// A vehicle as `GET /v1/vehicles` shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleView {
+    pub vehicle_id: String,
+    pub route: String,
+    /// From the vehicle's latest decision (none before its first tick).
+    pub class: Option<&'static str>,
+    pub connected: bool,
+    pub stale: bool,
+    /// Silent past `tick.drop_after_ms` and kept as a standing obstacle (`engine::retention`).
+    pub ghost: bool,
+    pub implausible: bool,
+    pub report_seq: u64,
+    pub report_sent_at_ms: u64,
+    pub report_age_ms: u64,
+    pub reports_accepted: u64,
+    pub state: ReportedState,
+    pub decision: Option<DecisionMsg>,
+}
+
+/// The reported state, as sent.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportedState {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_rad: f64,
+    pub speed_mps: f64,
+    pub accel_mps2: f64,
+    pub steer_rad: f64,
+    pub kappa: f64,
+    pub length_m: Option<f64>,
+    pub width_m: Option<f64>,
+}
+
+/// The answer to `POST /v1/vehicles/{id}/state[?wait=next]`.
+#[derive(Serialize)]
+pub struct StateAnswer {
+    pub vehicle_id: String,
+    pub report_seq: u64,
+    pub implausible: bool,
+    pub decision: Option<DecisionMsg>,
+}
