@@ -5,9 +5,9 @@
 //! p99 is a value that really occurred (a tick that really took that long, a pair that really
 //! came that close). Two ways of applying it exist because the samples are kept in two ways:
 //!
-//! - [`nearest_rank`] over the samples themselves, sorted ([`Sorted`]): the simulator, the
+//! - `nearest_rank` over the samples themselves, sorted (`Sorted`): the simulator, the
 //!   campaign, the comparison, the benchmark and the daemon's windows keep every value.
-//! - [`histogram_quantile`] over an HDR histogram: the load generator records every latency of
+//! - `histogram_quantile` over an HDR histogram: the load generator records every latency of
 //!   a long run, too many to keep. The rank is the same; the value is the highest its bucket
 //!   stands for, so a latency is never under-stated (by at most the histogram's precision).
 //!

@@ -102,23 +102,6 @@ pub struct GameSolution {
     pub stats: SolveStats,
 }
 
-impl GameSolution {
-    /// Largest safety-constraint violation among `agents`.
-    pub fn max_safety_violation(&self, agents: impl IntoIterator<Item = usize>) -> f64 {
-        agents
-            .into_iter()
-            .map(|i| self.violations[i].safety())
-            .fold(0.0, f64::max)
-    }
-    /// Largest tracking-limit violation of any agent.
-    pub fn max_tracking_violation(&self) -> f64 {
-        self.violations
-            .iter()
-            .map(Violation::tracking)
-            .fold(0.0, f64::max)
-    }
-}
-
 /// The objectives of every agent for participation vector `p` (0 for non-players).
 pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Objective> {
     let n = agents.len();

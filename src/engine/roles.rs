@@ -40,12 +40,6 @@ fn field_on_prediction(config: &Config, x: &Intersection, field: &RiskField, age
         .fold(0.0, f64::max)
 }
 
-/// Γ^i(j) of eq. 19: i's field (from its current state) at j's predicted positions.
-pub fn risk_of(config: &Config, x: &Intersection, i: &Agent, j: &Agent) -> f64 {
-    let f = RiskField::new(&config.risk, &i.params, &i.state, i.steer_now_rad, i.kappa);
-    field_on_prediction(config, x, &f, j)
-}
-
 /// Fills in leaders, conflicts and gates for `agents`; `is_player[k]` says which agents are in
 /// the game (only players are neighbour conflict vehicles, and only players have them).
 pub fn assign_roles(
