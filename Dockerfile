@@ -15,12 +15,16 @@ FROM rust:1.95-bookworm AS build
 WORKDIR /src
 # Dependencies first, so they are cached while only the sources change.
 COPY Cargo.toml Cargo.lock ./
+COPY crates/intersection-core/Cargo.toml ./crates/intersection-core/
 COPY benches ./benches
-RUN mkdir src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+RUN mkdir -p src crates/intersection-core/src && echo 'fn main() {}' > src/main.rs \
+    && echo '' > src/lib.rs && echo '' > crates/intersection-core/src/lib.rs \
     && cargo build --release --locked --bin rsu || true
 COPY config ./config
+COPY crates ./crates
 COPY src ./src
-RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin rsu \
+RUN touch src/main.rs src/lib.rs crates/intersection-core/src/lib.rs \
+    && cargo build --release --locked --bin rsu \
     && strip target/release/rsu
 
 # --- runtime stage -----------------------------------------------------------------------

@@ -1,28 +1,18 @@
 //! intersection-manager: a roadside unit that coordinates connected automated vehicles through
 //! an unsignalised intersection with a fuzzy coalitional game (Hang et al.).
 //!
-//! The decision engine is a pure library: give it a snapshot, get one decision per vehicle.
+//! This crate is the shell around the sans-IO core `intersection_core` (engine, configuration,
+//! vehicle motion, measures, statistics): the daemon ([`server`]), the simulator's loop
+//! ([`sim`]), the load generator ([`load`]), the flight recorder ([`recorder`]) and `rsu bench`
+//! ([`bench`]). The core's modules are re-exported under their own names, so
+//! `intersection_manager::engine` is `intersection_core::engine`.
 //!
-//! ```
-//! use intersection_manager::config::Config;
-//! use intersection_manager::engine::{Engine, Fallback, Unlimited};
-//! use intersection_manager::scenarios::paper_case;
-//!
-//! let mut engine = Engine::new(Config::default()).unwrap();
-//! let snapshot = paper_case("paper-case3").unwrap().snapshot(engine.intersection());
-//! let out = engine.step(&snapshot, &mut Unlimited).unwrap();
-//! assert_eq!(out.decisions.len(), 8);
-//! assert!(out.decisions.iter().all(|d| d.fallback == Fallback::None));
-//! ```
+//! The core's crate documentation has the engine's smallest example.
 
-pub mod arrivals;
+pub use intersection_core::{arrivals, config, engine, scenarios, stats, table, traffic};
+
 pub mod bench;
-pub mod config;
-pub mod engine;
 pub mod load;
 pub mod recorder;
-pub mod scenarios;
 pub mod server;
 pub mod sim;
-pub mod stats;
-pub mod traffic;

@@ -46,107 +46,12 @@ enum Command {
     /// List the built-in scenarios.
     Scenarios,
     /// Many seeded simulations summarised as a safety record.
-    Campaign {
-        #[arg(long, default_value = "random")]
-        scenario: String,
-        /// Demands per approach lane (veh/h), comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
-        demands_vph: Vec<f64>,
-        /// Seeds per demand.
-        #[arg(long, default_value_t = 100)]
-        seeds: u64,
-        #[arg(long, default_value_t = 60.0)]
-        duration_s: f64,
-        /// Also run every seed over a lossy, late, noisy link.
-        #[arg(long)]
-        lossy: bool,
-        #[arg(long, default_value = "fuzzy")]
-        mode: GameMode,
-        #[command(flatten)]
-        steady: SteadyArgs,
-        /// Worker threads (default: the machine's cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "table")]
-        format: Format,
-    },
+    Campaign(CampaignArgs),
     /// Every control mode (or --modes) on identical seeded demand, side by side: throughput,
     /// delay and level of service, conflicts, safety, solve time.
-    Compare {
-        /// Modes, comma separated (default: fuzzy, noncooperative, grand, fcfs, signal).
-        #[arg(long, value_delimiter = ',')]
-        modes: Option<Vec<GameMode>>,
-        /// Demands per approach lane (veh/h), comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
-        demands_vph: Vec<f64>,
-        /// Seeds per mode and demand.
-        #[arg(long, default_value_t = 10)]
-        seeds: u64,
-        /// Simulated time of each run, warm-up included.
-        #[arg(long, default_value_t = 900.0)]
-        duration_s: f64,
-        /// Every run over a lossy, late, noisy link.
-        #[arg(long)]
-        lossy: bool,
-        #[command(flatten)]
-        steady: SteadyArgs,
-        /// Worker threads (default: the machine's cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "table")]
-        format: Format,
-        /// Write compare.json, delay.svg and throughput.svg here.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    Compare(CompareArgs),
     /// Closed-loop simulation with the engine in-process; prints the paper-style tables.
-    Sim {
-        /// A built-in scenario (see `rsu scenarios`).
-        #[arg(long)]
-        scenario: String,
-        #[arg(long, default_value = "fuzzy")]
-        mode: GameMode,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Demand per approach lane for the random scenarios (veh/h).
-        #[arg(long)]
-        demand_vph: Option<f64>,
-        /// Simulated time (paper cases end when every vehicle has left).
-        #[arg(long)]
-        duration_s: Option<f64>,
-        /// Age of each report when the engine sees it (ms).
-        #[arg(long, default_value_t = 0.0)]
-        report_latency_ms: f64,
-        /// Delay of each decision to its vehicle (ms).
-        #[arg(long, default_value_t = 0.0)]
-        decision_latency_ms: f64,
-        /// Probability a report is lost.
-        #[arg(long, default_value_t = 0.0)]
-        report_loss: f64,
-        /// Probability a decision is lost.
-        #[arg(long, default_value_t = 0.0)]
-        decision_loss: f64,
-        /// Standard deviation of position noise in reports (m).
-        #[arg(long, default_value_t = 0.0)]
-        position_noise_m: f64,
-        #[command(flatten)]
-        steady: SteadyArgs,
-        /// Write trajectories.csv and SVG plots here.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Write every tick to FILE in the flight recorder's format (`rsu replay`, `rsu export`).
-        #[arg(long, value_name = "FILE")]
-        record: Option<PathBuf>,
-        /// A configuration file merged over the embedded default.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "table")]
-        format: Format,
-    },
+    Sim(SimArgs),
     /// Read a flight recording (a segment file or a directory of them); with --verify, re-run
     /// the engine on it and check every decision is bit-identical (non-zero exit on the first
     /// mismatch, gap or unreadable line).
@@ -193,46 +98,7 @@ enum Command {
     },
     /// Scripted vehicle clients against a running daemon, closed loop: each client is a
     /// simulated vehicle that reports, applies its decisions, leaves and is replaced.
-    Load {
-        /// The daemon, http://HOST:PORT (ws://HOST:PORT also accepted).
-        #[arg(long)]
-        url: String,
-        /// Concurrent vehicle clients.
-        #[arg(long, default_value_t = 50)]
-        vehicles: usize,
-        #[arg(long, default_value_t = 60.0)]
-        duration_s: f64,
-        #[arg(long, value_enum, default_value = "ws")]
-        protocol: LoadProtocol,
-        /// State reports per second per vehicle.
-        #[arg(long, default_value_t = 10.0)]
-        report_hz: f64,
-        /// Poisson demand per approach lane (veh/h); without it every free client takes a new
-        /// vehicle at once (saturated approaches).
-        #[arg(long)]
-        demand_vph: Option<f64>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Vehicle bearer token, if the server wants one.
-        #[arg(long, env = "RSU_LOAD_TOKEN")]
-        token: Option<String>,
-        /// The fleet operator's Ed25519 private key (PKCS#8 PEM): each vehicle presents its own
-        /// JWT (sub = its id, exp = end of the run + 5 min) instead of --token.
-        #[arg(long)]
-        jwt_key: Option<PathBuf>,
-        /// A CA certificate (PEM) to trust for an https:// or wss:// --url.
-        #[arg(long)]
-        ca: Option<PathBuf>,
-        /// Exit non-zero when more errors than this occur (any collision always fails).
-        #[arg(long, default_value_t = 5)]
-        max_errors: u64,
-        /// The server's configuration, if not the embedded default (the geometry is checked
-        /// against the server's GET /v1/intersection).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "table")]
-        format: Format,
-    },
+    Load(LoadArgs),
     /// Validate a configuration file and print the derived geometry (routes, conflict points).
     CheckConfig {
         /// The TOML file (merged over the embedded default).
@@ -241,33 +107,187 @@ enum Command {
         format: Format,
     },
     /// Time the decision engine on dense synthetic traffic, per vehicle count.
-    Bench {
-        /// Vehicle counts, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "4,8,16,32,64")]
-        vehicles: Vec<usize>,
-        /// Ticks per configuration.
-        #[arg(long, default_value_t = 300)]
-        ticks: usize,
-        /// Risk gate on, off, or both (for the ratio).
-        #[arg(long, value_enum, default_value = "on")]
-        gate: Gate,
-        /// Game mode.
-        #[arg(long, default_value = "fuzzy")]
-        mode: GameMode,
-        /// Bench a paper scenario closed-loop instead of synthetic traffic (e.g. paper-case3).
-        #[arg(long)]
-        scenario: Option<String>,
-        /// QP solver of the subproblems.
-        #[arg(long, value_parser = parse_backend)]
-        qp_backend: Option<QpBackend>,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// A configuration file merged over the embedded default.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "table")]
-        format: Format,
-    },
+    Bench(BenchArgs),
+}
+
+// The arguments of `rsu campaign` (a plain comment: the variant's doc is the command's help).
+#[derive(clap::Args)]
+struct CampaignArgs {
+    #[arg(long, default_value = "random")]
+    scenario: String,
+    /// Demands per approach lane (veh/h), comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
+    demands_vph: Vec<f64>,
+    /// Seeds per demand.
+    #[arg(long, default_value_t = 100)]
+    seeds: u64,
+    #[arg(long, default_value_t = 60.0)]
+    duration_s: f64,
+    /// Also run every seed over a lossy, late, noisy link.
+    #[arg(long)]
+    lossy: bool,
+    #[arg(long, default_value = "fuzzy")]
+    mode: GameMode,
+    #[command(flatten)]
+    steady: SteadyArgs,
+    /// Worker threads (default: the machine's cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
+}
+
+// The arguments of `rsu compare`.
+#[derive(clap::Args)]
+struct CompareArgs {
+    /// Modes, comma separated (default: fuzzy, noncooperative, grand, fcfs, signal).
+    #[arg(long, value_delimiter = ',')]
+    modes: Option<Vec<GameMode>>,
+    /// Demands per approach lane (veh/h), comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "150,300,600")]
+    demands_vph: Vec<f64>,
+    /// Seeds per mode and demand.
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    /// Simulated time of each run, warm-up included.
+    #[arg(long, default_value_t = 900.0)]
+    duration_s: f64,
+    /// Every run over a lossy, late, noisy link.
+    #[arg(long)]
+    lossy: bool,
+    #[command(flatten)]
+    steady: SteadyArgs,
+    /// Worker threads (default: the machine's cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
+    /// Write compare.json, delay.svg and throughput.svg here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+// The arguments of `rsu sim`.
+#[derive(clap::Args)]
+struct SimArgs {
+    /// A built-in scenario (see `rsu scenarios`).
+    #[arg(long)]
+    scenario: String,
+    #[arg(long, default_value = "fuzzy")]
+    mode: GameMode,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Demand per approach lane for the random scenarios (veh/h).
+    #[arg(long)]
+    demand_vph: Option<f64>,
+    /// Simulated time, at most a day (paper cases end when every vehicle has left).
+    #[arg(long, value_parser = parse_sim_duration_s)]
+    duration_s: Option<f64>,
+    /// Age of each report when the engine sees it (ms).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_non_negative)]
+    report_latency_ms: f64,
+    /// Delay of each decision to its vehicle (ms).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_non_negative)]
+    decision_latency_ms: f64,
+    /// Probability a report is lost.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    report_loss: f64,
+    /// Probability a decision is lost.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    decision_loss: f64,
+    /// Standard deviation of position noise in reports (m).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_non_negative)]
+    position_noise_m: f64,
+    #[command(flatten)]
+    steady: SteadyArgs,
+    /// Write trajectories.csv and SVG plots here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write every tick to FILE in the flight recorder's format (`rsu replay`, `rsu export`).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// A configuration file merged over the embedded default.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
+}
+
+// The arguments of `rsu load`.
+#[derive(clap::Args)]
+struct LoadArgs {
+    /// The daemon, http://HOST:PORT (ws://HOST:PORT also accepted).
+    #[arg(long)]
+    url: String,
+    /// Concurrent vehicle clients.
+    #[arg(long, default_value_t = 50)]
+    vehicles: usize,
+    #[arg(long, default_value_t = 60.0)]
+    duration_s: f64,
+    #[arg(long, value_enum, default_value = "ws")]
+    protocol: LoadProtocol,
+    /// State reports per second per vehicle.
+    #[arg(long, default_value_t = 10.0)]
+    report_hz: f64,
+    /// Poisson demand per approach lane (veh/h); without it every free client takes a new
+    /// vehicle at once (saturated approaches).
+    #[arg(long)]
+    demand_vph: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Vehicle bearer token, if the server wants one.
+    #[arg(long, env = "RSU_LOAD_TOKEN")]
+    token: Option<String>,
+    /// The fleet operator's Ed25519 private key (PKCS#8 PEM): each vehicle presents its own
+    /// JWT (sub = its id, exp = end of the run + 5 min) instead of --token.
+    #[arg(long)]
+    jwt_key: Option<PathBuf>,
+    /// A CA certificate (PEM) to trust for an https:// or wss:// --url.
+    #[arg(long)]
+    ca: Option<PathBuf>,
+    /// Exit non-zero when more errors than this occur (any collision always fails).
+    #[arg(long, default_value_t = 5)]
+    max_errors: u64,
+    /// The server's configuration, if not the embedded default (the geometry is checked
+    /// against the server's GET /v1/intersection).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
+}
+
+// The arguments of `rsu bench`.
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Vehicle counts, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "4,8,16,32,64")]
+    vehicles: Vec<usize>,
+    /// Ticks per configuration.
+    #[arg(long, default_value_t = 300)]
+    ticks: usize,
+    /// Risk gate on, off, or both (for the ratio).
+    #[arg(long, value_enum, default_value = "on")]
+    gate: Gate,
+    /// Game mode.
+    #[arg(long, default_value = "fuzzy")]
+    mode: GameMode,
+    /// Bench a paper scenario closed-loop instead of synthetic traffic (e.g. paper-case3).
+    #[arg(long)]
+    scenario: Option<String>,
+    /// QP solver of the subproblems.
+    #[arg(long, value_parser = parse_backend)]
+    qp_backend: Option<QpBackend>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// A configuration file merged over the embedded default.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
 }
 
 /// The warm-up and the adversaries, shared by `sim`, `campaign` and `compare`.
@@ -320,6 +340,29 @@ fn parse_probability(s: &str) -> Result<f64, String> {
     }
 }
 
+/// The exit status of a simulation command: an error when compliant vehicles collided or the
+/// intersection locked up in any run.
+fn unsafe_runs_fail(collisions: u32, gridlocks: u32) -> Result<()> {
+    if collisions > 0 || gridlocks > 0 {
+        bail!("{collisions} collision(s) among compliant vehicles and {gridlocks} gridlock(s)");
+    }
+    Ok(())
+}
+
+fn parse_non_negative(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("`{s}` is not a non-negative number")),
+    }
+}
+
+fn parse_sim_duration_s(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(d) if d.is_finite() && d > 0.0 && d <= 86_400.0 => Ok(d),
+        _ => Err(format!("`{s}` is not a duration in (0, 86400] s")),
+    }
+}
+
 /// A progress bar over runs on stderr, drawn only when stderr is a terminal (indicatif hides
 /// it otherwise), so stdout stays clean for JSON.
 fn runs_bar(what: &'static str) -> indicatif::ProgressBar {
@@ -360,8 +403,15 @@ fn parse_backend(s: &str) -> Result<QpBackend, String> {
 /// The configuration a command runs with: the embedded default, the file merged over it, and the
 /// `RSU_…` environment overrides over both, for every command alike (so `check-config` judges
 /// what `serve` would run).
+/// The file is read here: the configuration parser in the core crate takes text, never a path.
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
-    Config::from_file_with_env(path.as_deref(), std::env::vars()).with_context(|| match path {
+    let text = match path {
+        Some(p) => {
+            std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?
+        }
+        None => String::new(),
+    };
+    Config::from_toml_str_with_env(&text, std::env::vars()).with_context(|| match path {
         Some(p) => format!("config {}", p.display()),
         None => "the embedded configuration with RSU_… overrides".to_string(),
     })
@@ -376,226 +426,15 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Campaign {
-            scenario,
-            demands_vph,
-            seeds,
-            duration_s,
-            lossy,
-            mode,
-            steady,
-            threads,
-            config,
-            format,
-        } => {
-            let cfg = load_config(&config)?;
-            let x = Intersection::from_config(&cfg)?;
-            if intersection_manager::sim::scenario::build(&scenario, &x, None, 0).is_none() {
-                bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
-            }
-            check_demands(seeds, &demands_vph, duration_s)?;
-            let spec = intersection_manager::sim::campaign::CampaignSpec {
-                scenario,
-                demands_vph,
-                seeds,
-                duration_s,
-                lossy,
-                threads: threads_or_cores(threads),
-                base: steady.options(mode, Some(duration_s))?,
-            };
-            let bar = runs_bar("campaign");
-            let progress = |done: usize, total: usize| {
-                bar.set_length(total as u64);
-                bar.set_position(done as u64);
-            };
-            let s = intersection_manager::sim::campaign::campaign(&cfg, &spec, &progress)?;
-            bar.finish_and_clear();
-            if format == Format::Json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
-            } else {
-                print_campaign(&s);
-            }
-            if s.collisions > 0 || s.gridlocks > 0 {
-                bail!(
-                    "{} collision(s) among compliant vehicles and {} gridlock(s)",
-                    s.collisions,
-                    s.gridlocks
-                );
-            }
-            Ok(())
-        }
-        Command::Compare {
-            modes,
-            demands_vph,
-            seeds,
-            duration_s,
-            lossy,
-            steady,
-            threads,
-            config,
-            format,
-            out,
-        } => {
-            let cfg = load_config(&config)?;
-            check_demands(seeds, &demands_vph, duration_s)?;
-            let modes = modes.unwrap_or_else(|| GameMode::CONTROLS.to_vec());
-            if modes.is_empty() {
-                bail!("--modes must name at least one mode");
-            }
-            let spec = intersection_manager::sim::compare::CompareSpec {
-                scenario: "random".to_string(),
-                modes,
-                demands_vph,
-                seeds,
-                duration_s,
-                lossy,
-                threads: threads_or_cores(threads),
-                base: steady.options(GameMode::Fuzzy, Some(duration_s))?,
-            };
-            let bar = runs_bar("compare");
-            let progress = |done: usize, total: usize| {
-                bar.set_length(total as u64);
-                bar.set_position(done as u64);
-            };
-            let started = std::time::Instant::now();
-            let s = intersection_manager::sim::compare::compare(&cfg, &spec, &progress)?;
-            bar.finish_and_clear();
-            if let Some(dir) = &out {
-                intersection_manager::sim::compare::write_outputs(dir, &s)
-                    .with_context(|| format!("writing {}", dir.display()))?;
-            }
-            match format {
-                Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
-                Format::Table => {
-                    print!("{}", intersection_manager::sim::output::compare_table(&s));
-                    println!(
-                        "{} runs of {duration_s:.0} s (warm-up {:.0} s) in {:.0} s wall",
-                        s.results.iter().map(|r| r.seeds).sum::<usize>(),
-                        spec.base.warmup_s,
-                        started.elapsed().as_secs_f64()
-                    );
-                }
-            }
-            let (collisions, gridlocks) = s.failures();
-            if collisions > 0 || gridlocks > 0 {
-                bail!("{collisions} collision(s) among compliant vehicles and {gridlocks} gridlock(s)");
-            }
-            Ok(())
-        }
+        Command::Campaign(args) => run_campaign(args),
+        Command::Compare(args) => run_compare(args),
         Command::Scenarios => {
             for (name, description) in intersection_manager::sim::scenario::builtin() {
                 println!("{name:<16} {description}");
             }
             Ok(())
         }
-        Command::Sim {
-            scenario,
-            mode,
-            seed,
-            demand_vph,
-            duration_s,
-            report_latency_ms,
-            decision_latency_ms,
-            report_loss,
-            decision_loss,
-            position_noise_m,
-            steady,
-            out,
-            record,
-            config,
-            format,
-        } => {
-            let cfg = load_config(&config)?;
-            let x = Intersection::from_config(&cfg)?;
-            let sc = intersection_manager::sim::scenario::build(&scenario, &x, demand_vph, seed)
-                .with_context(|| format!("unknown scenario `{scenario}` (see `rsu scenarios`)"))?;
-            for (name, p) in [
-                ("--report-loss", report_loss),
-                ("--decision-loss", decision_loss),
-            ] {
-                if !(0.0..=1.0).contains(&p) {
-                    bail!("{name} must be in [0, 1]");
-                }
-            }
-            for (name, v) in [
-                ("--report-latency-ms", report_latency_ms),
-                ("--decision-latency-ms", decision_latency_ms),
-                ("--position-noise-m", position_noise_m),
-            ] {
-                if !(v.is_finite() && v >= 0.0) {
-                    bail!("{name} must be a non-negative number");
-                }
-            }
-            if let Some(d) = duration_s {
-                if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
-                    bail!("--duration-s must be in (0, 86400]");
-                }
-            }
-            let options = intersection_manager::sim::SimOptions {
-                seed,
-                duration_s,
-                report_latency_s: report_latency_ms / 1000.0,
-                decision_latency_s: decision_latency_ms / 1000.0,
-                report_loss,
-                decision_loss,
-                position_noise_m,
-                record: out.is_some(),
-                ..steady.options(mode, Some(duration_s.unwrap_or(sc.duration_s)))?
-            };
-            let tty = std::io::stderr().is_terminal();
-            let mut last_print = -10.0;
-            let mut progress = |t: f64, total: f64, n: usize| {
-                if tty && t - last_print >= 1.0 {
-                    last_print = t;
-                    eprint!("\rsim: {t:6.1}/{total:.0} s, {n} vehicles in the zone ");
-                    let _ = std::io::stderr().flush();
-                }
-            };
-            let recorder = match &record {
-                Some(path) => Some(
-                    intersection_manager::recorder::Recorder::to_file(
-                        path,
-                        &intersection_manager::sim::effective_config(&cfg, &sc, &options),
-                        intersection_manager::recorder::Source::Sim,
-                        None,
-                    )
-                    .with_context(|| format!("--record {}", path.display()))?,
-                ),
-                None => None,
-            };
-            let r = intersection_manager::sim::run_recorded(
-                &cfg,
-                &sc,
-                &options,
-                &mut progress,
-                recorder.as_ref(),
-            )?;
-            if tty {
-                eprintln!();
-            }
-            if let Some(rec) = recorder {
-                let s = rec.finish().with_context(|| {
-                    format!("--record {}", record.unwrap_or_default().display())
-                })?;
-                eprintln!("sim: recorded {} records, {} bytes", s.records, s.bytes);
-            }
-            if let Some(dir) = &out {
-                intersection_manager::sim::output::write_outputs(dir, &r, &x)
-                    .with_context(|| format!("writing {}", dir.display()))?;
-            }
-            match format {
-                Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
-                Format::Table => print!("{}", intersection_manager::sim::output::table(&r)),
-            }
-            if r.collisions > 0 || r.gridlocks > 0 {
-                bail!(
-                    "{} collision(s) among compliant vehicles and {} gridlock(s)",
-                    r.collisions,
-                    r.gridlocks
-                );
-            }
-            Ok(())
-        }
+        Command::Sim(args) => run_sim(args),
         Command::Serve {
             config,
             listen,
@@ -625,10 +464,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let addr = match addr {
                 Some(a) => a,
-                None => Config::from_file_with_env(config.as_deref(), std::env::vars())?
-                    .server
-                    .listen
-                    .clone(),
+                None => load_config(&config)?.server.listen.clone(),
             };
             let path = if ready { "/readyz" } else { "/healthz" };
             intersection_manager::server::healthcheck::check(
@@ -639,138 +475,330 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::CheckConfig { file, format } => check_config(&file, format),
-        Command::Load {
-            url,
-            vehicles,
-            duration_s,
-            protocol,
-            report_hz,
-            demand_vph,
-            seed,
-            token,
-            jwt_key,
-            ca,
-            max_errors,
-            config,
-            format,
-        } => {
-            use intersection_manager::load::{self, LoadOptions, Protocol};
-            let cfg = load_config(&config)?;
-            let opts = LoadOptions {
-                url,
-                vehicles,
-                duration_s,
-                protocol: match protocol {
-                    LoadProtocol::Ws => Protocol::Ws,
-                    LoadProtocol::Http => Protocol::Http,
-                },
-                report_hz,
-                demand_vph,
-                seed,
-                token,
+        Command::Load(args) => run_load(args),
+        Command::Bench(args) => run_bench(args),
+    }
+}
+
+/// `rsu campaign`.
+fn run_campaign(args: CampaignArgs) -> Result<()> {
+    let CampaignArgs {
+        scenario,
+        demands_vph,
+        seeds,
+        duration_s,
+        lossy,
+        mode,
+        steady,
+        threads,
+        config,
+        format,
+    } = args;
+    let cfg = load_config(&config)?;
+    let x = Intersection::from_config(&cfg)?;
+    if intersection_manager::sim::scenario::build(&scenario, &x, None, 0).is_none() {
+        bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
+    }
+    check_demands(seeds, &demands_vph, duration_s)?;
+    let spec = intersection_manager::sim::campaign::CampaignSpec {
+        scenario,
+        demands_vph,
+        seeds,
+        duration_s,
+        lossy,
+        threads: threads_or_cores(threads),
+        base: steady.options(mode, Some(duration_s))?,
+    };
+    let bar = runs_bar("campaign");
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let s = intersection_manager::sim::campaign::campaign(&cfg, &spec, &progress)?;
+    bar.finish_and_clear();
+    if format == Format::Json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        print_campaign(&s);
+    }
+    unsafe_runs_fail(s.collisions, s.gridlocks)
+}
+
+/// `rsu compare`.
+fn run_compare(args: CompareArgs) -> Result<()> {
+    let CompareArgs {
+        modes,
+        demands_vph,
+        seeds,
+        duration_s,
+        lossy,
+        steady,
+        threads,
+        config,
+        format,
+        out,
+    } = args;
+    let cfg = load_config(&config)?;
+    check_demands(seeds, &demands_vph, duration_s)?;
+    let modes = modes.unwrap_or_else(|| GameMode::CONTROLS.to_vec());
+    if modes.is_empty() {
+        bail!("--modes must name at least one mode");
+    }
+    let spec = intersection_manager::sim::compare::CompareSpec {
+        scenario: "random".to_string(),
+        modes,
+        demands_vph,
+        seeds,
+        duration_s,
+        lossy,
+        threads: threads_or_cores(threads),
+        base: steady.options(GameMode::Fuzzy, Some(duration_s))?,
+    };
+    let bar = runs_bar("compare");
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let started = std::time::Instant::now();
+    let s = intersection_manager::sim::compare::compare(&cfg, &spec, &progress)?;
+    bar.finish_and_clear();
+    if let Some(dir) = &out {
+        intersection_manager::sim::compare::write_outputs(dir, &s)
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+        Format::Table => {
+            print!("{}", intersection_manager::sim::output::compare_table(&s));
+            println!(
+                "{} runs of {duration_s:.0} s (warm-up {:.0} s) in {:.0} s wall",
+                s.results.iter().map(|r| r.seeds).sum::<usize>(),
+                spec.base.warmup_s,
+                started.elapsed().as_secs_f64()
+            );
+        }
+    }
+    let (collisions, gridlocks) = s.failures();
+    unsafe_runs_fail(collisions, gridlocks)
+}
+
+/// `rsu sim`.
+fn run_sim(args: SimArgs) -> Result<()> {
+    let SimArgs {
+        scenario,
+        mode,
+        seed,
+        demand_vph,
+        duration_s,
+        report_latency_ms,
+        decision_latency_ms,
+        report_loss,
+        decision_loss,
+        position_noise_m,
+        steady,
+        out,
+        record,
+        config,
+        format,
+    } = args;
+    let cfg = load_config(&config)?;
+    let x = Intersection::from_config(&cfg)?;
+    let sc = intersection_manager::sim::scenario::build(&scenario, &x, demand_vph, seed)
+        .with_context(|| format!("unknown scenario `{scenario}` (see `rsu scenarios`)"))?;
+    let options = intersection_manager::sim::SimOptions {
+        seed,
+        duration_s,
+        report_latency_s: report_latency_ms / 1000.0,
+        decision_latency_s: decision_latency_ms / 1000.0,
+        report_loss,
+        decision_loss,
+        position_noise_m,
+        record: out.is_some(),
+        ..steady.options(mode, Some(duration_s.unwrap_or(sc.duration_s)))?
+    };
+    let tty = std::io::stderr().is_terminal();
+    let mut last_print = -10.0;
+    let mut progress = |t: f64, total: f64, n: usize| {
+        if tty && t - last_print >= 1.0 {
+            last_print = t;
+            eprint!("\rsim: {t:6.1}/{total:.0} s, {n} vehicles in the zone ");
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let recorder = match &record {
+        Some(path) => Some(
+            intersection_manager::recorder::Recorder::to_file(
+                path,
+                &intersection_manager::sim::effective_config(&cfg, &sc, &options),
+                intersection_manager::recorder::Source::Sim,
+                None,
+            )
+            .with_context(|| format!("--record {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let r = intersection_manager::sim::run_recorded(
+        &cfg,
+        &sc,
+        &options,
+        &mut progress,
+        recorder.as_ref(),
+    )?;
+    if tty {
+        eprintln!();
+    }
+    if let Some(rec) = recorder {
+        let s = rec
+            .finish()
+            .with_context(|| format!("--record {}", record.unwrap_or_default().display()))?;
+        eprintln!("sim: recorded {} records, {} bytes", s.records, s.bytes);
+    }
+    if let Some(dir) = &out {
+        intersection_manager::sim::output::write_outputs(dir, &r, &x)
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+        Format::Table => print!("{}", intersection_manager::sim::output::table(&r)),
+    }
+    unsafe_runs_fail(r.collisions, r.gridlocks)
+}
+
+/// `rsu load`.
+fn run_load(args: LoadArgs) -> Result<()> {
+    let LoadArgs {
+        url,
+        vehicles,
+        duration_s,
+        protocol,
+        report_hz,
+        demand_vph,
+        seed,
+        token,
+        jwt_key,
+        ca,
+        max_errors,
+        config,
+        format,
+    } = args;
+    use intersection_manager::load::{self, LoadOptions, Protocol};
+    let cfg = load_config(&config)?;
+    let opts = LoadOptions {
+        url,
+        vehicles,
+        duration_s,
+        protocol: match protocol {
+            LoadProtocol::Ws => Protocol::Ws,
+            LoadProtocol::Http => Protocol::Http,
+        },
+        report_hz,
+        demand_vph,
+        seed,
+        token,
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_env("RSU_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    let tty = std::io::stderr().is_terminal();
+    let progress = |p: &load::Progress| {
+        if tty {
+            eprint!(
+                "\rload: {:5.1}/{:.0} s  reports {}  decisions {}  errors {}  completed {}  collisions {} ",
+                p.elapsed_s, p.duration_s, p.reports_sent, p.decisions_received,
+                p.errors, p.completed, p.collisions
+            );
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("rsu-load")
+        .build()
+        .context("cannot start the async runtime")?;
+    let security = load::Security { jwt_key, ca };
+    let s = runtime.block_on(load::run_secure(&cfg, &opts, &security, &progress))?;
+    if tty {
+        eprintln!();
+    }
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+        Format::Table => print!("{}", s.table()),
+    }
+    if s.collisions > 0 {
+        bail!("{} collision(s) among the simulated vehicles", s.collisions);
+    }
+    if s.errors > max_errors {
+        bail!("{} error(s), more than --max-errors {max_errors}", s.errors);
+    }
+    Ok(())
+}
+
+/// `rsu bench`.
+fn run_bench(args: BenchArgs) -> Result<()> {
+    let BenchArgs {
+        vehicles,
+        ticks,
+        gate,
+        mode,
+        scenario,
+        qp_backend,
+        seed,
+        config,
+        format,
+    } = args;
+    let mut cfg = load_config(&config)?;
+    cfg.game.mode = mode;
+    if let Some(b) = qp_backend {
+        cfg.game.qp_backend = b;
+    }
+    let gates: &[bool] = match gate {
+        Gate::On => &[true],
+        Gate::Off => &[false],
+        Gate::Both => &[true, false],
+    };
+    if ticks == 0 {
+        bail!("--ticks must be at least 1");
+    }
+    let case = match &scenario {
+        Some(name) => Some(
+            paper_case(name)
+                .with_context(|| format!("unknown scenario `{name}` (paper-case1-a … paper-case1-f, paper-case2, paper-case3)"))?,
+        ),
+        None => None,
+    };
+    let tty = std::io::stderr().is_terminal();
+    let mut results = Vec::new();
+    let counts: Vec<usize> = if case.is_some() { vec![0] } else { vehicles };
+    for &n in &counts {
+        for &g in gates {
+            cfg.risk.gate_enabled = g;
+            let label = match &case {
+                Some(c) => c.name.to_string(),
+                None => format!("{n} vehicles"),
             };
-            let filter = tracing_subscriber::EnvFilter::try_from_env("RSU_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-            tracing_subscriber::fmt()
-                .with_env_filter(filter)
-                .with_writer(std::io::stderr)
-                .init();
-            let tty = std::io::stderr().is_terminal();
-            let progress = |p: &load::Progress| {
-                if tty {
-                    eprint!(
-                        "\rload: {:5.1}/{:.0} s  reports {}  decisions {}  errors {}  completed {}  collisions {} ",
-                        p.elapsed_s, p.duration_s, p.reports_sent, p.decisions_received,
-                        p.errors, p.completed, p.collisions
-                    );
+            let gate_s = if g { "on" } else { "off" };
+            let mut progress = |done: usize, total: usize| {
+                if tty && (done % 10 == 0 || done == total) {
+                    eprint!("\rbench: {label}, gate {gate_s}: {done}/{total} ticks");
                     let _ = std::io::stderr().flush();
                 }
             };
-            let runtime = tokio::runtime::Builder::new_multi_thread()
-                .enable_all()
-                .thread_name("rsu-load")
-                .build()
-                .context("cannot start the async runtime")?;
-            let security = load::Security { jwt_key, ca };
-            let s = runtime.block_on(load::run_secure(&cfg, &opts, &security, &progress))?;
+            let r = match &case {
+                Some(c) => run_case(&cfg, c, ticks, &mut progress)?,
+                None => run_dense(&cfg, n, ticks, seed, &mut progress)?,
+            };
             if tty {
                 eprintln!();
+            } else {
+                eprintln!("bench: {label}, gate {gate_s}: {} ticks done", r.ticks);
             }
-            match format {
-                Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
-                Format::Table => print!("{}", s.table()),
-            }
-            if s.collisions > 0 {
-                bail!("{} collision(s) among the simulated vehicles", s.collisions);
-            }
-            if s.errors > max_errors {
-                bail!("{} error(s), more than --max-errors {max_errors}", s.errors);
-            }
-            Ok(())
-        }
-        Command::Bench {
-            vehicles,
-            ticks,
-            gate,
-            mode,
-            scenario,
-            qp_backend,
-            seed,
-            config,
-            format,
-        } => {
-            let mut cfg = load_config(&config)?;
-            cfg.game.mode = mode;
-            if let Some(b) = qp_backend {
-                cfg.game.qp_backend = b;
-            }
-            let gates: &[bool] = match gate {
-                Gate::On => &[true],
-                Gate::Off => &[false],
-                Gate::Both => &[true, false],
-            };
-            if ticks == 0 {
-                bail!("--ticks must be at least 1");
-            }
-            let case = match &scenario {
-                Some(name) => Some(
-                    paper_case(name)
-                        .with_context(|| format!("unknown scenario `{name}` (paper-case1-a … paper-case1-f, paper-case2, paper-case3)"))?,
-                ),
-                None => None,
-            };
-            let tty = std::io::stderr().is_terminal();
-            let mut results = Vec::new();
-            let counts: Vec<usize> = if case.is_some() { vec![0] } else { vehicles };
-            for &n in &counts {
-                for &g in gates {
-                    cfg.risk.gate_enabled = g;
-                    let label = match &case {
-                        Some(c) => c.name.to_string(),
-                        None => format!("{n} vehicles"),
-                    };
-                    let gate_s = if g { "on" } else { "off" };
-                    let mut progress = |done: usize, total: usize| {
-                        if tty && (done % 10 == 0 || done == total) {
-                            eprint!("\rbench: {label}, gate {gate_s}: {done}/{total} ticks");
-                            let _ = std::io::stderr().flush();
-                        }
-                    };
-                    let r = match &case {
-                        Some(c) => run_case(&cfg, c, ticks, &mut progress)?,
-                        None => run_dense(&cfg, n, ticks, seed, &mut progress)?,
-                    };
-                    if tty {
-                        eprintln!();
-                    } else {
-                        eprintln!("bench: {label}, gate {gate_s}: {} ticks done", r.ticks);
-                    }
-                    results.push(r);
-                }
-            }
-            print_bench(&results, format)
+            results.push(r);
         }
     }
+    print_bench(&results, format)
 }
 
 fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
@@ -812,13 +840,7 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
 
 fn serve(config: Option<PathBuf>, listen: Option<String>, insecure: bool) -> Result<()> {
     use intersection_manager::server;
-    let mut cfg =
-        Config::from_file_with_env(config.as_deref(), std::env::vars()).with_context(|| {
-            match &config {
-                Some(p) => format!("config {}", p.display()),
-                None => "config".to_string(),
-            }
-        })?;
+    let mut cfg = load_config(&config)?;
     if let Some(l) = listen {
         cfg.server.listen = l;
         cfg.validate().context("--listen")?;

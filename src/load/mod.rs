@@ -20,7 +20,7 @@
 //! JWT (`sub` = its id, `exp` = the end of the run plus [`JWT_MARGIN_S`]); `--ca` trusts a CA
 //! (PEM) for `https://` / `wss://` URLs (rustls, `ring`).
 
-pub mod client;
+pub(crate) mod client;
 pub mod fleet;
 pub mod stats;
 

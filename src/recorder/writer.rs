@@ -261,7 +261,8 @@ impl Recorder {
     }
 
     /// Records a state report, accepted or refused (`reason`: the refusal's code). Meant for
-    /// the one place reports are judged, `server::state::Shared::accept`.
+    /// the one place reports are judged: `server::state::Shared::accept`, over the table's
+    /// `table::VehicleTable::accept`.
     pub fn report(&self, vehicle_id: &str, accepted: bool, reason: Option<&str>, at_ms: u64) {
         self.send(Msg::Event(Event::Report {
             vehicle_id: vehicle_id.to_string(),

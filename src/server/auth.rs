@@ -14,10 +14,12 @@
 
 use super::problem::Rejection;
 use crate::config::{Secret, ServerConfig};
+use crate::table::Holder;
 use axum::http::{header, HeaderMap, StatusCode};
 use jsonwebtoken::{errors::ErrorKind, Algorithm, DecodingKey, Validation};
 use serde::Deserialize;
 use std::collections::HashMap;
+use std::net::IpAddr;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{SystemTime, UNIX_EPOCH};
 use subtle::ConstantTimeEq;
@@ -45,6 +47,16 @@ pub enum Credential {
 }
 
 impl Credential {
+    /// Who holds what this credential, connected from `peer`, reports
+    /// (`server.max_vehicles_per_peer`): a vehicle JWT holds its own `sub`; any other caller
+    /// (no credentials configured, a fleet token, the admin token) its peer address.
+    pub fn holder(&self, peer: Option<IpAddr>) -> Holder {
+        match self {
+            Credential::Vehicle { id, .. } => Holder::Credential(id.clone()),
+            Credential::Open | Credential::Fleet | Credential::Admin => Holder::Peer(peer),
+        }
+    }
+
     pub fn caller(&self) -> Caller {
         match self {
             Credential::Open => Caller::Open,

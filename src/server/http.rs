@@ -7,9 +7,10 @@
 use super::app::ConnCtx;
 use super::auth;
 use super::problem::Rejection;
-use super::state::{now_ms, Holder, Owner, Shared};
+use super::state::{now_ms, Shared};
 use super::tick::summary;
 use super::wire::{self, StateAnswer};
+use crate::table::Owner;
 use axum::body::Body;
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
@@ -95,8 +96,8 @@ pub async fn post_state(
     let wait = wait_next(query.as_deref()).map_err(counted)?;
     let v = read_json(&shared, &headers, body).await.map_err(counted)?;
     let report = wire::parse_state(&v, Some(&id), &shared.intersection).map_err(counted)?;
-    let holder = Holder::of(&credential, conn.map(|c| c.0.peer()));
-    let accepted = shared.accept(report, Owner::Http, &holder, now_ms())?;
+    let holder = credential.holder(conn.map(|c| c.0.peer()));
+    let accepted = shared.accept(report, Owner::Request, &holder, now_ms())?;
     let mut rx = accepted.decisions;
     let decision = if wait {
         let timeout = Duration::from_millis(u64::from(shared.config.server.long_poll_timeout_ms));

@@ -3,10 +3,10 @@
 //!
 //! A thin layer: [`state`] keeps the latest accepted report of each vehicle, [`tick`] turns them
 //! into a snapshot every period and runs the engine on its own thread, [`ws`] and [`http`] move
-//! messages, [`wire`] is the only place that knows JSON, [`refusal`] says in the table's terms
-//! why a report was refused, and [`problem`] renders every refusal with its status. The
-//! engine itself (`crate::engine`) stays pure: the clock is read here and passed to it as a
-//! [`tick::DeadlineBudget`].
+//! messages, [`wire`] is the only place that knows JSON, and [`problem`] renders every refusal
+//! with its status. The vehicle table's rules and the engine live in the sans-IO core
+//! (`crate::table`, `crate::engine`), which reads no clock: the clock is read here, passed to
+//! the table as `now_ms` and to the engine as a [`tick::DeadlineBudget`].
 //!
 //! [`serve`] takes an already-bound listener and a shutdown token, so the binary and the tests
 //! start it the same way.
@@ -14,14 +14,13 @@
 pub mod app;
 pub mod auth;
 pub mod healthcheck;
-pub mod http;
-pub mod metrics;
-pub mod problem;
-pub mod refusal;
-pub mod state;
-pub mod tick;
-pub mod wire;
-pub mod ws;
+pub(crate) mod http;
+pub(crate) mod metrics;
+pub(crate) mod problem;
+pub(crate) mod state;
+pub(crate) mod tick;
+pub(crate) mod wire;
+pub(crate) mod ws;
 
 use crate::config::{Config, ConfigError};
 use crate::engine::Engine;

@@ -5,7 +5,7 @@
 //! `type` URI), a status, a human `detail` and, where one field is at fault, its name. Nothing
 //! internal (no stack trace, no token) ever appears in a rejection.
 
-use super::refusal::{Refusal, RefusalKind};
+use crate::table::{Refusal, RefusalKind};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;

@@ -34,17 +34,9 @@ const STATE_FIELDS: [&str; 15] = [
     "width_m",
 ];
 
-/// A vehicle's state report, checked for types and ranges and with its route resolved.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StateReport {
-    pub vehicle_id: String,
-    /// The vehicle's session (a restart, a new trip): a new session restarts `seq`.
-    pub session: Option<u64>,
-    pub seq: u64,
-    pub sent_at_ms: u64,
-    /// The engine's view of the state at `sent_at_ms` (`report_age_ms` 0).
-    pub report: VehicleReport,
-}
+/// What a report message is parsed into, and what a decision message refers back to: the
+/// vehicle table's types (`crate::table`), named here because the wire produces them.
+pub use crate::table::{ReportRef, StateReport};
 
 /// A message from a vehicle socket.
 #[derive(Debug, Clone, PartialEq)]
@@ -376,14 +368,6 @@ pub struct DecisionMsg {
     pub conflict_with: Option<String>,
     pub report_seq: u64,
     pub report_sent_at_ms: u64,
-}
-
-/// What the tick knew about the report a decision was computed from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ReportRef {
-    pub seq: u64,
-    pub sent_at_ms: u64,
-    pub implausible: bool,
 }
 
 impl DecisionMsg {

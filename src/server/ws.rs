@@ -27,8 +27,9 @@ use super::app::ConnCtx;
 use super::auth::{self, Credential};
 use super::http::AppState;
 use super::problem::Rejection;
-use super::state::{now_ms, DecisionRx, Holder, Owner, Shared};
+use super::state::{now_ms, DecisionRx, Shared};
 use super::wire::{self, ClientMessage, ErrorMsg, Welcome};
+use crate::table::{Holder, Owner};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
@@ -258,7 +259,7 @@ pub async fn vehicle_socket(
 ) -> Result<Response, Rejection> {
     let (credential, upgrade, permit) =
         admit(&shared, &headers, conn.as_ref().map(|c| &c.0), upgrade)?;
-    let holder = Holder::of(&credential, conn.as_ref().map(|c| c.0.peer()));
+    let holder = credential.holder(conn.as_ref().map(|c| c.0.peer()));
     let conn = shared.next_conn_id();
     if let Some(r) = shared.recorder() {
         r.connect(conn, now_ms());
@@ -444,7 +445,7 @@ fn handle_text(
             }
             let id = report.vehicle_id.clone();
             let accepted = shared
-                .accept(*report, Owner::Ws(who.conn), who.holder, now_ms())
+                .accept(*report, Owner::Socket(who.conn), who.holder, now_ms())
                 .map_err(|r| (Rejection::from(r), seq))?;
             if bound.is_none() || rx.is_none() {
                 *bound = Some(id);

@@ -7,7 +7,7 @@
 pub mod adversary;
 pub mod campaign;
 pub mod compare;
-pub mod measures;
+pub use intersection_core::measures;
 pub mod output;
 mod pool;
 pub mod scenario;
@@ -19,7 +19,7 @@ use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::{State, VehicleParams};
 use crate::engine::{
-    tick_view, Decision, Engine, Fallback, Intersection, Snapshot, TickView, Unlimited,
+    tick_view, Decision, Engine, Fallback, Intersection, Snapshot, TickReport, TickView, Unlimited,
     VehicleReport,
 };
 use crate::stats::{Spread, TimeSummary};
@@ -222,6 +222,18 @@ struct Tally {
     queue_veh: Vec<f64>,
 }
 
+impl Tally {
+    /// Counts one tick's report.
+    fn count(&mut self, r: &TickReport) {
+        self.ticks += 1;
+        self.fallbacks +=
+            u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
+        self.overrides += u64::from(r.safety.overrides);
+        self.emergencies += r.safety.emergencies;
+        self.comfort += r.safety.comfort_exceedances;
+    }
+}
+
 /// Runs a scenario.
 pub fn run(
     config: &Config,
@@ -246,6 +258,10 @@ pub fn effective_config(config: &Config, scenario: &Scenario, options: &SimOptio
 /// [`run`], also writing every tick to a flight recorder (`rsu sim --record`), which must have
 /// been started on [`effective_config`]: the same format as the daemon's, so `rsu replay` and
 /// `rsu export` read both.
+///
+/// The loop is the order in which a deployment sees things happen: at each tick vehicles
+/// arrive, report, the engine decides and its decisions are delivered; at every sub-step the
+/// vehicles advance, are measured, and those past their route's end leave.
 pub fn run_recorded(
     config: &Config,
     scenario: &Scenario,
@@ -254,63 +270,146 @@ pub fn run_recorded(
     recorder: Option<&crate::recorder::Recorder>,
 ) -> Result<SimResult, ConfigError> {
     let wall = Instant::now();
-    let cfg = effective_config(config, scenario, options);
-    let mut engine = Engine::new(cfg.clone())?;
-    let x = engine.intersection().clone();
-    let params = VehicleParams::from_config(&cfg.vehicle);
-    let period = cfg.tick.period_s();
-    let dt = options.substep_s.clamp(1e-3, period);
-    let steps_per_tick = (period / dt).round().max(1.0) as u64;
-    let dt = period / steps_per_tick as f64;
-    let duration = options.duration_s.unwrap_or(scenario.duration_s);
-    let v_max = cfg.limits.speed_max_mps;
-    let rule = ExpiryRule {
-        brake_max_mps2: cfg.safety.brake_mps2,
-        stop_margin_m: cfg.safety.stop_margin_m,
-    };
-    let validity_s = f64::from(cfg.tick.decision_validity_ticks) * period;
-    let lane_of_route = incoming_lanes(&x);
-    let mut rng = SplitMix64::new(options.seed ^ 0xC0FF_EE00);
-    let gauss = |rng: &mut SplitMix64| {
-        let u1 = rng.uniform(1e-12, 1.0);
-        let u2 = rng.uniform(0.0, 1.0);
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    };
+    let mut w = World::new(config, scenario, options)?;
+    let mut step: u64 = 0;
+    while step <= w.clock.end_steps {
+        let t = step as f64 * w.clock.dt_s;
+        let tick = step % w.clock.steps_per_tick == 0;
+        if tick {
+            w.arrive(t);
+            w.report(t);
+            let decisions = w.decide(t, recorder);
+            w.deliver(t, decisions);
+        }
+        w.advance(t);
+        let t_next = t + w.clock.dt_s;
+        w.measure(t, t_next, tick, progress);
+        w.leave(t_next);
+        step += 1;
+        if w.emptied(step) {
+            break;
+        }
+    }
+    let end_s = step as f64 * w.clock.dt_s;
+    let mut r = w.into_result(end_s);
+    r.wall_s = wall.elapsed().as_secs_f64();
+    r.sim_speed_x = r.duration_s / r.wall_s.max(1e-9);
+    Ok(r)
+}
 
-    let mut fixed: VecDeque<Arrival> = scenario.arrivals.iter().cloned().collect();
-    let mut stream = scenario.random.map(|r| {
-        ArrivalStream::new(
-            &x,
-            RandomTraffic {
-                seed: options.seed,
-                ..r
+/// A run's timing: the engine's tick and the vehicles' sub-step.
+struct Clock {
+    period_s: f64,
+    /// The sub-step, a whole fraction of the tick.
+    dt_s: f64,
+    steps_per_tick: u64,
+    /// The last sub-step of the run, and the run's duration.
+    end_steps: u64,
+    duration_s: f64,
+    /// How long a decision stays valid after its tick.
+    validity_s: f64,
+}
+
+/// One run: the engine, the vehicles in the world and those still to arrive, and what is
+/// measured of them. Each step of the loop in [`run_recorded`] is one method.
+struct World<'a> {
+    scenario: &'a Scenario,
+    options: &'a SimOptions,
+    cfg: Config,
+    engine: Engine,
+    x: Intersection,
+    params: VehicleParams,
+    clock: Clock,
+    v_max: f64,
+    rule: ExpiryRule,
+    lane_of_route: Vec<usize>,
+    /// Report and decision loss and position noise, seeded from the run's seed.
+    rng: SplitMix64,
+    fixed: VecDeque<Arrival>,
+    stream: Option<ArrivalStream>,
+    live: Vec<Live>,
+    tracks: Vec<VehicleTrack>,
+    pairs: BTreeMap<(usize, usize), PairTrack>,
+    tally: Tally,
+    trajectory: Vec<TrajectoryRow>,
+}
+
+impl<'a> World<'a> {
+    fn new(
+        config: &Config,
+        scenario: &'a Scenario,
+        options: &'a SimOptions,
+    ) -> Result<World<'a>, ConfigError> {
+        let cfg = effective_config(config, scenario, options);
+        let engine = Engine::new(cfg.clone())?;
+        let x = engine.intersection().clone();
+        let period_s = cfg.tick.period_s();
+        let steps_per_tick = (period_s / options.substep_s.clamp(1e-3, period_s))
+            .round()
+            .max(1.0) as u64;
+        let dt_s = period_s / steps_per_tick as f64;
+        let duration_s = options.duration_s.unwrap_or(scenario.duration_s);
+        let clock = Clock {
+            period_s,
+            dt_s,
+            steps_per_tick,
+            end_steps: (duration_s / dt_s).round() as u64,
+            duration_s,
+            validity_s: f64::from(cfg.tick.decision_validity_ticks) * period_s,
+        };
+        let stream = scenario.random.map(|r| {
+            ArrivalStream::new(
+                &x,
+                RandomTraffic {
+                    seed: options.seed,
+                    ..r
+                },
+            )
+        });
+        Ok(World {
+            scenario,
+            options,
+            params: VehicleParams::from_config(&cfg.vehicle),
+            clock,
+            v_max: cfg.limits.speed_max_mps,
+            rule: ExpiryRule {
+                brake_max_mps2: cfg.safety.brake_mps2,
+                stop_margin_m: cfg.safety.stop_margin_m,
             },
-        )
-    });
-    let mut live: Vec<Live> = Vec::new();
-    let mut tracks: Vec<VehicleTrack> = Vec::new();
-    let mut pairs: BTreeMap<(usize, usize), PairTrack> = BTreeMap::new();
-    let mut tally = Tally::default();
-    let mut trajectory = Vec::new();
-    let named = |id: &str| {
-        options
+            lane_of_route: incoming_lanes(&x),
+            rng: SplitMix64::new(options.seed ^ 0xC0FF_EE00),
+            fixed: scenario.arrivals.iter().cloned().collect(),
+            stream,
+            live: Vec::new(),
+            tracks: Vec::new(),
+            pairs: BTreeMap::new(),
+            tally: Tally::default(),
+            trajectory: Vec::new(),
+            cfg,
+            engine,
+            x,
+        })
+    }
+
+    /// Puts an arrival into the world at time `t`, with the behaviour the options name for it
+    /// (or its own), and starts its track.
+    fn spawn(&mut self, a: Arrival, t: f64) {
+        let behaviour = self
+            .options
             .adversaries
             .iter()
-            .find(|(a, _)| a == id)
-            .map(|(_, b)| *b)
-    };
-    let spawn = |a: Arrival, t: f64, live: &mut Vec<Live>, tracks: &mut Vec<VehicleTrack>| {
-        let behaviour = named(&a.id).unwrap_or(a.behaviour);
+            .find(|(id, _)| *id == a.id)
+            .map_or(a.behaviour, |(_, b)| *b);
         let sim = SimVehicle::on_route(
             a.id.clone(),
-            &x,
+            &self.x,
             a.route,
             a.s_m,
             a.speed_mps,
             a.kappa,
-            params,
+            self.params,
         );
-        tracks.push(VehicleTrack::new(
+        self.tracks.push(VehicleTrack::new(
             a.id.clone(),
             a.kappa,
             a.route,
@@ -319,263 +418,336 @@ pub fn run_recorded(
             t,
             a.s_m,
         ));
-        live.push(Live {
+        self.live.push(Live {
             history: VecDeque::from([(t, sim.state, 0.0, 0.0)]),
             sim,
             behaviour,
-            track: tracks.len() - 1,
+            track: self.tracks.len() - 1,
             held: None,
             pending: VecDeque::new(),
             last_report: None,
             stopped_until_s: None,
             last_decision: None,
         });
-    };
+    }
 
-    let mut step: u64 = 0;
-    let t_end_steps = (duration / dt).round() as u64;
-    while step <= t_end_steps {
-        let t = step as f64 * dt;
-        if step % steps_per_tick == 0 {
-            // Arrivals.
-            while fixed.front().is_some_and(|a| a.time_s <= t) {
-                let a = fixed.pop_front().expect("checked");
-                spawn(a, t, &mut live, &mut tracks);
-            }
-            if let Some(stream) = stream.as_mut() {
-                stream.arrive(t);
-                // Each lane admits at most one vehicle a tick, so one look at the vehicles
-                // already in serves every lane.
-                let entered: Vec<(usize, f64, f64)> = live
-                    .iter()
-                    .map(|l| {
-                        let lane = lane_of_route[l.sim.route];
-                        (lane, l.sim.route_s_m(&x), l.sim.state.speed_mps)
-                    })
-                    .collect();
-                for lane in 0..stream.waiting.len() {
-                    let Some(first) = stream.waiting[lane].first().cloned() else {
-                        continue;
-                    };
-                    // The entry is clear when the last vehicle on this lane is far enough in.
-                    let last = entered
-                        .iter()
-                        .filter(|e| e.0 == lane)
-                        .map(|e| (e.1, e.2))
-                        .min_by(|a, b| a.0.total_cmp(&b.0));
-                    let clear = last
-                        .is_none_or(|(s, _)| s >= params.length_m + 1.5 * first.speed_mps + 2.0);
-                    if clear {
-                        let mut a = stream.waiting[lane].remove(0);
-                        if let Some((_, v)) = last {
-                            a.speed_mps = a.speed_mps.min(v + 1.0);
-                        }
-                        a.behaviour = adversary::drawn(options.seed, &a, options.adversary_rate);
-                        spawn(a, t, &mut live, &mut tracks);
-                    }
-                }
-            }
-
-            // Reports (with latency, loss and noise) and the snapshot, dead-reckoned to t.
-            for l in live.iter_mut() {
-                let silent = matches!(l.behaviour, Behaviour::SilentAt(ts) if t >= ts);
-                if silent || rng.uniform(0.0, 1.0) < options.report_loss {
-                    continue;
-                }
-                let want = t - options.report_latency_s;
-                let &(ts, st, acc, steer) = l
-                    .history
-                    .iter()
-                    .rev()
-                    .find(|h| h.0 <= want + 1e-9)
-                    .unwrap_or(l.history.front().expect("history is never empty"));
-                let mut r = l.sim.report(&x, 0.0);
-                r.x_m = st.x_m + options.position_noise_m * gauss(&mut rng);
-                r.y_m = st.y_m + options.position_noise_m * gauss(&mut rng);
-                r.heading_rad = st.heading_rad;
-                r.speed_mps = st.speed_mps;
-                r.accel_mps2 = acc;
-                r.steer_rad = steer;
-                l.last_report = Some((ts, r));
-            }
-            let vehicles: Vec<VehicleReport> = live
-                .iter()
-                .filter_map(|l| {
-                    let (ts, r) = l.last_report.as_ref()?;
-                    let age_ms = (t - ts).max(0.0) * 1000.0;
-                    // The daemon's rule: a vehicle silent too long is forgotten, or kept as a
-                    // ghost where the expiry rule leaves it; the rest dead-reckoned.
-                    match tick_view(r, age_ms, age_ms, &x, &cfg, v_max) {
-                        TickView::Remove => None,
-                        TickView::Ghost(v) | TickView::Live(v) => Some(v),
-                    }
-                })
-                .collect();
-            let snapshot = Snapshot {
-                tick: tally.ticks,
-                vehicles,
+    /// Arrivals: the scenario's fixed ones that are due, then from the random stream at most
+    /// one per lane a tick, once the last vehicle in from that lane is far enough along.
+    fn arrive(&mut self, t: f64) {
+        while self.fixed.front().is_some_and(|a| a.time_s <= t) {
+            let a = self.fixed.pop_front().expect("checked");
+            self.spawn(a, t);
+        }
+        let Some(mut stream) = self.stream.take() else {
+            return;
+        };
+        stream.arrive(t);
+        // Each lane admits at most one vehicle a tick, so one look at the vehicles already in
+        // serves every lane.
+        let entered: Vec<(usize, f64, f64)> = self
+            .live
+            .iter()
+            .map(|l| {
+                let lane = self.lane_of_route[l.sim.route];
+                (lane, l.sim.route_s_m(&self.x), l.sim.state.speed_mps)
+            })
+            .collect();
+        for lane in 0..stream.waiting.len() {
+            let Some(first) = stream.waiting[lane].first().cloned() else {
+                continue;
             };
-            let start = Instant::now();
-            let out = engine
-                .step(&snapshot, &mut Unlimited)
-                .expect("the simulator builds valid snapshots");
-            tally.solve_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            if let Some(rec) = recorder {
-                rec.tick(crate::recorder::TickEntry {
-                    tick: snapshot.tick,
-                    at_ms: (t * 1000.0).round() as u64,
-                    mode_request: None,
-                    mode: engine.mode(),
-                    solve_ms: start.elapsed().as_secs_f64() * 1e3,
-                    engine_reset: false,
-                    snapshot: snapshot.clone(),
-                    result: Ok(out.clone()),
-                });
-            }
-            tally.ticks += 1;
-            let r = &out.report;
-            tally.fallbacks +=
-                u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
-            tally.overrides += u64::from(r.safety.overrides);
-            tally.emergencies += r.safety.emergencies;
-            tally.comfort += r.safety.comfort_exceedances;
-            for d in out.decisions {
-                let Some(l) = live.iter_mut().find(|l| l.sim.id == d.vehicle_id) else {
-                    continue;
-                };
-                let silent = matches!(l.behaviour, Behaviour::SilentAt(ts) if t >= ts);
-                if !silent && rng.uniform(0.0, 1.0) >= options.decision_loss {
-                    l.pending.push_back((
-                        t + options.decision_latency_s,
-                        HeldDecision {
-                            accel_mps2: d.accel_mps2,
-                            steer_rad: d.steer_rad,
-                            valid_until_s: t + validity_s,
-                        },
-                    ));
+            // The entry is clear when the last vehicle on this lane is far enough in.
+            let last = entered
+                .iter()
+                .filter(|e| e.0 == lane)
+                .map(|e| (e.1, e.2))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let clear =
+                last.is_none_or(|(s, _)| s >= self.params.length_m + 1.5 * first.speed_mps + 2.0);
+            if clear {
+                let mut a = stream.waiting[lane].remove(0);
+                if let Some((_, v)) = last {
+                    a.speed_mps = a.speed_mps.min(v + 1.0);
                 }
-                l.last_decision = Some(d);
+                a.behaviour = adversary::drawn(self.options.seed, &a, self.options.adversary_rate);
+                self.spawn(a, t);
             }
         }
+        self.stream = Some(stream);
+    }
 
-        // Vehicles apply what they have and move.
-        for l in live.iter_mut() {
+    /// Reports: every vehicle that is not silent, and whose report is not lost, reports the
+    /// state it had `report_latency_s` ago, its position with noise.
+    fn report(&mut self, t: f64) {
+        let o = self.options;
+        for l in self.live.iter_mut() {
+            let silent = matches!(l.behaviour, Behaviour::SilentAt(ts) if t >= ts);
+            if silent || self.rng.uniform(0.0, 1.0) < o.report_loss {
+                continue;
+            }
+            let want = t - o.report_latency_s;
+            let &(ts, st, acc, steer) = l
+                .history
+                .iter()
+                .rev()
+                .find(|h| h.0 <= want + 1e-9)
+                .unwrap_or(l.history.front().expect("history is never empty"));
+            let mut r = l.sim.report(&self.x, 0.0);
+            r.x_m = st.x_m + o.position_noise_m * gauss(&mut self.rng);
+            r.y_m = st.y_m + o.position_noise_m * gauss(&mut self.rng);
+            r.heading_rad = st.heading_rad;
+            r.speed_mps = st.speed_mps;
+            r.accel_mps2 = acc;
+            r.steer_rad = steer;
+            l.last_report = Some((ts, r));
+        }
+    }
+
+    /// The snapshot the daemon would build at `t`: each vehicle's latest report through the
+    /// daemon's rule (`engine::tick_view`: forgotten, kept as a ghost, or dead-reckoned).
+    fn snapshot(&self, t: f64) -> Snapshot {
+        let vehicles = self
+            .live
+            .iter()
+            .filter_map(|l| {
+                let (ts, r) = l.last_report.as_ref()?;
+                let age_ms = (t - ts).max(0.0) * 1000.0;
+                match tick_view(r, age_ms, age_ms, &self.x, &self.cfg, self.v_max) {
+                    TickView::Remove => None,
+                    TickView::Ghost(v) | TickView::Live(v) => Some(v),
+                }
+            })
+            .collect();
+        Snapshot {
+            tick: self.tally.ticks,
+            vehicles,
+        }
+    }
+
+    /// The engine's tick on [`World::snapshot`], recorded if a recorder is given, its counts
+    /// tallied. Returns the decisions.
+    fn decide(&mut self, t: f64, recorder: Option<&crate::recorder::Recorder>) -> Vec<Decision> {
+        let snapshot = self.snapshot(t);
+        let start = Instant::now();
+        let out = self
+            .engine
+            .step(&snapshot, &mut Unlimited)
+            .expect("the simulator builds valid snapshots");
+        self.tally
+            .solve_ms
+            .push(start.elapsed().as_secs_f64() * 1e3);
+        if let Some(rec) = recorder {
+            rec.tick(crate::recorder::TickEntry {
+                tick: snapshot.tick,
+                at_ms: (t * 1000.0).round() as u64,
+                mode_request: None,
+                mode: self.engine.mode(),
+                solve_ms: start.elapsed().as_secs_f64() * 1e3,
+                engine_reset: false,
+                snapshot: snapshot.clone(),
+                result: Ok(out.clone()),
+            });
+        }
+        self.tally.count(&out.report);
+        out.decisions
+    }
+
+    /// Decisions reach their vehicles `decision_latency_s` after the tick unless lost or the
+    /// vehicle is silent; each vehicle's latest decision is kept for the measures either way.
+    fn deliver(&mut self, t: f64, decisions: Vec<Decision>) {
+        let o = self.options;
+        for d in decisions {
+            let Some(l) = self.live.iter_mut().find(|l| l.sim.id == d.vehicle_id) else {
+                continue;
+            };
+            let silent = matches!(l.behaviour, Behaviour::SilentAt(ts) if t >= ts);
+            if !silent && self.rng.uniform(0.0, 1.0) >= o.decision_loss {
+                l.pending.push_back((
+                    t + o.decision_latency_s,
+                    HeldDecision {
+                        accel_mps2: d.accel_mps2,
+                        steer_rad: d.steer_rad,
+                        valid_until_s: t + self.clock.validity_s,
+                    },
+                ));
+            }
+            l.last_decision = Some(d);
+        }
+    }
+
+    /// One sub-step: each vehicle takes the newest decision that has reached it, drives by it
+    /// (or by the expiry rule), plays its behaviour, and moves.
+    fn advance(&mut self, t: f64) {
+        let dt = self.clock.dt_s;
+        let history_len = 2 + (self.options.report_latency_s / dt) as usize + 2;
+        for l in self.live.iter_mut() {
             while l.pending.front().is_some_and(|p| p.0 <= t + 1e-9) {
                 l.held = l.pending.pop_front().map(|p| p.1);
             }
-            l.sim.control(t, l.held.as_ref(), &x, &rule);
-            match l.behaviour {
-                Behaviour::IgnoresDecisions => {
-                    l.sim.accel_mps2 = 0.0;
-                    l.sim.steer_rad = l.sim.lane_keeping_steer(&x);
-                }
-                Behaviour::StopsInConflictZone(hold) => {
-                    let inside = rect_overlaps_square(
-                        l.sim.position(),
-                        l.sim.state.heading_rad,
-                        params.length_m / 2.0,
-                        params.width_m / 2.0,
-                        x.cz_half_m,
-                    );
-                    if l.stopped_until_s.is_none() && inside {
-                        l.stopped_until_s = Some(t + hold);
-                    }
-                    if l.stopped_until_s.is_some_and(|u| t < u) {
-                        l.sim.accel_mps2 = -cfg.safety.rss_brake_max_mps2;
-                    }
-                }
-                _ => {}
-            }
-            l.sim.advance(dt, v_max);
+            l.sim.control(t, l.held.as_ref(), &self.x, &self.rule);
+            play_behaviour(
+                l,
+                t,
+                &self.x,
+                self.params,
+                self.cfg.safety.rss_brake_max_mps2,
+            );
+            l.sim.advance(dt, self.v_max);
             l.history
                 .push_back((t + dt, l.sim.state, l.sim.accel_mps2, l.sim.steer_rad));
-            while l.history.len() > 2 + (options.report_latency_s / dt) as usize + 2 {
+            while l.history.len() > history_len {
                 l.history.pop_front();
             }
         }
-        let t_next = t + dt;
+    }
 
-        // Measures: footprints every sub-step; the rest at ticks.
-        footprint_collisions(&live, params, t_next, &mut tally);
-        if step % steps_per_tick == 0 {
-            let s_now: Vec<f64> = live.iter().map(|l| l.sim.route_s_m(&x)).collect();
-            let measured = t_next >= options.warmup_s;
-            // Pairs first: they compare with the positions of the previous tick.
-            sample_pairs(
-                &x, &live, &s_now, &tracks, &mut pairs, params, t_next, measured,
-            );
-            let blocked = waiting_on_adversaries(&live);
-            let zone: Vec<ZoneSample> = live
-                .iter()
-                .map(|l| ZoneSample {
-                    track: l.track,
-                    position: l.sim.position(),
-                    speed_mps: l.sim.state.speed_mps,
-                    compliant: l.behaviour == Behaviour::Compliant,
-                    waiting_on_adversary: blocked.contains(l.sim.id.as_str()),
-                    held_by_signal: held_by_signal(&engine, &x, l, t),
-                })
-                .collect();
-            tally.gridlock.observe(t_next, &zone);
-            if measured {
-                let waiting: Vec<usize> = stream
-                    .as_ref()
-                    .map_or(Vec::new(), |s| s.waiting.iter().map(Vec::len).collect());
-                let on_lanes = live
-                    .iter()
-                    .zip(&s_now)
-                    .map(|(l, &s)| (l.sim.route, s, l.sim.state.speed_mps));
-                let q = longest_queue_veh(&x, &lane_of_route, on_lanes, &waiting);
-                tally.queue_veh.push(q as f64);
-            }
-            for (k, l) in live.iter().enumerate() {
-                tracks[l.track].sample(
-                    t_next,
-                    s_now[k],
-                    l.sim.state.speed_mps,
-                    l.sim.accel_mps2,
-                    period,
-                    blocked.contains(l.sim.id.as_str()),
-                );
-                if options.record {
-                    trajectory.push(trajectory_row(t_next, l, s_now[k]));
-                }
-            }
-            progress(t_next, duration, live.len());
+    /// Measures: footprint collisions every sub-step; at ticks the pairs (against the
+    /// previous tick's positions), gridlock, the longest queue after the warm-up, every
+    /// vehicle's track and, if asked, the trajectory.
+    fn measure(
+        &mut self,
+        t: f64,
+        t_next: f64,
+        tick: bool,
+        progress: &mut dyn FnMut(f64, f64, usize),
+    ) {
+        footprint_collisions(&self.live, self.params, t_next, &mut self.tally);
+        if !tick {
+            return;
         }
+        let x = &self.x;
+        let s_now: Vec<f64> = self.live.iter().map(|l| l.sim.route_s_m(x)).collect();
+        let measured = t_next >= self.options.warmup_s;
+        // Pairs first: they compare with the positions of the previous tick.
+        sample_pairs(
+            x,
+            &self.live,
+            &s_now,
+            &self.tracks,
+            &mut self.pairs,
+            self.params,
+            t_next,
+            measured,
+        );
+        let blocked = waiting_on_adversaries(&self.live);
+        let zone: Vec<ZoneSample> = self
+            .live
+            .iter()
+            .map(|l| ZoneSample {
+                track: l.track,
+                position: l.sim.position(),
+                speed_mps: l.sim.state.speed_mps,
+                compliant: l.behaviour == Behaviour::Compliant,
+                waiting_on_adversary: blocked.contains(l.sim.id.as_str()),
+                held_by_signal: held_by_signal(&self.engine, x, l, t),
+            })
+            .collect();
+        self.tally.gridlock.observe(t_next, &zone);
+        if measured {
+            let q = self.longest_queue(&s_now);
+            self.tally.queue_veh.push(q as f64);
+        }
+        for (k, l) in self.live.iter().enumerate() {
+            self.tracks[l.track].sample(
+                t_next,
+                s_now[k],
+                l.sim.state.speed_mps,
+                l.sim.accel_mps2,
+                self.clock.period_s,
+                blocked.contains(l.sim.id.as_str()),
+            );
+            if self.options.record {
+                self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
+            }
+        }
+        progress(t_next, self.clock.duration_s, self.live.len());
+    }
 
-        // Vehicles that left the decision zone.
-        live.retain(|l| {
+    /// The longest queue on any approach lane, those still waiting to enter included.
+    fn longest_queue(&self, s_now: &[f64]) -> usize {
+        let waiting: Vec<usize> = self
+            .stream
+            .as_ref()
+            .map_or(Vec::new(), |s| s.waiting.iter().map(Vec::len).collect());
+        let on_lanes = self
+            .live
+            .iter()
+            .zip(s_now)
+            .map(|(l, &s)| (l.sim.route, s, l.sim.state.speed_mps));
+        longest_queue_veh(&self.x, &self.lane_of_route, on_lanes, &waiting)
+    }
+
+    /// Vehicles past the end of their route leave the world; their tracks keep the time.
+    fn leave(&mut self, t_next: f64) {
+        let (x, tracks) = (&self.x, &mut self.tracks);
+        self.live.retain(|l| {
             let gone = past_route_end(&x.routes[l.sim.route].path, l.sim.position());
             if gone {
                 tracks[l.track].exit_s = Some(t_next);
             }
             !gone
         });
-        step += 1;
-        if scenario.end_when_empty && live.is_empty() && fixed.is_empty() && step > 1 {
-            break;
-        }
     }
-    let end_s = step as f64 * dt;
-    let waiting_arrivals_s: Vec<f64> = stream.as_ref().map_or(Vec::new(), |s| {
-        s.waiting.iter().flatten().map(|a| a.time_s).collect()
-    });
-    let mut r = finish(
-        scenario,
-        options,
-        &x,
-        v_max,
-        end_s,
-        &tracks,
-        &pairs,
-        &waiting_arrivals_s,
-        tally,
-    );
-    r.trajectory = trajectory;
-    r.wall_s = wall.elapsed().as_secs_f64();
-    r.sim_speed_x = r.duration_s / r.wall_s.max(1e-9);
-    Ok(r)
+
+    /// Whether a scenario that ends when empty is over: every vehicle has left and none is
+    /// still due.
+    fn emptied(&self, step: u64) -> bool {
+        self.scenario.end_when_empty && self.live.is_empty() && self.fixed.is_empty() && step > 1
+    }
+
+    /// The run's result at `end_s`.
+    fn into_result(self, end_s: f64) -> SimResult {
+        let waiting_arrivals_s: Vec<f64> = self.stream.as_ref().map_or(Vec::new(), |s| {
+            s.waiting.iter().flatten().map(|a| a.time_s).collect()
+        });
+        let mut r = finish(
+            self.scenario,
+            self.options,
+            &self.x,
+            self.v_max,
+            end_s,
+            &self.tracks,
+            &self.pairs,
+            &waiting_arrivals_s,
+            self.tally,
+        );
+        r.trajectory = self.trajectory;
+        r
+    }
+}
+
+/// A standard normal draw (Box–Muller) for position noise.
+fn gauss(rng: &mut SplitMix64) -> f64 {
+    let u1 = rng.uniform(1e-12, 1.0);
+    let u2 = rng.uniform(0.0, 1.0);
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// An adversary's behaviour over the command it was given: one that ignores decisions coasts
+/// in its lane; one that stops in the conflict zone brakes there for its hold time.
+fn play_behaviour(l: &mut Live, t: f64, x: &Intersection, params: VehicleParams, brake_mps2: f64) {
+    match l.behaviour {
+        Behaviour::IgnoresDecisions => {
+            l.sim.accel_mps2 = 0.0;
+            l.sim.steer_rad = l.sim.lane_keeping_steer(x);
+        }
+        Behaviour::StopsInConflictZone(hold) => {
+            let inside = rect_overlaps_square(
+                l.sim.position(),
+                l.sim.state.heading_rad,
+                params.length_m / 2.0,
+                params.width_m / 2.0,
+                x.cz_half_m,
+            );
+            if l.stopped_until_s.is_none() && inside {
+                l.stopped_until_s = Some(t + hold);
+            }
+            if l.stopped_until_s.is_some_and(|u| t < u) {
+                l.sim.accel_mps2 = -brake_mps2;
+            }
+        }
+        _ => {}
+    }
 }
 
 /// Whether a vehicle at `p` has left by the end of its route: `route_s_m` ≥ the route's
@@ -868,7 +1040,7 @@ fn held_by_signal(engine: &Engine, x: &crate::engine::Intersection, l: &Live, t:
     };
     let route = &x.routes[l.sim.route];
     l.sim.route_s_m(x) < route.cz_entry_s_m
-        && plan.aspect(route.entry_arm, t) != crate::engine::signal::Aspect::Green
+        && plan.aspect(route.entry_arm, t) != crate::engine::Aspect::Green
 }
 
 /// The vehicles that wait on an adversary this tick: the adversaries themselves, and every

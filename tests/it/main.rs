@@ -2,6 +2,7 @@
 
 mod cli;
 mod engine;
+mod layers;
 mod load;
 mod recorder;
 mod server;

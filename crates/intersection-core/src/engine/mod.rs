@@ -35,6 +35,7 @@ pub mod vehicle_model;
 pub use decision::{Decision, Fallback, Isolated, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
+pub use signal::{Aspect, SignalPlan};
 pub use snapshot::{
     reckoning_horizon_s, retention, tick_view, Retention, Silent, Snapshot, SnapshotError,
     TickView, VehicleReport,

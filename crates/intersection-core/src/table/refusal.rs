@@ -1,7 +1,7 @@
 //! Why the vehicle table refused a report, in the table's own terms: no status codes, no
-//! transport. [`super::state::Shared::accept`] returns a [`Refusal`]; the HTTP and WebSocket
-//! layers turn it into a [`super::problem::Rejection`] (RFC 9457 problem or `error` message),
-//! which is the one place that knows which HTTP status each refusal is.
+//! transport. [`super::VehicleTable::accept`] returns a [`Refusal`]; the daemon's HTTP and
+//! WebSocket layers turn it into an RFC 9457 problem or an `error` message, and their mapping
+//! of each [`RefusalKind`] to a status is the one place that knows the codes.
 //!
 //! Why: acceptance is the vehicle table's rule set (time, sequence, route, rate, capacity,
 //! ownership), the same whoever drives the table; the status codes are the protocol's.

@@ -25,7 +25,7 @@ pub(crate) fn nearest_rank(sorted: &[f64], q: f64) -> f64 {
 /// The nearest-rank quantile `q` ∈ [0, 1] of the values recorded in `h` (HDR histogram's
 /// `value_at_quantile`: the highest value of the bucket that holds rank ⌈q·n⌉); 0 when nothing
 /// was recorded.
-pub(crate) fn histogram_quantile(h: &Histogram<u64>, q: f64) -> u64 {
+pub fn histogram_quantile(h: &Histogram<u64>, q: f64) -> u64 {
     if h.is_empty() {
         0
     } else {
@@ -34,40 +34,44 @@ pub(crate) fn histogram_quantile(h: &Histogram<u64>, q: f64) -> u64 {
 }
 
 /// A sample in ascending order (`f64::total_cmp`).
-pub(crate) struct Sorted(Vec<f64>);
+pub struct Sorted(Vec<f64>);
 
 impl Sorted {
-    pub(crate) fn new(mut v: Vec<f64>) -> Sorted {
+    pub fn new(mut v: Vec<f64>) -> Sorted {
         v.sort_by(f64::total_cmp);
         Sorted(v)
     }
 
-    pub(crate) fn len(&self) -> usize {
+    pub fn len(&self) -> usize {
         self.0.len()
     }
 
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
     /// The nearest-rank quantile; `None` for an empty sample.
-    pub(crate) fn quantile(&self, q: f64) -> Option<f64> {
+    pub fn quantile(&self, q: f64) -> Option<f64> {
         (!self.0.is_empty()).then(|| nearest_rank(&self.0, q))
     }
 
     /// The mean (summed in ascending order); `None` for an empty sample.
-    pub(crate) fn mean(&self) -> Option<f64> {
+    pub fn mean(&self) -> Option<f64> {
         (!self.0.is_empty()).then(|| self.0.iter().sum::<f64>() / self.0.len() as f64)
     }
 
-    pub(crate) fn min(&self) -> Option<f64> {
+    pub fn min(&self) -> Option<f64> {
         self.0.first().copied()
     }
 
-    pub(crate) fn max(&self) -> Option<f64> {
+    pub fn max(&self) -> Option<f64> {
         self.0.last().copied()
     }
 }
 
 /// The mean of a sample and the standard error of that mean (sample standard deviation over
 /// √n); (0, None) for no sample, no error for one.
-pub(crate) fn mean_and_standard_error(v: &[f64]) -> (f64, Option<f64>) {
+pub fn mean_and_standard_error(v: &[f64]) -> (f64, Option<f64>) {
     if v.is_empty() {
         return (0.0, None);
     }

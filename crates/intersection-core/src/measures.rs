@@ -471,7 +471,7 @@ pub fn path_ttc_s(
 
 /// One vehicle in the decision zone at a tick, as the gridlock detector sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct ZoneSample {
+pub struct ZoneSample {
     /// A stable identity (the vehicle's track index).
     pub track: usize,
     pub position: Vec2,
@@ -490,7 +490,7 @@ pub(crate) struct ZoneSample {
 /// once, however long it lasts. A long queue that keeps creeping, or crossing traffic that
 /// flows while a queue waits, is not a gridlock.
 #[derive(Debug, Clone, Default)]
-pub(crate) struct GridlockDetector {
+pub struct GridlockDetector {
     /// Since when the zone has stood still, and where each vehicle stood then.
     since_s: Option<f64>,
     anchor: BTreeMap<usize, Vec2>,
@@ -538,7 +538,7 @@ impl GridlockDetector {
 /// The longest queue on any incoming lane: per lane, its vehicles before their conflict-zone
 /// entry slower than `QUEUE_SPEED_MPS`, plus the lane's vehicles waiting to enter.
 /// `lane_of_route` maps routes to incoming lanes; `vehicles` are (route, arc length, speed).
-pub(crate) fn longest_queue_veh(
+pub fn longest_queue_veh(
     x: &Intersection,
     lane_of_route: &[usize],
     vehicles: impl Iterator<Item = (usize, f64, f64)>,

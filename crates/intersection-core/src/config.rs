@@ -6,21 +6,13 @@
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::path::Path;
 
 /// The embedded default configuration, `config/default.toml`.
-pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
 
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
-    Read {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
     /// The text is not valid TOML.
     #[error("invalid TOML: {0}")]
     Syntax(String),
@@ -353,15 +345,6 @@ impl Config {
             .map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
         config.validate()?;
         Ok(config)
-    }
-
-    /// Reads, merges and validates a configuration file.
-    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Config::from_toml_str(&text)
     }
 
     /// Checks every range; the first key out of range is the error.
@@ -1029,21 +1012,6 @@ impl Config {
         }
         let text = toml::to_string(&user).map_err(|e| ConfigError::Invalid(e.to_string()))?;
         Config::from_toml_str(&text)
-    }
-
-    /// [`Config::from_toml_str_with_env`] on a file (or the embedded default alone).
-    pub fn from_file_with_env(
-        path: Option<&Path>,
-        env: impl IntoIterator<Item = (String, String)>,
-    ) -> Result<Config, ConfigError> {
-        let text = match path {
-            Some(path) => std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-                path: path.display().to_string(),
-                source,
-            })?,
-            None => String::new(),
-        };
-        Config::from_toml_str_with_env(&text, env)
     }
 }
 
