@@ -344,17 +344,7 @@ fn vehicle_view(e: EntryView<'_, Outbox>) -> VehicleView {
         report_sent_at_ms: e.latest.sent_at_ms,
         report_age_ms: e.report_age_ms,
         reports_accepted: e.reports_accepted,
-        state: ReportedState {
-            x_m: r.x_m,
-            y_m: r.y_m,
-            heading_rad: r.heading_rad,
-            speed_mps: r.speed_mps,
-            accel_mps2: r.accel_mps2,
-            steer_rad: r.steer_rad,
-            kappa: r.kappa,
-            length_m: r.length_m,
-            width_m: r.width_m,
-        },
+        state: ReportedState::of(r),
         decision,
     }
 }

@@ -517,7 +517,9 @@ pub struct VehicleView {
     pub decision: Option<DecisionMsg>,
 }
 
-/// The reported state, as sent.
+/// The reported state, as sent: the contract's `state` object of a vehicle in `GET
+/// /v1/vehicles`, the fields of the engine's [`VehicleReport`] that the vehicle itself sent (its
+/// id and route are the view's own fields; the report's age and ghost flag are the table's).
 #[derive(Debug, Clone, Serialize)]
 pub struct ReportedState {
     pub x_m: f64,
@@ -529,6 +531,22 @@ pub struct ReportedState {
     pub kappa: f64,
     pub length_m: Option<f64>,
     pub width_m: Option<f64>,
+}
+
+impl ReportedState {
+    pub fn of(r: &VehicleReport) -> ReportedState {
+        ReportedState {
+            x_m: r.x_m,
+            y_m: r.y_m,
+            heading_rad: r.heading_rad,
+            speed_mps: r.speed_mps,
+            accel_mps2: r.accel_mps2,
+            steer_rad: r.steer_rad,
+            kappa: r.kappa,
+            length_m: r.length_m,
+            width_m: r.width_m,
+        }
+    }
 }
 
 /// The answer to `POST /v1/vehicles/{id}/state[?wait=next]`.

@@ -1,7 +1,7 @@
 //! The decision engine as a specification: game properties on the paper's snapshots, limits on
 //! random snapshots, determinism, and invalid input as error values.
 
-use intersection_manager::config::{Config, GameMode};
+use intersection_manager::config::{Config, GameMode, SharedCosts};
 use intersection_manager::engine::vehicle_model::{advance, State, VehicleParams};
 use intersection_manager::engine::{
     BestResponseBudget, Engine, Fallback, Intersection, Snapshot, SnapshotError, SolveStatus,
@@ -697,4 +697,49 @@ fn committed_vehicles_yield_inside_the_zone_at_the_contested_area() {
         );
     }
     assert!(yields > 0, "no vehicle yielded inside the zone");
+}
+
+/// `game.shared_costs`: in a coalition a leader counts its follower's cost. With the paper's
+/// whole cost, the follower's efficiency term (gap / v)² falls when the leader slows, so the
+/// leader is held back; counting only the follower's safety terms lets it go faster. Without
+/// a coalition (noncooperative) the key changes nothing.
+#[test]
+fn shared_costs_decide_whether_a_leader_is_held_back_by_its_follower() {
+    let decide = |mode: GameMode, shared: SharedCosts| {
+        let mut c = Config::default();
+        c.game.mode = mode;
+        c.game.shared_costs = shared;
+        c.safety.enabled = false;
+        c.schedule.game_slots = false;
+        let mut e = Engine::new(c).unwrap();
+        let leader = report("leader");
+        let mut follower = report("follower");
+        follower.x_m = leader.x_m - 9.0;
+        let mut snap = Snapshot {
+            tick: 1,
+            vehicles: vec![leader, follower],
+        };
+        // Two seconds: long enough for the accelerations to leave the jerk limit's box.
+        for _ in 0..20 {
+            let out = e.step(&snap, &mut Unlimited).unwrap();
+            let of = |id: &str| out.decisions.iter().find(|d| d.vehicle_id == id).unwrap();
+            let (l, f) = (of("leader"), of("follower"));
+            assert_eq!(f.leader.as_deref(), Some("leader"));
+            assert!(l.player && f.player, "{l:?} {f:?}");
+            snap = drive(&e, &snap, &out);
+        }
+        (speed_of(&snap, "leader"), speed_of(&snap, "follower"))
+    };
+    let all = decide(GameMode::Grand, SharedCosts::All);
+    let safety = decide(GameMode::Grand, SharedCosts::Safety);
+    assert!(
+        safety.0 > all.0 + 1e-3,
+        "the leader's speed after 2 s: {} counting all, {} counting safety",
+        all.0,
+        safety.0
+    );
+    assert_eq!(
+        decide(GameMode::Noncooperative, SharedCosts::All),
+        decide(GameMode::Noncooperative, SharedCosts::Safety)
+    );
 }

@@ -258,6 +258,18 @@ impl std::str::FromStr for GameMode {
     }
 }
 
+/// What of another coalition member's cost a player's objective counts (`game.shared_costs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SharedCosts {
+    /// Its whole cost V^k, as in the paper.
+    All,
+    /// V^k without its efficiency term k_e·V_e: a follower's V_e = (gap / v)² falls when its
+    /// leader slows down, so counting it pays a coalition's leaders to hold their followers
+    /// back (docs/RESULTS.md, "Grand against the claim order").
+    Safety,
+}
+
 /// Which solver handles the QP subproblems.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -279,6 +291,7 @@ pub struct GameConfig {
     pub max_sqp_iterations: u32,
     pub slack_penalty: f64,
     pub qp_backend: QpBackend,
+    pub shared_costs: SharedCosts,
     pub feasibility_tolerance: f64,
     pub verification_tolerance: f64,
 }

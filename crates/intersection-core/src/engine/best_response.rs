@@ -18,7 +18,8 @@ use super::cost::{Agent, CostModel, Pred};
 use super::qp::{self, Qp, QpStatus};
 use crate::config::Config;
 
-/// The objective of a player: `self_weight·V^i + Σ weight_k·V^k` over its dependents.
+/// The objective of a player: `self_weight·V^i + Σ weight_k·V^k` over its dependents, each
+/// V^k as `game.shared_costs` counts it (`CostModel::shared_cost`).
 #[derive(Debug, Clone, Default)]
 pub struct Objective {
     pub self_weight: f64,
@@ -98,7 +99,7 @@ impl Evaluator<'_, '_> {
         preds[self.i] = self.model.predict_with_lateral(agent, u, lat, head);
         let mut j = self.objective.self_weight * self.model.cost(self.agents, preds, self.i);
         for &(k, w) in &self.objective.dependents {
-            j += w * self.model.cost(self.agents, preds, k);
+            j += w * self.model.shared_cost(self.agents, preds, k);
         }
         let cv = self.model.constraints(self.agents, preds, self.i);
         Point {

@@ -18,7 +18,7 @@
 
 use super::geometry::{wrap_angle, Intersection, VehicleClass};
 use super::vehicle_model::{advance, State, VehicleParams};
-use crate::config::Config;
+use crate::config::{Config, SharedCosts};
 
 /// Another vehicle ahead on a shared lane.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -234,6 +234,18 @@ impl<'a> CostModel<'a> {
     #[inline]
     pub fn cost(&self, agents: &[Agent], preds: &[Pred], j: usize) -> f64 {
         self.terms(agents, preds, j).total
+    }
+
+    /// What another player's objective counts of V^j (`game.shared_costs`): all of it, or all
+    /// but its efficiency term.
+    pub fn shared_cost(&self, agents: &[Agent], preds: &[Pred], j: usize) -> f64 {
+        let t = self.terms(agents, preds, j);
+        match self.config.game.shared_costs {
+            SharedCosts::All => t.total,
+            SharedCosts::Safety => {
+                t.total - agents[j].k_e * self.config.cost.efficiency_scale * t.efficiency
+            }
+        }
     }
 
     /// The nonlinear constraints of agent `j` at predicted states.
