@@ -378,6 +378,14 @@ fn runs_bar(what: &'static str) -> indicatif::ProgressBar {
     bar
 }
 
+/// Moves `bar` to `done` of `total` runs.
+fn runs_progress(bar: &indicatif::ProgressBar) -> impl Fn(usize, usize) + '_ {
+    move |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    }
+}
+
 fn threads_or_cores(threads: Option<usize>) -> usize {
     threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
@@ -510,10 +518,7 @@ fn run_campaign(args: CampaignArgs) -> Result<()> {
         base: steady.options(mode, Some(duration_s))?,
     };
     let bar = runs_bar("campaign");
-    let progress = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
+    let progress = runs_progress(&bar);
     let s = intersection_manager::sim::campaign::campaign(&cfg, &spec, &progress)?;
     bar.finish_and_clear();
     if format == Format::Json {
@@ -555,10 +560,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         base: steady.options(GameMode::Fuzzy, Some(duration_s))?,
     };
     let bar = runs_bar("compare");
-    let progress = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
+    let progress = runs_progress(&bar);
     let started = std::time::Instant::now();
     let s = intersection_manager::sim::compare::compare(&cfg, &spec, &progress)?;
     bar.finish_and_clear();
