@@ -155,7 +155,7 @@ impl<D> VehicleTable<D> {
 
     /// Checks a report against time, sequence and session, route, rate, capacity (in all and
     /// per holder) and ownership, and stores it; a new vehicle gets `new_slot()`. On refusal
-    /// nothing changes.
+    /// nothing changes but a known vehicle's rate bucket (its refill up to now).
     pub fn accept(
         &mut self,
         r: StateReport,
@@ -166,11 +166,11 @@ impl<D> VehicleTable<D> {
     ) -> Result<Accepted, Refusal> {
         self.check_time(&r, now_ms)?;
         self.map_match(&r)?;
-        if !self.entries.contains_key(&r.vehicle_id) {
+        let fresh = !self.entries.contains_key(&r.vehicle_id);
+        if fresh {
             self.check_capacity(holder)?;
         }
         let burst = f64::from(self.config.server.report_burst);
-        let fresh = !self.entries.contains_key(&r.vehicle_id);
         self.entries
             .entry(r.vehicle_id.clone())
             .or_insert_with(|| Entry {
@@ -187,13 +187,15 @@ impl<D> VehicleTable<D> {
                 decision_seq: 0,
                 slot: new_slot(),
             });
-        if let Err(refusal) = self.check_continuity(&r, owner, now_ms) {
+        // A report after the vehicle's first, in the same session, is compared with the last.
+        let continues = !fresh && !starts_session(&r, &self.entries[&r.vehicle_id].latest);
+        if let Err(refusal) = self.check_continuity(&r, owner, continues, now_ms) {
             if fresh {
                 self.entries.remove(&r.vehicle_id);
             }
             return Err(refusal);
         }
-        Ok(self.store(r, owner, holder, now_ms))
+        Ok(self.store(r, owner, holder, continues, now_ms))
     }
 
     /// The report's send time against the clock: not from the future beyond the skew
@@ -241,22 +243,21 @@ impl<D> VehicleTable<D> {
     }
 
     /// The report against the vehicle's entry (inserted if new): ownership of its socket,
-    /// sequence and send time (within a session), no change of approach before the zone, and
-    /// the rate limit (whose bucket a refusal by rate still drains).
+    /// sequence and send time and no change of approach before the zone (when it `continues`
+    /// the session), and the rate limit (a refusal by rate still refills the bucket up to now).
     fn check_continuity(
         &mut self,
         r: &StateReport,
         owner: Owner,
+        continues: bool,
         now_ms: u64,
     ) -> Result<(), Refusal> {
         let e = &self.entries[&r.vehicle_id];
-        let fresh = e.reports_accepted == 0;
         match (owner, e.socket) {
             (Owner::Socket(c), Some(b)) if c != b => return Err(taken(&r.vehicle_id)),
             (Owner::Request, Some(_)) => return Err(taken(&r.vehicle_id)),
             _ => {}
         }
-        let continues = !fresh && !starts_session(r, &e.latest);
         if continues && r.seq <= e.latest.seq {
             return Err(Refusal::StaleSeq {
                 seq: r.seq,
@@ -298,9 +299,15 @@ impl<D> VehicleTable<D> {
     /// Stores an accepted report: plausibility (a jump the vehicle could not make, or a
     /// footprint over another's) flags it for `server.implausible_hold_ms`; a plausible move
     /// away from where it was first seen proves the vehicle real.
-    fn store(&mut self, r: StateReport, owner: Owner, holder: &Holder, now_ms: u64) -> Accepted {
+    fn store(
+        &mut self,
+        r: StateReport,
+        owner: Owner,
+        holder: &Holder,
+        continues: bool,
+        now_ms: u64,
+    ) -> Accepted {
         let e = &self.entries[&r.vehicle_id];
-        let continues = e.reports_accepted > 0 && !starts_session(&r, &e.latest);
         let implausible = continues && self.jump(&e.latest, &r);
         let implausible = implausible || self.overlaps_another(&r);
         let hold_ms = u64::from(self.config.server.implausible_hold_ms);
