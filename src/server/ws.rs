@@ -250,6 +250,32 @@ fn no_pong(shared: &Shared) -> Ending {
     Some((CLOSE_POLICY, "no pong"))
 }
 
+/// How a socket ends when the server shuts down.
+const SHUTTING_DOWN: Ending = Some((CLOSE_GOING_AWAY, "server shutting down"));
+
+/// The watchdog's turn on either channel: `None` while the peer keeps answering pings;
+/// otherwise how the loop ends (no pong in time, or a ping that could not be sent).
+async fn keep_alive(peer: &mut Peer, shared: &Shared) -> Option<Ending> {
+    match peer.watch().await {
+        Ok(true) => None,
+        Ok(false) => Some(no_pong(shared)),
+        Err(g) => {
+            count_gone(shared, g);
+            Some(None)
+        }
+    }
+}
+
+/// Counts a send that did not finish within `ws_send_timeout_ms` (a peer that stopped
+/// reading); a broken connection is not counted.
+fn count_gone(shared: &Shared, g: Gone) {
+    if g == Gone::SendTimeout {
+        shared
+            .metrics
+            .count_labelled("rsu_ws_closed_total", "reason", "send_timeout");
+    }
+}
+
 /// `GET /v1/ws`.
 pub async fn vehicle_socket(
     State(shared): State<AppState>,
@@ -301,27 +327,20 @@ async fn vehicle_loop(
     let mut rx: Option<DecisionRx> = None;
     let mut errors = 0u32;
     let max_errors = shared.config.server.max_consecutive_errors;
-    let gone = |shared: &Shared, g: Gone| {
-        if g == Gone::SendTimeout {
-            shared
-                .metrics
-                .count_labelled("rsu_ws_closed_total", "reason", "send_timeout");
-        }
-    };
     let ending: Ending = 'run: {
         if let Err(g) = peer.send(welcome(&shared, "vehicle")).await {
-            gone(&shared, g);
+            count_gone(&shared, g);
             break 'run None;
         }
         loop {
             tokio::select! {
                 biased;
-                _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
-                _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
-                    Ok(true) => {}
-                    Ok(false) => break 'run no_pong(&shared),
-                    Err(g) => { gone(&shared, g); break 'run None; }
-                },
+                _ = shared.shutdown.cancelled() => break 'run SHUTTING_DOWN,
+                _ = tokio::time::sleep_until(peer.watch_deadline()) => {
+                    if let Some(ending) = keep_alive(&mut peer, &shared).await {
+                        break 'run ending;
+                    }
+                }
                 changed = next_decision(&mut rx) => {
                     if changed.is_err() {
                         // The vehicle was removed (operator or expiry).
@@ -332,7 +351,7 @@ async fn vehicle_loop(
                         .and_then(|rx| rx.borrow_and_update().as_deref().map(|d| d.to_json(now_ms())));
                     if let Some(text) = text {
                         if let Err(g) = peer.send(Message::Text(Utf8Bytes::from(text))).await {
-                            gone(&shared, g);
+                            count_gone(&shared, g);
                             break 'run None;
                         }
                         shared.metrics.count_labelled("rsu_decisions_sent_total", "transport", "ws");
@@ -344,7 +363,7 @@ async fn vehicle_loop(
                         Some(Ok(Message::Binary(_))) => {
                             let r = Rejection::new(StatusCode::BAD_REQUEST, "unsupported_frame", "send JSON text frames, not binary");
                             errors += 1;
-                            if let Err(g) = peer.send(error_message(&r, None)).await { gone(&shared, g); break 'run None; }
+                            if let Err(g) = peer.send(error_message(&r, None)).await { count_gone(&shared, g); break 'run None; }
                             if errors >= max_errors {
                                 break 'run Some((CLOSE_POLICY, "too many invalid messages"));
                             }
@@ -364,7 +383,7 @@ async fn vehicle_loop(
                         Ok(Step::Bye) => break 'run Some((CLOSE_NORMAL, "bye")),
                         Err((r, seq)) => {
                             errors += 1;
-                            if let Err(g) = peer.send(error_message(&r, seq)).await { gone(&shared, g); break 'run None; }
+                            if let Err(g) = peer.send(error_message(&r, seq)).await { count_gone(&shared, g); break 'run None; }
                             if r.status == StatusCode::UNAUTHORIZED {
                                 break 'run Some((CLOSE_POLICY, "token expired"));
                             }
@@ -510,12 +529,12 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
         loop {
             tokio::select! {
                 biased;
-                _ = shared.shutdown.cancelled() => break 'run Some((CLOSE_GOING_AWAY, "server shutting down")),
-                _ = tokio::time::sleep_until(peer.watch_deadline()) => match peer.watch().await {
-                    Ok(true) => {}
-                    Ok(false) => break 'run no_pong(&shared),
-                    Err(_) => break 'run None,
-                },
+                _ = shared.shutdown.cancelled() => break 'run SHUTTING_DOWN,
+                _ = tokio::time::sleep_until(peer.watch_deadline()) => {
+                    if let Some(ending) = keep_alive(&mut peer, &shared).await {
+                        break 'run ending;
+                    }
+                }
                 frame = frames.recv() => {
                     let sent = match frame {
                         Ok(text) => peer.send(Message::Text(text)).await,
@@ -527,8 +546,8 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
                     };
                     match sent {
                         Ok(()) => {}
-                        Err(Gone::SendTimeout) => {
-                            shared.metrics.count_labelled("rsu_ws_closed_total", "reason", "send_timeout");
+                        Err(g @ Gone::SendTimeout) => {
+                            count_gone(&shared, g);
                             let skipped = frames.len() as u64;
                             shared.metrics.count("rsu_monitor_frames_skipped_total", skipped);
                             let _ = peer.send(lagged(skipped)).await;

@@ -1,8 +1,9 @@
 //! The closed-loop simulator: vehicles drive with the single-track model at a fine sub-step,
 //! report to the engine every tick (optionally late, lost or noisy), receive its decisions
 //! (optionally late or lost) and follow the expiry rule when a decision runs out. The engine is
-//! the same `Engine` the daemon runs; the simulator plays the daemon's part of building
-//! snapshots (dead-reckoning each report to the tick instant).
+//! the same `Engine` the daemon runs, and the reports go through the same vehicle table
+//! (`table::VehicleTable`): the daemon's acceptance rules, expiry and snapshot, on the
+//! simulated clock in whole milliseconds.
 
 pub mod adversary;
 pub mod campaign;
@@ -18,11 +19,9 @@ use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::footprint::rects_overlap;
 use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
 use crate::engine::vehicle_model::{State, VehicleParams};
-use crate::engine::{
-    tick_view, Decision, Engine, Fallback, Intersection, Snapshot, TickReport, TickView, Unlimited,
-    VehicleReport,
-};
+use crate::engine::{Decision, Engine, Fallback, Intersection, TickReport, Unlimited};
 use crate::stats::{Spread, TimeSummary};
+use crate::table::{Holder, Owner, StateReport, TickInput, VehicleTable};
 use crate::traffic::{ExpiryRule, HeldDecision, SimVehicle, SplitMix64};
 use measures::{
     longest_queue_veh, path_ttc_s, relations, Collision, GridlockDetector, Mover, PairSummary,
@@ -31,6 +30,7 @@ use measures::{
 use scenario::Scenario;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// How a run is set up beyond its scenario.
@@ -169,6 +169,12 @@ pub struct SimResult {
     pub solve_ms: TimeSummary,
     pub fallbacks: u64,
     pub overrides: u64,
+    /// Reports the vehicle table accepted and refused (the daemon's acceptance rules), and of
+    /// the accepted those it flagged implausible (held as obstacles for
+    /// `server.implausible_hold_ms`).
+    pub reports_accepted: u64,
+    pub reports_refused: u64,
+    pub reports_implausible: u64,
     /// Wall-clock time of the run (s), and simulated seconds per wall second.
     pub wall_s: f64,
     pub sim_speed_x: f64,
@@ -200,8 +206,8 @@ struct Live {
     pending: VecDeque<(f64, HeldDecision)>,
     /// Recent (time, state, accel, steer), for reports with latency.
     history: VecDeque<(f64, State, f64, f64)>,
-    /// The latest report the engine has: (time it describes, report).
-    last_report: Option<(f64, VehicleReport)>,
+    /// The sequence number of its latest report.
+    seq: u64,
     stopped_until_s: Option<f64>,
     last_decision: Option<Decision>,
 }
@@ -213,6 +219,9 @@ struct Tally {
     solve_ms: Vec<f64>,
     fallbacks: u64,
     overrides: u64,
+    accepted: u64,
+    refused: u64,
+    implausible: u64,
     emergencies: u32,
     comfort: u32,
     collisions: Vec<Collision>,
@@ -318,6 +327,8 @@ struct World<'a> {
     cfg: Config,
     engine: Engine,
     x: Intersection,
+    /// Every report the engine sees goes through the daemon's table.
+    table: VehicleTable<()>,
     params: VehicleParams,
     clock: Clock,
     v_max: f64,
@@ -366,9 +377,11 @@ impl<'a> World<'a> {
                 },
             )
         });
+        let table = VehicleTable::new(Arc::new(cfg.clone()), Arc::new(x.clone()));
         Ok(World {
             scenario,
             options,
+            table,
             params: VehicleParams::from_config(&cfg.vehicle),
             clock,
             v_max: cfg.limits.speed_max_mps,
@@ -425,7 +438,7 @@ impl<'a> World<'a> {
             track: self.tracks.len() - 1,
             held: None,
             pending: VecDeque::new(),
-            last_report: None,
+            seq: 0,
             stopped_until_s: None,
             last_decision: None,
         });
@@ -477,9 +490,11 @@ impl<'a> World<'a> {
     }
 
     /// Reports: every vehicle that is not silent, and whose report is not lost, reports the
-    /// state it had `report_latency_s` ago, its position with noise.
+    /// state it had `report_latency_s` ago, its position with noise, to the vehicle table as a
+    /// vehicle with its own credential would (refusals and implausible reports are counted).
     fn report(&mut self, t: f64) {
         let o = self.options;
+        let now_ms = sim_ms(t);
         for l in self.live.iter_mut() {
             let silent = matches!(l.behaviour, Behaviour::SilentAt(ts) if t >= ts);
             if silent || self.rng.uniform(0.0, 1.0) < o.report_loss {
@@ -499,47 +514,46 @@ impl<'a> World<'a> {
             r.speed_mps = st.speed_mps;
             r.accel_mps2 = acc;
             r.steer_rad = steer;
-            l.last_report = Some((ts, r));
-        }
-    }
-
-    /// The snapshot the daemon would build at `t`: each vehicle's latest report through the
-    /// daemon's rule (`engine::tick_view`: forgotten, kept as a ghost, or dead-reckoned).
-    fn snapshot(&self, t: f64) -> Snapshot {
-        let vehicles = self
-            .live
-            .iter()
-            .filter_map(|l| {
-                let (ts, r) = l.last_report.as_ref()?;
-                let age_ms = (t - ts).max(0.0) * 1000.0;
-                match tick_view(r, age_ms, age_ms, &self.x, &self.cfg, self.v_max) {
-                    TickView::Remove => None,
-                    TickView::Ghost(v) | TickView::Live(v) => Some(v),
+            l.seq += 1;
+            let report = StateReport {
+                vehicle_id: l.sim.id.clone(),
+                session: None,
+                seq: l.seq,
+                sent_at_ms: sim_ms(ts),
+                report: r,
+            };
+            let holder = Holder::Credential(l.sim.id.clone());
+            match self
+                .table
+                .accept(report, Owner::Request, &holder, now_ms, || ())
+            {
+                Ok(a) => {
+                    self.tally.accepted += 1;
+                    self.tally.implausible += u64::from(a.implausible);
                 }
-            })
-            .collect();
-        Snapshot {
-            tick: self.tally.ticks,
-            vehicles,
+                Err(_) => self.tally.refused += 1,
+            }
         }
     }
 
-    /// The engine's tick on [`World::snapshot`], recorded if a recorder is given, its counts
-    /// tallied. Returns the decisions.
+    /// The engine's tick on the table's snapshot at `t` (the daemon's rule: each vehicle
+    /// forgotten, kept as a ghost, or dead-reckoned), recorded if a recorder is given, its
+    /// counts tallied. Returns the decisions the table publishes (those of vehicles it still
+    /// knows).
     fn decide(&mut self, t: f64, recorder: Option<&crate::recorder::Recorder>) -> Vec<Decision> {
-        let snapshot = self.snapshot(t);
+        let TickInput { snapshot, refs, .. } = self.table.snapshot(self.tally.ticks, sim_ms(t));
         let start = Instant::now();
         let out = self
             .engine
             .step(&snapshot, &mut Unlimited)
-            .expect("the simulator builds valid snapshots");
+            .expect("the vehicle table builds valid snapshots");
         self.tally
             .solve_ms
             .push(start.elapsed().as_secs_f64() * 1e3);
         if let Some(rec) = recorder {
             rec.tick(crate::recorder::TickEntry {
                 tick: snapshot.tick,
-                at_ms: (t * 1000.0).round() as u64,
+                at_ms: sim_ms(t),
                 mode_request: None,
                 mode: self.engine.mode(),
                 solve_ms: start.elapsed().as_secs_f64() * 1e3,
@@ -549,7 +563,12 @@ impl<'a> World<'a> {
             });
         }
         self.tally.count(&out.report);
-        out.decisions
+        let mut published = Vec::with_capacity(out.decisions.len());
+        self.table
+            .publish(&out.decisions, &snapshot, &refs, |d, _, _, _| {
+                published.push(d.clone())
+            });
+        published
     }
 
     /// Decisions reach their vehicles `decision_latency_s` after the tick unless lost or the
@@ -677,13 +696,15 @@ impl<'a> World<'a> {
         longest_queue_veh(&self.x, &self.lane_of_route, on_lanes, &waiting)
     }
 
-    /// Vehicles past the end of their route leave the world; their tracks keep the time.
+    /// Vehicles past the end of their route leave the world and the table (as a vehicle
+    /// that says `bye`); their tracks keep the time.
     fn leave(&mut self, t_next: f64) {
-        let (x, tracks) = (&self.x, &mut self.tracks);
+        let (x, tracks, table) = (&self.x, &mut self.tracks, &mut self.table);
         self.live.retain(|l| {
             let gone = past_route_end(&x.routes[l.sim.route].path, l.sim.position());
             if gone {
                 tracks[l.track].exit_s = Some(t_next);
+                table.remove(&l.sim.id);
             }
             !gone
         });
@@ -714,6 +735,11 @@ impl<'a> World<'a> {
         r.trajectory = self.trajectory;
         r
     }
+}
+
+/// Simulated time `t_s` on the table's millisecond clock.
+fn sim_ms(t_s: f64) -> u64 {
+    (t_s.max(0.0) * 1000.0).round() as u64
 }
 
 /// A standard normal draw (Box–Muller) for position noise.
@@ -1024,6 +1050,9 @@ fn finish(
         solve_ms: TimeSummary::of(&tally.solve_ms),
         fallbacks: tally.fallbacks,
         overrides: tally.overrides,
+        reports_accepted: tally.accepted,
+        reports_refused: tally.refused,
+        reports_implausible: tally.implausible,
         wall_s: 0.0,
         sim_speed_x: 0.0,
         trajectory: Vec::new(),

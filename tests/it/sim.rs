@@ -292,6 +292,35 @@ fn lossy_late_noisy_links_stay_safe() {
     }
 }
 
+/// The simulator's reports go through the daemon's vehicle table: honest vehicles over a lossy,
+/// late, noisy link at a demand that builds queues are never refused nor flagged implausible
+/// (a false alarm would hold an honest vehicle as an obstacle).
+#[test]
+fn honest_vehicles_pass_the_daemons_acceptance_rules() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let mut accepted = 0;
+    for seed in 0..3 {
+        let sc = build("random", &x, Some(600.0), seed).unwrap();
+        let options = SimOptions {
+            seed,
+            duration_s: Some(40.0),
+            ..Default::default()
+        }
+        .with_lossy_link();
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        assert_eq!(r.reports_refused, 0, "seed {seed}: refused reports");
+        assert_eq!(r.reports_implausible, 0, "seed {seed}: implausible reports");
+        assert!(
+            r.reports_accepted > 0,
+            "seed {seed}: no report reached the table"
+        );
+        accepted += r.reports_accepted;
+    }
+    // Three runs of 400 ticks with a dozen vehicles or more in the zone.
+    assert!(accepted > 5_000, "only {accepted} reports accepted");
+}
+
 /// Throughput counts only the vehicles that left after the warm-up, per hour of the measured
 /// time; delays only those that arrived after it.
 #[test]
