@@ -121,3 +121,73 @@ fn the_cores_sources_read_no_clock_file_or_environment() {
     }
     assert!(found.is_empty(), "{found:#?}");
 }
+
+/// Keywords that start a public item (fields are named with their units; the configuration's
+/// keys are documented in `config/default.toml`, the outputs' fields in `docs/OUTPUTS.md`).
+const ITEM_KEYWORDS: [&str; 9] = [
+    "fn ",
+    "const fn ",
+    "struct ",
+    "enum ",
+    "trait ",
+    "const ",
+    "static ",
+    "type ",
+    "mod ",
+];
+
+/// Whether the item on line `i` has a doc comment above it (past its attributes).
+fn documented(lines: &[&str], i: usize) -> bool {
+    let mut j = i;
+    let mut in_attribute = false;
+    while j > 0 {
+        j -= 1;
+        let l = lines[j].trim();
+        if l.starts_with("///") {
+            return true;
+        }
+        if l.starts_with("#[") {
+            in_attribute = false;
+            continue;
+        }
+        // The inside of an attribute written over several lines, read from its end up.
+        if l.ends_with(")]") || (in_attribute && !l.is_empty()) {
+            in_attribute = true;
+            continue;
+        }
+        return false;
+    }
+    false
+}
+
+/// The core's public API is documented: every public function, type, trait, constant and
+/// module of `crates/intersection-core` has a doc comment (a module file opens with `//!`).
+#[test]
+fn every_public_item_of_the_core_is_documented() {
+    let mut files = Vec::new();
+    rust_files(&root().join("crates/intersection-core/src"), &mut files);
+    let (mut checked, mut missing) = (0, Vec::new());
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        if !text.trim_start().starts_with("//!") {
+            missing.push(format!("{}: no module doc", f.display()));
+        }
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let Some(rest) = line.trim_start().strip_prefix("pub ") else {
+                continue;
+            };
+            // `pub mod x;` is documented by its file's `//!`, checked above.
+            let declares_file = rest.starts_with("mod ") && rest.trim_end().ends_with(';');
+            if !ITEM_KEYWORDS.iter().any(|k| rest.starts_with(k)) || declares_file {
+                continue;
+            }
+            checked += 1;
+            if !documented(&lines, i) {
+                missing.push(format!("{}:{}: {}", f.display(), i + 1, line.trim()));
+            }
+        }
+    }
+    assert!(checked > 300, "only {checked} public items found");
+    assert!(missing.is_empty(), "undocumented: {missing:#?}");
+}

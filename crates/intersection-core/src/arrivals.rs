@@ -72,6 +72,7 @@ pub struct ArrivalStream {
 }
 
 impl ArrivalStream {
+    /// The stream of `traffic`'s seeded arrivals on every incoming lane of `x`, none arrived yet.
     pub fn new(x: &Intersection, traffic: RandomTraffic) -> ArrivalStream {
         let lane_of = incoming_lanes(x);
         let n = lane_of.iter().max().map_or(0, |m| m + 1);

@@ -102,8 +102,11 @@ pub struct IntersectionConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Movement {
+    /// A left turn (crosses the opposing straight traffic).
     Left,
+    /// Straight through.
     Straight,
+    /// A right turn.
     Right,
 }
 
@@ -662,9 +665,11 @@ fn merge(base: &mut toml::Table, user: toml::Table, prefix: &str) -> Result<(), 
 pub struct Secret(pub String);
 
 impl Secret {
+    /// No credential is set.
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
+    /// The credential's text, for the one place that checks it.
     pub fn expose(&self) -> &str {
         &self.0
     }
@@ -734,6 +739,7 @@ impl ServerConfig {
         self.tick_budget_ms.min(tick.period_ms)
     }
 
+    /// `server.listen` as a socket address (a key error if it is not one).
     pub fn listen_addr(&self) -> Result<std::net::SocketAddr, ConfigError> {
         self.listen.parse().map_err(|_| ConfigError::OutOfRange {
             key: "server.listen",

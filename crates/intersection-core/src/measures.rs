@@ -216,6 +216,7 @@ impl VehicleTrack {
         self.exit_s.is_none_or(|e| e >= t_s)
     }
 
+    /// The vehicle's row of the result at `now_s` (its delay against free flow at `v_max_mps`).
     pub fn summary(&self, x: &Intersection, now_s: f64, v_max_mps: f64) -> VehicleSummary {
         let n = self.n.max(1) as f64;
         let end = self.exit_s.unwrap_or(now_s);
@@ -310,6 +311,7 @@ fn min_opt(m: Option<f64>, v: Option<f64>) -> Option<f64> {
 }
 
 impl PairTrack {
+    /// The track of vehicles `a` and `b` (their track indices), related by `relations`.
     pub fn new(a: usize, b: usize, relations: Vec<Relation>) -> Self {
         let n = relations.len();
         PairTrack {
@@ -326,6 +328,7 @@ impl PairTrack {
         }
     }
 
+    /// How the pair relates, for the outputs: `cross`, `confluence` or `following`.
     pub fn kind(&self) -> &'static str {
         match self.relations.first() {
             Some(Relation::Point {
@@ -384,6 +387,7 @@ impl PairTrack {
         self.min_ttc_measured_s.is_some_and(|t| t < CONFLICT_TTC_S)
     }
 
+    /// The smallest post-encroachment time over the pair's conflict areas, once both have passed one.
     pub fn pet_s(&self) -> Option<f64> {
         self.passed
             .iter()

@@ -37,15 +37,18 @@ pub fn histogram_quantile(h: &Histogram<u64>, q: f64) -> u64 {
 pub struct Sorted(Vec<f64>);
 
 impl Sorted {
+    /// The samples, sorted by `f64::total_cmp`.
     pub fn new(mut v: Vec<f64>) -> Sorted {
         v.sort_by(f64::total_cmp);
         Sorted(v)
     }
 
+    /// How many samples.
     pub fn len(&self) -> usize {
         self.0.len()
     }
 
+    /// No samples.
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
@@ -60,10 +63,12 @@ impl Sorted {
         (!self.0.is_empty()).then(|| self.0.iter().sum::<f64>() / self.0.len() as f64)
     }
 
+    /// The smallest sample.
     pub fn min(&self) -> Option<f64> {
         self.0.first().copied()
     }
 
+    /// The largest sample.
     pub fn max(&self) -> Option<f64> {
         self.0.last().copied()
     }
@@ -95,6 +100,7 @@ pub struct TimeSummary {
 }
 
 impl TimeSummary {
+    /// The summary of `samples` (zeros when there are none).
     pub fn of(samples: &[f64]) -> TimeSummary {
         let s = Sorted::new(samples.to_vec());
         TimeSummary {
@@ -118,6 +124,7 @@ pub struct Spread {
 }
 
 impl Spread {
+    /// The spread of `v` (zeros when it is empty).
     pub fn of(v: Vec<f64>) -> Spread {
         let s = Sorted::new(v);
         Spread {
@@ -142,6 +149,7 @@ pub struct LowQuantiles {
 }
 
 impl LowQuantiles {
+    /// The low quantiles of `v`, if it has a sample.
     pub fn of(v: Vec<f64>) -> Option<LowQuantiles> {
         let s = Sorted::new(v);
         Some(LowQuantiles {

@@ -78,6 +78,7 @@ pub struct Verification {
 }
 
 impl Verification {
+    /// Every check held: individual and collective rationality and superadditivity.
     pub fn passed(&self) -> bool {
         self.individual_failures.is_empty() && self.collective_ok && self.superadditive
     }

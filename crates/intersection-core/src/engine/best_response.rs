@@ -40,6 +40,7 @@ pub struct Violation {
 }
 
 impl Violation {
+    /// The total violation over the four kinds.
     pub fn sum(&self) -> f64 {
         self.speed + self.ttc + self.lateral + self.heading
     }

@@ -108,6 +108,7 @@ pub struct CostModel<'a> {
 }
 
 impl<'a> CostModel<'a> {
+    /// The cost model of `config`'s weights on `intersection`.
     pub fn new(config: &'a Config, intersection: &'a Intersection) -> Self {
         CostModel {
             config,

@@ -23,6 +23,7 @@ pub enum Fallback {
 }
 
 impl Fallback {
+    /// The name on the wire and in the outputs.
     pub fn as_str(self) -> &'static str {
         match self {
             Fallback::None => "none",

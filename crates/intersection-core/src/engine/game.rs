@@ -79,6 +79,7 @@ pub struct SolveStats {
 }
 
 impl SolveStats {
+    /// Adds another solve's counts to these.
     pub fn add(&mut self, o: &SolveStats) {
         self.sweeps += o.sweeps;
         self.best_responses += o.best_responses;

@@ -30,6 +30,7 @@ pub struct Rates {
 }
 
 impl Rates {
+    /// The schedule's comfortable rates and the speed limit of `config`.
     pub fn from_config(config: &Config) -> Rates {
         Rates {
             accel_mps2: config.schedule.comfort_accel_mps2,

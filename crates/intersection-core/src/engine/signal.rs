@@ -23,8 +23,11 @@ use crate::config::{Config, ConfigError, SignalConfig};
 /// What an approach's light shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Aspect {
+    /// Go.
     Green,
+    /// Stop if the stop line can still be reached at the comfortable braking rate; go otherwise.
     Yellow,
+    /// Stop at the line.
     Red,
 }
 

@@ -169,8 +169,10 @@ pub struct Snapshot {
 /// Why a snapshot was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SnapshotError {
+    /// An id that is empty, too long or has a character outside `[A-Za-z0-9_.-]`.
     #[error("vehicle id {id:?} is invalid: {reason}")]
     InvalidId { id: String, reason: &'static str },
+    /// A number that is not finite or outside its physical range (`ranges`).
     #[error("vehicle {id}: field `{field}` = {value}: {reason}")]
     InvalidField {
         id: String,
@@ -178,10 +180,13 @@ pub enum SnapshotError {
         value: String,
         reason: &'static str,
     },
+    /// A route the layout does not have.
     #[error("vehicle {id}: unknown route `{route}`")]
     UnknownRoute { id: String, route: String },
+    /// Two vehicles with one id.
     #[error("vehicle {id} appears twice")]
     DuplicateId { id: String },
+    /// More vehicles than `tick.max_vehicles`.
     #[error("{count} vehicles in one snapshot; at most {max}")]
     TooManyVehicles { count: usize, max: usize },
 }
@@ -213,12 +218,19 @@ pub fn check_vehicle_id(id: &str) -> Result<(), SnapshotError> {
 pub mod ranges {
     /// Positions further than this from the centre are not at this intersection.
     pub const POSITION_ABS_MAX_M: f64 = 10_000.0;
+    /// Headings are wrapped; beyond this the number is garbage, not an angle.
     pub const HEADING_ABS_MAX_RAD: f64 = 100.0;
+    /// No road vehicle here is faster (252 km/h); the speed is never negative.
     pub const SPEED_MAX_MPS: f64 = 70.0;
+    /// About 2 g, either way.
     pub const ACCEL_ABS_MAX_MPS2: f64 = 20.0;
+    /// Front-wheel angle, either way (about 69°).
     pub const STEER_ABS_MAX_RAD: f64 = 1.2;
+    /// Reported vehicle length: (shortest, longest).
     pub const LENGTH_M: (f64, f64) = (1.0, 30.0);
+    /// Reported vehicle width: (narrowest, widest).
     pub const WIDTH_M: (f64, f64) = (0.5, 4.0);
+    /// A report older than a day is not a report of now.
     pub const AGE_MAX_MS: f64 = 86_400_000.0;
 }
 

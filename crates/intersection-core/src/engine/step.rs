@@ -108,10 +108,12 @@ impl Engine {
         self.signal.as_ref()
     }
 
+    /// The configuration the engine was built from (with the mode in force).
     pub fn config(&self) -> &Config {
         &self.config
     }
 
+    /// The layout it decides for: routes, conflict areas, zones.
     pub fn intersection(&self) -> &Intersection {
         &self.intersection
     }

@@ -43,6 +43,7 @@ impl VehicleParams {
         }
     }
 
+    /// The distance between the axles (l_f + l_r).
     pub fn wheelbase_m(&self) -> f64 {
         self.front_axle_m + self.rear_axle_m
     }
@@ -70,6 +71,7 @@ pub struct State {
 }
 
 impl State {
+    /// The centre of gravity.
     pub fn position(&self) -> Vec2 {
         Vec2::new(self.x_m, self.y_m)
     }

@@ -52,7 +52,9 @@ pub enum Owner {
 /// known (a transport driven without its accept loop).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Holder {
+    /// A vehicle credential, by the vehicle id it names.
     Credential(String),
+    /// Any other caller, by its peer address.
     Peer(Option<IpAddr>),
 }
 
@@ -137,6 +139,7 @@ const SPEED_TOLERANCE_MPS: f64 = 1.0;
 const OVERLAP_SHRINK: f64 = 0.8;
 
 impl<D> VehicleTable<D> {
+    /// An empty table for `intersection`, with the limits of `config`.
     pub fn new(config: Arc<Config>, intersection: Arc<Intersection>) -> VehicleTable<D> {
         VehicleTable {
             config,
@@ -145,10 +148,12 @@ impl<D> VehicleTable<D> {
         }
     }
 
+    /// How many vehicles it knows.
     pub fn len(&self) -> usize {
         self.entries.len()
     }
 
+    /// It knows no vehicle.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }

@@ -91,6 +91,7 @@ impl Refusal {
         }
     }
 
+    /// What kind of refusal this is (the transports map a kind to a status).
     pub fn kind(&self) -> RefusalKind {
         match self {
             Refusal::FromFuture { .. }

@@ -27,6 +27,7 @@ pub enum VehicleClass {
 }
 
 impl VehicleClass {
+    /// The name on the wire and in the outputs (`RV`, `PV`, `OV`).
     pub fn as_str(self) -> &'static str {
         match self {
             VehicleClass::RV => "RV",

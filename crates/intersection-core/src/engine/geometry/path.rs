@@ -14,6 +14,7 @@ pub struct Vec2 {
 }
 
 impl Vec2 {
+    /// The point (or vector) (x, y), in metres.
     pub const fn new(x: f64, y: f64) -> Vec2 {
         Vec2 { x, y }
     }
@@ -22,15 +23,19 @@ impl Vec2 {
         let (s, c) = h.sin_cos();
         Vec2 { x: c, y: s }
     }
+    /// `self + o`.
     pub fn plus(self, o: Vec2) -> Vec2 {
         Vec2::new(self.x + o.x, self.y + o.y)
     }
+    /// `self − o`.
     pub fn minus(self, o: Vec2) -> Vec2 {
         Vec2::new(self.x - o.x, self.y - o.y)
     }
+    /// `k · self`.
     pub fn scale(self, k: f64) -> Vec2 {
         Vec2::new(self.x * k, self.y * k)
     }
+    /// The dot product.
     pub fn dot(self, o: Vec2) -> f64 {
         self.x * o.x + self.y * o.y
     }
@@ -38,9 +43,11 @@ impl Vec2 {
     pub fn cross(self, o: Vec2) -> f64 {
         self.x * o.y - self.y * o.x
     }
+    /// The length.
     pub fn norm(self) -> f64 {
         self.x.hypot(self.y)
     }
+    /// The distance to `o`.
     pub fn dist(self, o: Vec2) -> f64 {
         self.minus(o).norm()
     }
@@ -48,6 +55,7 @@ impl Vec2 {
     pub fn left(self) -> Vec2 {
         Vec2::new(-self.y, self.x)
     }
+    /// The direction (rad, from +x, counter-clockwise).
     pub fn angle(self) -> f64 {
         self.y.atan2(self.x)
     }
@@ -98,6 +106,7 @@ pub struct Projection {
 }
 
 impl Segment {
+    /// The segment's length along the path.
     pub fn length_m(&self) -> f64 {
         match *self {
             Segment::Line { length_m, .. } => length_m,
@@ -239,16 +248,19 @@ impl Path {
         (k, s - self.offsets_m[k])
     }
 
+    /// The point at arc length `s` (beyond either end, its first or last segment extrapolated).
     pub fn point_at(&self, s: f64) -> Vec2 {
         let (k, t) = self.locate(s);
         self.segments[k].point_at(t)
     }
 
+    /// The path's heading at arc length `s` (rad).
     pub fn heading_at(&self, s: f64) -> f64 {
         let (k, t) = self.locate(s);
         self.segments[k].heading_at(t)
     }
 
+    /// The path's curvature at arc length `s` (1/m, positive counter-clockwise).
     pub fn curvature_at(&self, s: f64) -> f64 {
         let (k, _) = self.locate(s);
         self.segments[k].curvature_per_m()

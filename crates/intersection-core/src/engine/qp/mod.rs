@@ -75,6 +75,7 @@ impl Qp {
 /// How a QP solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QpStatus {
+    /// Converged to the optimum within the solver's tolerances.
     Solved,
     /// Stopped at the iteration limit; the iterate is feasible but may not be optimal.
     IterationLimit,
