@@ -16,7 +16,7 @@ use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
-use serde_json::{json, Value};
+use serde_json::Value;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -133,17 +133,13 @@ pub async fn post_state(
             .count_labelled("rsu_decisions_sent_total", "transport", "http");
     }
     let now = now_ms();
-    let mut answer = serde_json::to_value(StateAnswer {
+    Ok(Json(StateAnswer {
         vehicle_id: id,
         report_seq: accepted.seq,
         implausible: accepted.implausible,
-        decision: None,
+        decision: decision.map(|d| d.sent_at(now)),
     })
-    .unwrap_or_default();
-    if let Some(d) = decision {
-        answer["decision"] = serde_json::from_str(&d.to_json(now)).unwrap_or(Value::Null);
-    }
-    Ok(Json(answer).into_response())
+    .into_response())
 }
 
 fn shutting_down() -> Rejection {
@@ -161,7 +157,11 @@ pub async fn list_vehicles(
 ) -> Result<Response, Rejection> {
     auth::vehicle(&shared.config.server, &headers)?;
     let vehicles = shared.vehicles();
-    Ok(Json(json!({ "server_time_ms": now_ms(), "vehicles": vehicles })).into_response())
+    Ok(Json(wire::VehicleList {
+        server_time_ms: now_ms(),
+        vehicles,
+    })
+    .into_response())
 }
 
 /// `GET /v1/vehicles/{id}`.
@@ -211,35 +211,37 @@ pub async fn status(State(shared): State<AppState>) -> Response {
     let s = shared.status();
     let cfg = &shared.config;
     let (mode, requested) = shared.mode();
-    let solve = summary(&s.solve_ms);
-    let tick = summary(&s.tick_ms);
-    Json(json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "protocol": wire::PROTOCOL,
-        "uptime_s": shared.started.elapsed().as_secs_f64(),
-        "server_time_ms": now_ms(),
-        "tick_period_ms": cfg.tick.period_ms,
-        "tick_rate_hz": 1000.0 / f64::from(cfg.tick.period_ms),
-        "ticks_run": s.ticks_run,
-        "overruns": s.overruns,
-        "ticks_skipped": s.skipped,
-        "tick_errors": s.errors,
-        "isolated_vehicles": s.isolated,
-        "budget_exhausted": s.budget_exhausted,
-        "mode": mode,
-        "mode_requested": requested,
-        "vehicles": shared.vehicle_count(),
-        "vehicles_per_class": {"RV": s.class_counts[0], "PV": s.class_counts[1], "OV": s.class_counts[2]},
-        "vehicles_stale": s.stale,
-        "solve_ms": {"p50": solve.p50, "p99": solve.p99, "max": solve.max},
-        "tick_ms": {"p50": tick.p50, "p99": tick.p99, "max": tick.max},
-        "fallbacks": {
-            "p_zero": s.fallbacks_p_zero,
-            "noncooperative": s.fallbacks_noncooperative,
-            "safe_stop": s.fallbacks_safe_stop,
+    Json(wire::Status {
+        version: env!("CARGO_PKG_VERSION"),
+        protocol: wire::PROTOCOL,
+        uptime_s: shared.started.elapsed().as_secs_f64(),
+        server_time_ms: now_ms(),
+        tick_period_ms: cfg.tick.period_ms,
+        tick_rate_hz: 1000.0 / f64::from(cfg.tick.period_ms),
+        ticks_run: s.ticks_run,
+        overruns: s.overruns,
+        ticks_skipped: s.skipped,
+        tick_errors: s.errors,
+        isolated_vehicles: s.isolated,
+        budget_exhausted: s.budget_exhausted,
+        mode,
+        mode_requested: requested,
+        vehicles: shared.vehicle_count(),
+        vehicles_per_class: wire::PerClass {
+            RV: s.class_counts[0],
+            PV: s.class_counts[1],
+            OV: s.class_counts[2],
         },
-        "ready": shared.ready().is_ok(),
-    }))
+        vehicles_stale: s.stale,
+        solve_ms: wire::Quantiles::of(&summary(&s.solve_ms)),
+        tick_ms: wire::Quantiles::of(&summary(&s.tick_ms)),
+        fallbacks: wire::FallbackCounts {
+            p_zero: s.fallbacks_p_zero,
+            noncooperative: s.fallbacks_noncooperative,
+            safe_stop: s.fallbacks_safe_stop,
+        },
+        ready: shared.ready().is_ok(),
+    })
     .into_response()
 }
 
@@ -267,10 +269,12 @@ pub async fn put_mode(
     let (previous, _) = shared.mode();
     shared.request_mode(mode);
     tracing::info!(%previous, requested = %mode, "mode change requested");
-    Ok(
-        Json(json!({ "mode": mode, "previous": previous, "effective": "next_tick" }))
-            .into_response(),
-    )
+    Ok(Json(wire::ModeAnswer {
+        mode,
+        previous,
+        effective: "next_tick",
+    })
+    .into_response())
 }
 
 /// `GET /metrics`.
@@ -307,16 +311,23 @@ pub async fn dashboard() -> Response {
 
 /// `GET /healthz`: the process answers.
 pub async fn healthz() -> Response {
-    Json(json!({ "status": "ok" })).into_response()
+    Json(wire::Health { status: "ok" }).into_response()
 }
 
 /// `GET /readyz`: the tick loop runs and is on time.
 pub async fn readyz(State(shared): State<AppState>) -> Response {
     match shared.ready() {
-        Ok(()) => Json(json!({ "ready": true })).into_response(),
+        Ok(()) => Json(wire::Readiness {
+            ready: true,
+            reason: None,
+        })
+        .into_response(),
         Err(reason) => (
             StatusCode::SERVICE_UNAVAILABLE,
-            Json(json!({ "ready": false, "reason": reason })),
+            Json(wire::Readiness {
+                ready: false,
+                reason: Some(reason),
+            }),
         )
             .into_response(),
     }

@@ -101,7 +101,7 @@ impl Shared {
         intersection: Intersection,
         shutdown: CancellationToken,
     ) -> Arc<Shared> {
-        let intersection_json = serde_json::to_string(&intersection).unwrap_or_default();
+        let intersection_json = super::wire::intersection_json(&intersection);
         let (config, intersection) = (Arc::new(config), Arc::new(intersection));
         let (monitor_tx, _) =
             broadcast::channel(config.server.monitor_queue_frames.max(1) as usize);

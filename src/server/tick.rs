@@ -270,9 +270,9 @@ fn broadcast_frame(
         report: output.as_ref().ok().map(|out| &out.report),
         error: output.as_ref().err().cloned(),
     };
-    if let Ok(text) = serde_json::to_string(&frame) {
-        let _ = shared.monitor_tx.send(Utf8Bytes::from(text));
-    }
+    let _ = shared
+        .monitor_tx
+        .send(Utf8Bytes::from(super::wire::text(&frame)));
 }
 
 /// Status and metrics of a finished tick.

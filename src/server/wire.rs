@@ -9,6 +9,7 @@ use super::problem::Rejection;
 use crate::config::{GameMode, Movement};
 use crate::engine::snapshot::{check_vehicle_id, SnapshotError};
 use crate::engine::{Decision, Intersection, Snapshot, TickReport, VehicleReport};
+use crate::stats::TimeSummary;
 use serde::Serialize;
 use serde_json::{Map, Value};
 
@@ -416,11 +417,15 @@ impl DecisionMsg {
         }
     }
 
+    /// The message as sent at `now_ms` (`server_time_ms`).
+    pub fn sent_at(mut self, now_ms: u64) -> DecisionMsg {
+        self.server_time_ms = now_ms;
+        self
+    }
+
     /// The JSON text with `server_time_ms` set to `now_ms`.
     pub fn to_json(&self, now_ms: u64) -> String {
-        let mut m = self.clone();
-        m.server_time_ms = now_ms;
-        serde_json::to_string(&m).unwrap_or_default()
+        text(&self.clone().sent_at(now_ms))
     }
 }
 
@@ -556,4 +561,105 @@ pub struct StateAnswer {
     pub report_seq: u64,
     pub implausible: bool,
     pub decision: Option<DecisionMsg>,
+}
+
+/// The answer to `GET /v1/vehicles`.
+#[derive(Serialize)]
+pub struct VehicleList {
+    pub server_time_ms: u64,
+    pub vehicles: Vec<VehicleView>,
+}
+
+/// Three quantiles of a time series in `GET /v1/status` (ms).
+#[derive(Serialize)]
+pub struct Quantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Quantiles {
+    pub fn of(s: &TimeSummary) -> Quantiles {
+        Quantiles {
+            p50: s.p50,
+            p99: s.p99,
+            max: s.max,
+        }
+    }
+}
+
+/// Vehicles in the last tick by class (`GET /v1/status`).
+#[derive(Serialize)]
+#[allow(non_snake_case)] // the contract's keys are the classes' names
+pub struct PerClass {
+    pub RV: u32,
+    pub PV: u32,
+    pub OV: u32,
+}
+
+/// Decisions that were not the mode's own solution, by fallback, since the start.
+#[derive(Serialize)]
+pub struct FallbackCounts {
+    pub p_zero: u64,
+    pub noncooperative: u64,
+    pub safe_stop: u64,
+}
+
+/// The answer to `GET /v1/status`.
+#[derive(Serialize)]
+pub struct Status {
+    pub version: &'static str,
+    pub protocol: &'static str,
+    pub uptime_s: f64,
+    pub server_time_ms: u64,
+    pub tick_period_ms: u32,
+    pub tick_rate_hz: f64,
+    pub ticks_run: u64,
+    pub overruns: u64,
+    pub ticks_skipped: u64,
+    pub tick_errors: u64,
+    pub isolated_vehicles: u64,
+    pub budget_exhausted: u64,
+    pub mode: GameMode,
+    pub mode_requested: Option<GameMode>,
+    pub vehicles: usize,
+    pub vehicles_per_class: PerClass,
+    pub vehicles_stale: u32,
+    pub solve_ms: Quantiles,
+    pub tick_ms: Quantiles,
+    pub fallbacks: FallbackCounts,
+    pub ready: bool,
+}
+
+/// The answer to `PUT /v1/mode`.
+#[derive(Serialize)]
+pub struct ModeAnswer {
+    pub mode: GameMode,
+    pub previous: GameMode,
+    /// When the new mode takes effect: always `next_tick`.
+    pub effective: &'static str,
+}
+
+/// The answer to `GET /healthz`.
+#[derive(Serialize)]
+pub struct Health {
+    pub status: &'static str,
+}
+
+/// The answer to `GET /readyz`.
+#[derive(Serialize)]
+pub struct Readiness {
+    pub ready: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// `GET /v1/intersection`: the layout as the engine holds it, serialised once at start.
+pub fn intersection_json(x: &Intersection) -> String {
+    serde_json::to_string(x).unwrap_or_default()
+}
+
+/// A message's JSON text (a socket frame).
+pub fn text<T: Serialize>(msg: &T) -> String {
+    serde_json::to_string(msg).unwrap_or_default()
 }

@@ -65,15 +65,11 @@ fn welcome(shared: &Shared, channel: &'static str) -> Message {
         mode: shared.mode().0,
         max_frame_bytes: cfg.server.max_frame_bytes,
     };
-    Message::Text(Utf8Bytes::from(
-        serde_json::to_string(&w).unwrap_or_default(),
-    ))
+    Message::Text(Utf8Bytes::from(wire::text(&w)))
 }
 
 fn error_message(r: &Rejection, seq: Option<u64>) -> Message {
-    Message::Text(Utf8Bytes::from(
-        serde_json::to_string(&ErrorMsg::of(r, seq)).unwrap_or_default(),
-    ))
+    Message::Text(Utf8Bytes::from(wire::text(&ErrorMsg::of(r, seq))))
 }
 
 fn limits(upgrade: WebSocketUpgrade, shared: &Shared) -> WebSocketUpgrade {
