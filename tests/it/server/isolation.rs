@@ -22,8 +22,11 @@ async fn an_out_of_bounds_vehicle_is_isolated_and_the_others_are_decided() {
         } else {
             (-30.0, 99.99, 1.2, 10.0)
         };
+        // Sent 50 ms ago: a report sent in the tick's own millisecond is not moved by dead
+        // reckoning at all, and 99.99 rad is in bounds; 50 ms of it turns the spinning one
+        // past ±100 rad whenever the tick comes.
         json!({
-            "seq": seq, "sent_at_ms": now_ms(), "x_m": x, "y_m": -2.0,
+            "seq": seq, "sent_at_ms": now_ms() - 50, "x_m": x, "y_m": -2.0,
             "heading_rad": heading, "speed_mps": speed, "accel_mps2": 0.0,
             "steer_rad": steer, "route": "M1-inside-left",
         })
