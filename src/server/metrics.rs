@@ -92,7 +92,7 @@ impl Metrics {
             describe_counter!("rsu_solver_qp_solves_total", "QP subproblems solved");
             describe_counter!(
                 "rsu_overrides_total",
-                "safety supervisor overrides by rule (yield, gap, following, emergency)"
+                "safety supervisor overrides by rule (yield, yield_in_zone, gap, ttc, following, emergency)"
             );
             describe_counter!(
                 "rsu_overridden_decisions_total",

@@ -344,7 +344,9 @@ fn record(
         let sup = &r.safety;
         for (rule, n) in [
             ("yield", sup.yields),
+            ("yield_in_zone", sup.in_zone_yields),
             ("gap", sup.gaps),
+            ("ttc", sup.ttc),
             ("following", sup.following),
             ("emergency", sup.emergencies),
         ] {

@@ -30,6 +30,17 @@ fn sim(
     run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap()
 }
 
+/// [`sim`] of a paper case with a configuration of its own.
+fn sim_with(cfg: &Config, name: &str, mode: GameMode) -> SimResult {
+    let x = Intersection::from_config(cfg).unwrap();
+    let sc = build(name, &x, None, 0).unwrap();
+    let options = SimOptions {
+        mode,
+        ..Default::default()
+    };
+    run(cfg, &sc, &options, &mut |_, _, _| {}).unwrap()
+}
+
 fn assert_safe(r: &SimResult, what: &str) {
     assert_eq!(
         r.collisions, 0,
@@ -118,6 +129,44 @@ fn case1_orders_as_the_paper_with_the_supervisor() {
             "case 1 {s}: system v_rms {ours} against the paper's {p}"
         );
     }
+}
+
+/// The supervisor's TTC rule (`safety.ttc_min_s`, docs/MODEL.md §8): in paper Case 3, V3 keeps
+/// the time gap behind V1 at their crossing while both turn inside the zone. Without the rule
+/// their path-based TTC falls from 1.60 s at the start to about 1.38 s, in every mode; with it
+/// no pair of the case ends below min(1.5 s, its start).
+#[test]
+fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
+    let below = |r: &SimResult| -> Vec<String> {
+        r.pairs
+            .iter()
+            .filter_map(|p| {
+                let (min, start) = (p.min_ttc_s?, p.start_ttc_s.unwrap_or(f64::INFINITY));
+                (min < start.min(1.5) - 1e-9)
+                    .then(|| format!("{}–{} {min:.3} (start {start:.3})", p.a, p.b))
+            })
+            .collect()
+    };
+    let mut off = Config::default();
+    off.safety.ttc_min_s = 0.0;
+    let mut checked = 0;
+    for mode in [
+        GameMode::Fuzzy,
+        GameMode::Grand,
+        GameMode::Noncooperative,
+        GameMode::Fcfs,
+    ] {
+        let on = sim_with(&Config::default(), "paper-case3", mode);
+        assert_safe(&on, "paper-case3 with the TTC rule");
+        assert_eq!(below(&on), Vec::<String>::new(), "{mode} with the rule");
+        checked += on.pairs.iter().filter(|p| p.min_ttc_s.is_some()).count();
+        let without = sim_with(&off, "paper-case3", mode);
+        assert!(
+            !below(&without).is_empty(),
+            "{mode}: the case no longer tests the rule"
+        );
+    }
+    assert!(checked >= 20, "only {checked} pairs with a TTC checked");
 }
 
 /// Cases 2 and 3 land within ±25 % of the paper's system velocity in the paper's modes.

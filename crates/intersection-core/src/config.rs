@@ -319,6 +319,7 @@ pub struct SafetyConfig {
     pub noncompliance_tolerance_mps2: f64,
     pub noncompliance_ticks: u32,
     pub standstill_gap_m: f64,
+    pub ttc_min_s: f64,
 }
 
 /// Tick timing (docs/MODEL.md §7).
@@ -495,6 +496,7 @@ impl Config {
             10.0,
         )?;
         check_f("safety.cz_min_speed_mps", s.cz_min_speed_mps, 0.1, 10.0)?;
+        check_f("safety.ttc_min_s", s.ttc_min_s, 0.0, 5.0)?;
         check_f(
             "safety.in_zone_stop_margin_m",
             s.in_zone_stop_margin_m,

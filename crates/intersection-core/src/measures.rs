@@ -9,17 +9,16 @@
 //! long queue at oversaturation), and every rate says what it is per.
 
 use crate::config::GameMode;
+#[cfg(test)]
 use crate::engine::geometry::footprint::rects_overlap;
-use crate::engine::geometry::{ConflictKind, Path, Vec2};
+#[cfg(test)]
+pub(crate) use crate::engine::geometry::ttc::pose_at;
+pub use crate::engine::geometry::ttc::{path_ttc_s, Mover, TTC_HORIZON_S, TTC_STEP_S};
+use crate::engine::geometry::{ConflictKind, Vec2};
 use crate::engine::Intersection;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-/// How far ahead the time to collision looks (s): pairs that would not touch within it have
-/// none.
-pub const TTC_HORIZON_S: f64 = 10.0;
-/// The coarse sampling step of the TTC search (s), refined by bisection at the first overlap.
-pub const TTC_STEP_S: f64 = 0.1;
 /// SSAM's default threshold: a pair whose minimum TTC falls below it is a conflict.
 pub const CONFLICT_TTC_S: f64 = 1.5;
 /// A gridlock is a period this long in which nobody in the zone moves.
@@ -393,83 +392,6 @@ impl PairTrack {
             .iter()
             .filter_map(|(a, b)| Some((a.as_ref()? - b.as_ref()?).abs()))
             .reduce(f64::min)
-    }
-}
-
-/// A vehicle as the TTC sees it: where it is on its route and how fast it goes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Mover {
-    pub route: usize,
-    pub s_m: f64,
-    pub speed_mps: f64,
-}
-
-/// The centre and heading at arc length `s` of a route; past its end the vehicle goes on
-/// straight along the last heading (it has left the zone, it has not vanished).
-pub(crate) fn pose_at(path: &Path, s: f64) -> (Vec2, f64) {
-    if s <= path.length_m {
-        return (path.point_at(s), path.heading_at(s));
-    }
-    let h = path.heading_at(path.length_m);
-    let end = path.point_at(path.length_m);
-    (end.plus(Vec2::from_heading(h).scale(s - path.length_m)), h)
-}
-
-/// SSAM's time to collision, along the routes: the first τ ∈ [0, `TTC_HORIZON_S`] at which the
-/// footprints (`length_m` × `width_m`, centred on the route) would overlap if both vehicles
-/// kept their current speed along their routes; None if they would not.
-///
-/// The search advances conservatively: two centres farther apart than a footprint diagonal
-/// cannot touch before they have closed that distance at the sum of their speeds, so far-apart
-/// pairs cost a few samples; closer ones are sampled every `TTC_STEP_S` and the first overlap
-/// is refined by bisection.
-pub fn path_ttc_s(
-    x: &Intersection,
-    a: Mover,
-    b: Mover,
-    length_m: f64,
-    width_m: f64,
-) -> Option<f64> {
-    let (path_a, path_b) = (&x.routes[a.route].path, &x.routes[b.route].path);
-    let at = |tau: f64| {
-        (
-            pose_at(path_a, a.s_m + a.speed_mps * tau),
-            pose_at(path_b, b.s_m + b.speed_mps * tau),
-        )
-    };
-    let touch = |((pa, ha), (pb, hb)): ((Vec2, f64), (Vec2, f64))| {
-        rects_overlap((pa, ha, length_m, width_m), (pb, hb, length_m, width_m))
-    };
-    let reach_m = length_m.hypot(width_m);
-    let closing_max_mps = a.speed_mps.max(0.0) + b.speed_mps.max(0.0);
-    let mut tau = 0.0;
-    let mut clear = 0.0;
-    loop {
-        let poses = at(tau);
-        if touch(poses) {
-            if tau == 0.0 {
-                return Some(0.0);
-            }
-            let (mut lo, mut hi) = (clear, tau);
-            for _ in 0..30 {
-                let mid = 0.5 * (lo + hi);
-                if touch(at(mid)) {
-                    hi = mid;
-                } else {
-                    lo = mid;
-                }
-            }
-            return Some(hi);
-        }
-        let gap_m = poses.0 .0.dist(poses.1 .0) - reach_m;
-        if tau >= TTC_HORIZON_S
-            || closing_max_mps <= 1e-9
-            || gap_m > closing_max_mps * (TTC_HORIZON_S - tau)
-        {
-            return None;
-        }
-        clear = tau;
-        tau = (tau + (gap_m / closing_max_mps).max(TTC_STEP_S)).min(TTC_HORIZON_S);
     }
 }
 

@@ -9,6 +9,11 @@
 //!   (cannot stop before the conflict zone any more) and will leave at least `gap_min_s` before
 //!   the follower could possibly arrive.
 //! - **Following distance** on shared lanes respects the RSS safe longitudinal distance.
+//! - **Time to collision.** A vehicle does not close in on one ahead of it in the order at a
+//!   crossing or merge faster than keeps their path-based TTC (the simulator's measure) at
+//!   `safety.ttc_min_s` a tick and a response time on, wherever braking within b_safe (and
+//!   above the in-zone floor) can. The area rules keep the two apart; this one keeps a follower
+//!   from aiming at the leader's path while the leader is still on it.
 //! - **No circular waiting.** One priority order over all vehicles: the order planner's or a
 //!   baseline's (`SupervisorInput::order`) with committed vehicles first, or else its own:
 //!   committed vehicles first (in the order they had), then the rest first come, first served, where two neighbours that
@@ -31,6 +36,7 @@
 //! It does not read the risk gate: the gate only switches cost terms of the game.
 
 use super::cost::Agent;
+use super::geometry::ttc::{touch_within, Mover};
 use super::geometry::{Intersection, VehicleClass};
 pub use super::kinematics::{distance_during, stop_distance, time_to_travel};
 use crate::config::{Config, SafetyConfig};
@@ -77,6 +83,9 @@ pub enum OverrideReason {
     Gap { other: String, point: [f64; 2] },
     /// RSS safe distance to the vehicle ahead on the lane.
     Following { other: String },
+    /// Keep the time to collision with a vehicle ahead in the order, at a crossing or merge,
+    /// at least `safety.ttc_min_s` one tick on.
+    Ttc { other: String },
     /// The vehicle does not follow its decisions: told to stop, everyone yields to it.
     NonCompliant,
     /// Brake as hard as allowed: no adjustment keeps the invariant.
@@ -100,6 +109,7 @@ impl OverrideReason {
                 point[0], point[1]
             ),
             OverrideReason::Following { other } => format!("safe distance to {other}"),
+            OverrideReason::Ttc { other } => format!("keep the time to collision with {other}"),
             OverrideReason::NonCompliant => "vehicle does not follow its decisions".into(),
             OverrideReason::Emergency { other } => format!("emergency braking for {other}"),
         }
@@ -111,6 +121,7 @@ impl OverrideReason {
             | OverrideReason::YieldInZone { other, .. }
             | OverrideReason::Gap { other, .. }
             | OverrideReason::Following { other }
+            | OverrideReason::Ttc { other }
             | OverrideReason::Emergency { other } => Some(other),
             OverrideReason::NonCompliant => None,
         }
@@ -122,6 +133,7 @@ impl OverrideReason {
             OverrideReason::YieldInZone { .. } => "yield_in_zone",
             OverrideReason::Gap { .. } => "gap",
             OverrideReason::Following { .. } => "following",
+            OverrideReason::Ttc { .. } => "ttc",
             OverrideReason::NonCompliant => "non_compliant",
             OverrideReason::Emergency { .. } => "emergency",
         }
@@ -138,6 +150,8 @@ pub struct SupervisorReport {
     pub in_zone_yields: u32,
     pub gaps: u32,
     pub following: u32,
+    /// Decisions capped to keep the time to collision (`Ttc`).
+    pub ttc: u32,
     pub emergencies: u32,
     /// Overrides that brake harder than the jerk limit allows.
     pub comfort_exceedances: u32,
@@ -211,6 +225,11 @@ const STANDING_MPS: f64 = 0.05;
 
 /// Largest `a` in [lo, hi] with `ok(a)`, for `ok` monotone (true below some threshold).
 fn largest(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
+    largest_in(lo, hi, 48, ok)
+}
+
+/// [`largest`] with `bisections` halvings of the interval (the result always satisfies `ok`).
+fn largest_in(lo: f64, hi: f64, bisections: u32, ok: impl Fn(f64) -> bool) -> Option<f64> {
     if ok(hi) {
         return Some(hi);
     }
@@ -218,7 +237,7 @@ fn largest(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
         return None;
     }
     let (mut a, mut b) = (lo, hi);
-    for _ in 0..48 {
+    for _ in 0..bisections {
         let m = 0.5 * (a + b);
         if ok(m) {
             a = m;
@@ -231,8 +250,8 @@ fn largest(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
 
 /// Runs the supervisor over the decided accelerations `accel` (one per agent): the compliance
 /// record, the priority order, then for each vehicle in that order the caps of every rule
-/// (non-compliance, conflict-area exclusion, following distance), of which the tightest
-/// binds ([`resolve`]).
+/// (non-compliance, conflict-area exclusion, time to collision, following distance), of which
+/// the tightest binds ([`resolve`]).
 pub fn supervise(
     config: &Config,
     x: &Intersection,
@@ -290,7 +309,9 @@ pub fn supervise(
     for &j in &order {
         let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
         caps.extend(rules.noncompliance(j));
-        rules.area_exclusion(j, &decided, &mut caps);
+        let leaders = rules.area_leaders(j, &decided);
+        caps.extend(leaders.iter().map(|l| rules.area_cap(j, l)));
+        caps.extend(rules.time_to_collision(j, &leaders, &decided));
         caps.extend(rules.following(j));
         let (a, binding) = rules.resolve(j, accel[j], caps, &mut report);
         decided.accel_mps2[j] = a;
@@ -469,13 +490,14 @@ impl Rules<'_> {
             ) <= first_line - aj.s_m
     }
 
-    /// Mutual exclusion of conflict areas: for every area on `j`'s route it has not left, and
-    /// every vehicle `i` on the crossing route that leads there (earlier in the order, or an
-    /// obstacle `j` can still stop for), the cap that keeps `j` out of the area until `i` has
-    /// left it ([`Rules::area_cap`]).
-    fn area_exclusion(&self, j: usize, decided: &Decided, caps: &mut Vec<(f64, OverrideReason)>) {
+    /// The leaders of `j` at the conflict areas on its route that it has not left: every
+    /// vehicle `i` on the crossing route that leads there (earlier in the order, or an
+    /// obstacle `j` can still stop for) and has not left the area, with when it will have left
+    /// it. None for a vehicle that is [`Rules::far`].
+    fn area_leaders(&self, j: usize, decided: &Decided) -> Vec<Leader> {
+        let mut leaders = Vec::new();
         if self.far(j) {
-            return;
+            return leaders;
         }
         let x = self.x;
         let aj = self.agent(j);
@@ -492,17 +514,90 @@ impl Rules<'_> {
                     continue;
                 }
                 let (start_i, end_i) = cp.area_on(other_route);
-                let Some(t_exit_i) = self.leader_exit(j, i, start_i, end_i, start_j, decided)
+                let Some(t_exit_s) = self.leader_exit(j, i, start_i, end_i, start_j, decided)
                 else {
                     continue;
                 };
-                let area = Area {
-                    start_j,
-                    point: [cp.point.x, cp.point.y],
-                };
-                caps.push(self.area_cap(j, i, &area, t_exit_i));
+                leaders.push(Leader {
+                    i,
+                    area: Area {
+                        start_j,
+                        point: [cp.point.x, cp.point.y],
+                    },
+                    t_exit_s,
+                });
             }
         }
+        leaders
+    }
+
+    /// Time to collision: for each vehicle ahead of `j` at a conflict area (an obstacle
+    /// excepted: the area rule keeps `j` out of its way wherever it may be), the largest
+    /// acceleration that keeps their path-based TTC one tick on at least `safety.ttc_min_s`,
+    /// with the leader at its decided acceleration. Only where braking within b_safe, without
+    /// going below the in-zone floor, can do so: this rule shapes an approach, it never brakes
+    /// hard (the area rules keep the vehicles apart).
+    fn time_to_collision(
+        &self,
+        j: usize,
+        leaders: &[Leader],
+        decided: &Decided,
+    ) -> Vec<(f64, OverrideReason)> {
+        let bound = self.sc.ttc_min_s;
+        let mut caps = Vec::new();
+        if bound <= 0.0 {
+            return caps;
+        }
+        let mut seen: Vec<usize> = Vec::new();
+        for l in leaders {
+            if self.obstacle[l.i] || seen.contains(&l.i) {
+                continue;
+            }
+            seen.push(l.i);
+            caps.extend(self.ttc_cap(j, l.i, decided, bound));
+        }
+        caps
+    }
+
+    /// The cap of [`Rules::time_to_collision`] on `j` for one leader `i`.
+    fn ttc_cap(
+        &self,
+        j: usize,
+        i: usize,
+        decided: &Decided,
+        bound: f64,
+    ) -> Option<(f64, OverrideReason)> {
+        let (ai, aj) = (self.agent(i), self.agent(j));
+        let length_m = ai.params.length_m.max(aj.params.length_m);
+        let width_m = ai.params.width_m.max(aj.params.width_m);
+        let ahead = |a: &Agent, accel: f64, dt: f64| Mover {
+            route: a.route,
+            s_m: a.s_m + distance_during(a.state.speed_mps, accel, dt),
+            speed_mps: (a.state.speed_mps + accel * dt).max(0.0),
+        };
+        // A decision is applied from the next tick on, and for as long as the response time
+        // if the next ones are lost: the TTC must hold at both ends.
+        let ends = [self.config.tick.period_s(), self.sc.response_time_s];
+        let a_i = decided.accel_mps2[i];
+        let horizon_s = bound + TTC_MARGIN_S;
+        let ok = |a: f64| {
+            ends.iter().all(|&dt| {
+                let (lead, me) = (ahead(ai, a_i, dt), ahead(aj, a, dt));
+                !touch_within(self.x, lead, me, length_m, width_m, horizon_s)
+            })
+        };
+        let hi = self.accel_max();
+        if ok(hi) {
+            return None;
+        }
+        let vj = aj.state.speed_mps;
+        let period = self.config.tick.period_s();
+        let lo = (-self.sc.brake_mps2)
+            .max((self.floor(j) - vj) / period)
+            .min(hi);
+        let a = largest_in(lo, hi, TTC_BISECTIONS, ok)?;
+        let other = self.input.ids[i].to_string();
+        Some((a, OverrideReason::Ttc { other }))
     }
 
     /// Whether `i` leads `j` at an area (`i`'s stretch `start_i..end_i`, `j`'s starting at
@@ -586,7 +681,8 @@ impl Rules<'_> {
     ///   keep the ability to stop before the contested area itself with b_safe
     ///   (`YieldInZone`: stop-ability is judged at the area, not at the zone entry); and only
     ///   when even that is lost, brake at b_max (`Emergency`).
-    fn area_cap(&self, j: usize, i: usize, area: &Area, t_exit_i: f64) -> (f64, OverrideReason) {
+    fn area_cap(&self, j: usize, leader: &Leader) -> (f64, OverrideReason) {
+        let (i, area, t_exit_i) = (leader.i, &leader.area, leader.t_exit_s);
         let sc = self.sc;
         let aj = self.agent(j);
         let vj = aj.state.speed_mps;
@@ -713,6 +809,7 @@ impl Rules<'_> {
                 OverrideReason::YieldInZone { .. } => report.in_zone_yields += 1,
                 OverrideReason::Gap { .. } => report.gaps += 1,
                 OverrideReason::Following { .. } => report.following += 1,
+                OverrideReason::Ttc { .. } => report.ttc += 1,
                 OverrideReason::Emergency { .. } | OverrideReason::NonCompliant => {}
             }
         }
@@ -746,6 +843,23 @@ struct Area {
     start_j: f64,
     point: [f64; 2],
 }
+
+/// A vehicle `i` that leads `j` at a conflict area, and when it will have left it (s from now;
+/// infinite for an obstacle).
+struct Leader {
+    i: usize,
+    area: Area,
+    t_exit_s: f64,
+}
+
+/// Kept above `safety.ttc_min_s` by the TTC rule (s): a vehicle reaches a new acceleration
+/// at the jerk limit, not at once, and the measure samples every 10 ms between ticks (our
+/// choice; without it Case 3's V1–V3 ended 3 ms below the bound).
+const TTC_MARGIN_S: f64 = 0.05;
+
+/// Bisections of the TTC rule's search (each a TTC search): the cap to within 2⁻¹² of the
+/// acceleration range, about 3 mm/s².
+const TTC_BISECTIONS: u32 = 12;
 
 /// The supervisor's own priority order, kept between ticks: vehicles join at its end in the
 /// order they are first seen (first come, first served, so nobody starves); committed vehicles

@@ -6,6 +6,7 @@ pub mod conflicts;
 pub mod footprint;
 pub mod layout;
 pub mod path;
+pub mod ttc;
 
 pub use conflicts::{ConflictKind, ConflictPoint, SharedSegment};
 pub use layout::{rect_overlaps_square, Route};
