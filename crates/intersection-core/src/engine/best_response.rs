@@ -202,97 +202,28 @@ pub fn best_response(
     (u, viol, stats)
 }
 
-/// The SQP iterations of a best response from `u` (inside the boxes).
+/// The SQP iterations of a best response from `u` (inside the boxes): each builds a local
+/// model ([`local_model`]), solves its elastic QP ([`elastic_qp`]) and takes a step along its
+/// solution by backtracking on the merit ([`line_search`]); a step that finds no decrease
+/// shrinks the trust region.
 fn sqp(
     ev: &Evaluator,
     preds: &mut [Pred],
     mut u: [f64; 2],
     stats: &mut BestResponseStats,
 ) -> ([f64; 2], Point) {
-    let model = ev.model;
-    let config = model.config;
+    let config = ev.model.config;
     let g = &config.game;
     let agent = &ev.agents[ev.i];
-    let m_pen = g.slack_penalty;
-    let clamp = |u: [f64; 2]| clamp_to_boxes(agent, u);
-    let merit = |p: &Point, u: [f64; 2]| merit_of(config, agent, p, u);
     let mut here = ev.eval(preds, u);
     stats.evaluations += 1;
     let mut trust = [(agent.accel_box.1 - agent.accel_box.0).max(1e-3), 0.1f64];
-    let t_h = config.cost.horizon_s;
-    let l = &config.limits;
     for _ in 0..g.max_sqp_iterations {
         stats.sqp_iterations += 1;
-        // Finite-difference quadratic model of J and linearisation of the constraints.
-        let pa = ev.eval(preds, [u[0] + STEP_A, u[1]]);
-        let ma = ev.eval(preds, [u[0] - STEP_A, u[1]]);
-        let pd = ev.eval(preds, [u[0], u[1] + STEP_D]);
-        let md = ev.eval(preds, [u[0], u[1] - STEP_D]);
-        let pp = ev.eval(preds, [u[0] + STEP_A, u[1] + STEP_D]);
-        stats.evaluations += 5;
-        let grad = [
-            (pa.j - ma.j) / (2.0 * STEP_A),
-            (pd.j - md.j) / (2.0 * STEP_D),
-        ];
-        let mut h = [
-            (pa.j - 2.0 * here.j + ma.j) / (STEP_A * STEP_A),
-            (pp.j - pa.j - pd.j + here.j) / (STEP_A * STEP_D),
-            (pd.j - 2.0 * here.j + md.j) / (STEP_D * STEP_D),
-        ];
-        regularise(&mut h);
-        let jac: [[f64; 2]; 3] = std::array::from_fn(|k| {
-            [
-                (pa.c[k] - ma.c[k]) / (2.0 * STEP_A),
-                (pd.c[k] - md.c[k]) / (2.0 * STEP_D),
-            ]
-        });
-        if !(grad.iter().chain(h.iter()).all(|v| v.is_finite())) {
+        let Some(local) = local_model(ev, preds, u, &here, stats) else {
             break;
-        }
-
-        // The elastic QP in z = [da, dδ, s_speed, s_ttc, s_lat, s_head].
-        let mut p = Qp::new(6);
-        p.g[0][0] = h[0];
-        p.g[0][1] = h[1];
-        p.g[1][0] = h[1];
-        p.g[1][1] = h[2];
-        p.c[0] = grad[0];
-        p.c[1] = grad[1];
-        for s in 2..6 {
-            p.g[s][s] = SLACK_EPS;
-            p.c[s] = m_pen;
-        }
-        let a_hi = agent.accel_box.1.min(u[0] + trust[0]);
-        let a_lo = agent.accel_box.0.max(u[0] - trust[0]);
-        let d_hi = agent.steer_box.1.min(u[1] + trust[1]);
-        let d_lo = agent.steer_box.0.max(u[1] - trust[1]);
-        p.push_row(&[1.0], a_hi - u[0]);
-        p.push_row(&[-1.0], u[0] - a_lo);
-        p.push_row(&[0.0, 1.0], d_hi - u[1]);
-        p.push_row(&[0.0, -1.0], u[1] - d_lo);
-        for s in 2..6 {
-            let mut row = [0.0; 6];
-            row[s] = -1.0;
-            p.push_row(&row, 0.0);
-        }
-        let v_end = agent.state.speed_mps + u[0] * t_h;
-        p.push_row(&[t_h, 0.0, -1.0], l.speed_max_mps - v_end);
-        p.push_row(&[-t_h, 0.0, -1.0], v_end);
-        if agent.leader.is_some() {
-            p.push_row(&[jac[0][0], jac[0][1], 0.0, -1.0], -here.c[0]);
-        }
-        let y_max = l.lateral_error_max_m;
-        p.push_row(&[jac[1][0], jac[1][1], 0.0, 0.0, -1.0], y_max - here.c[1]);
-        p.push_row(&[-jac[1][0], -jac[1][1], 0.0, 0.0, -1.0], y_max + here.c[1]);
-        let phi_max = l.heading_error_max_deg.to_radians();
-        p.push_row(
-            &[jac[2][0], jac[2][1], 0.0, 0.0, 0.0, -1.0],
-            phi_max - here.c[2],
-        );
-        p.push_row(
-            &[-jac[2][0], -jac[2][1], 0.0, 0.0, 0.0, -1.0],
-            phi_max + here.c[2],
-        );
+        };
+        let p = elastic_qp(config, agent, u, trust, &here, &local);
         // Feasible start: d = 0 with each slack at its group's violation.
         let here_viol = violation(config, agent, u, here.c);
         let start = [
@@ -321,40 +252,166 @@ fn sqp(
         if step_size < g.tolerance * 0.1 && settled {
             break;
         }
-        // Predicted decrease of the merit from the QP model.
-        let m0 = merit(&here, u);
-        let quad = grad[0] * d[0]
-            + grad[1] * d[1]
-            + 0.5 * (h[0] * d[0] * d[0] + 2.0 * h[1] * d[0] * d[1] + h[2] * d[1] * d[1]);
-        let predicted = (m0 - (here.j + quad + m_pen * sol.z[2..6].iter().sum::<f64>())).max(0.0);
-        let mut alpha = 1.0;
-        let mut accepted = false;
-        for _ in 0..8 {
-            let cand = clamp([u[0] + alpha * d[0], u[1] + alpha * d[1]]);
-            let pt = ev.eval(preds, cand);
-            stats.evaluations += 1;
-            if merit(&pt, cand) <= m0 - 1e-4 * alpha * predicted {
-                u = cand;
-                here = pt;
-                accepted = true;
-                break;
+        match line_search(ev, preds, u, &here, &local, &sol.z, stats) {
+            Some((alpha, next_u, next)) => {
+                u = next_u;
+                here = next;
+                if alpha * step_size < g.tolerance * 0.1
+                    && (violation(config, agent, u, here.c).sum() <= FEASIBLE_TOL
+                        || slack_left > FEASIBLE_TOL)
+                {
+                    break;
+                }
             }
-            alpha *= 0.5;
-        }
-        if !accepted {
-            trust[0] *= 0.25;
-            trust[1] *= 0.25;
-            if trust[0] < 1e-6 && trust[1] < 1e-7 {
-                break;
+            None => {
+                trust[0] *= 0.25;
+                trust[1] *= 0.25;
+                if trust[0] < 1e-6 && trust[1] < 1e-7 {
+                    break;
+                }
             }
-        } else if alpha * step_size < g.tolerance * 0.1
-            && (violation(config, agent, u, here.c).sum() <= FEASIBLE_TOL
-                || slack_left > FEASIBLE_TOL)
-        {
-            break;
         }
     }
     (u, here)
+}
+
+/// The SQP's local model at `u`: the finite-difference gradient and (regularised) Hessian of
+/// J, and the Jacobian of the constraints. None when it is not finite.
+struct LocalModel {
+    grad: [f64; 2],
+    h: [f64; 3],
+    jac: [[f64; 2]; 3],
+}
+
+/// Builds the [`LocalModel`] at `u` from five more evaluations around `here`.
+fn local_model(
+    ev: &Evaluator,
+    preds: &mut [Pred],
+    u: [f64; 2],
+    here: &Point,
+    stats: &mut BestResponseStats,
+) -> Option<LocalModel> {
+    let pa = ev.eval(preds, [u[0] + STEP_A, u[1]]);
+    let ma = ev.eval(preds, [u[0] - STEP_A, u[1]]);
+    let pd = ev.eval(preds, [u[0], u[1] + STEP_D]);
+    let md = ev.eval(preds, [u[0], u[1] - STEP_D]);
+    let pp = ev.eval(preds, [u[0] + STEP_A, u[1] + STEP_D]);
+    stats.evaluations += 5;
+    let grad = [
+        (pa.j - ma.j) / (2.0 * STEP_A),
+        (pd.j - md.j) / (2.0 * STEP_D),
+    ];
+    let mut h = [
+        (pa.j - 2.0 * here.j + ma.j) / (STEP_A * STEP_A),
+        (pp.j - pa.j - pd.j + here.j) / (STEP_A * STEP_D),
+        (pd.j - 2.0 * here.j + md.j) / (STEP_D * STEP_D),
+    ];
+    regularise(&mut h);
+    let jac: [[f64; 2]; 3] = std::array::from_fn(|k| {
+        [
+            (pa.c[k] - ma.c[k]) / (2.0 * STEP_A),
+            (pd.c[k] - md.c[k]) / (2.0 * STEP_D),
+        ]
+    });
+    grad.iter()
+        .chain(h.iter())
+        .all(|v| v.is_finite())
+        .then_some(LocalModel { grad, h, jac })
+}
+
+/// The elastic QP of one SQP iteration in z = [da, dδ, s_speed, s_ttc, s_lat, s_head]: the
+/// local model's quadratic, the boxes within the trust region, and the linearised speed,
+/// following, lateral-error and heading-error constraints, each with its slack at
+/// `game.slack_penalty`.
+fn elastic_qp(
+    config: &Config,
+    agent: &Agent,
+    u: [f64; 2],
+    trust: [f64; 2],
+    here: &Point,
+    local: &LocalModel,
+) -> Qp {
+    let (h, grad, jac) = (&local.h, &local.grad, &local.jac);
+    let t_h = config.cost.horizon_s;
+    let l = &config.limits;
+    let mut p = Qp::new(6);
+    p.g[0][0] = h[0];
+    p.g[0][1] = h[1];
+    p.g[1][0] = h[1];
+    p.g[1][1] = h[2];
+    p.c[0] = grad[0];
+    p.c[1] = grad[1];
+    for s in 2..6 {
+        p.g[s][s] = SLACK_EPS;
+        p.c[s] = config.game.slack_penalty;
+    }
+    let a_hi = agent.accel_box.1.min(u[0] + trust[0]);
+    let a_lo = agent.accel_box.0.max(u[0] - trust[0]);
+    let d_hi = agent.steer_box.1.min(u[1] + trust[1]);
+    let d_lo = agent.steer_box.0.max(u[1] - trust[1]);
+    p.push_row(&[1.0], a_hi - u[0]);
+    p.push_row(&[-1.0], u[0] - a_lo);
+    p.push_row(&[0.0, 1.0], d_hi - u[1]);
+    p.push_row(&[0.0, -1.0], u[1] - d_lo);
+    for s in 2..6 {
+        let mut row = [0.0; 6];
+        row[s] = -1.0;
+        p.push_row(&row, 0.0);
+    }
+    let v_end = agent.state.speed_mps + u[0] * t_h;
+    p.push_row(&[t_h, 0.0, -1.0], l.speed_max_mps - v_end);
+    p.push_row(&[-t_h, 0.0, -1.0], v_end);
+    if agent.leader.is_some() {
+        p.push_row(&[jac[0][0], jac[0][1], 0.0, -1.0], -here.c[0]);
+    }
+    let y_max = l.lateral_error_max_m;
+    p.push_row(&[jac[1][0], jac[1][1], 0.0, 0.0, -1.0], y_max - here.c[1]);
+    p.push_row(&[-jac[1][0], -jac[1][1], 0.0, 0.0, -1.0], y_max + here.c[1]);
+    let phi_max = l.heading_error_max_deg.to_radians();
+    p.push_row(
+        &[jac[2][0], jac[2][1], 0.0, 0.0, 0.0, -1.0],
+        phi_max - here.c[2],
+    );
+    p.push_row(
+        &[-jac[2][0], -jac[2][1], 0.0, 0.0, 0.0, -1.0],
+        phi_max + here.c[2],
+    );
+    p
+}
+
+/// Backtracking along the QP's step `z` from `u`: the first of eight halvings whose merit
+/// falls below the QP model's prediction (Armijo, 10⁻⁴), with its step length, decision and
+/// point; None if none does.
+fn line_search(
+    ev: &Evaluator,
+    preds: &mut [Pred],
+    u: [f64; 2],
+    here: &Point,
+    local: &LocalModel,
+    z: &[f64],
+    stats: &mut BestResponseStats,
+) -> Option<(f64, [f64; 2], Point)> {
+    let config = ev.model.config;
+    let agent = &ev.agents[ev.i];
+    let m_pen = config.game.slack_penalty;
+    let (h, grad) = (&local.h, &local.grad);
+    let d = [z[0], z[1]];
+    let m0 = merit_of(config, agent, here, u);
+    let quad = grad[0] * d[0]
+        + grad[1] * d[1]
+        + 0.5 * (h[0] * d[0] * d[0] + 2.0 * h[1] * d[0] * d[1] + h[2] * d[1] * d[1]);
+    let predicted = (m0 - (here.j + quad + m_pen * z[2..6].iter().sum::<f64>())).max(0.0);
+    let mut alpha = 1.0;
+    for _ in 0..8 {
+        let cand = clamp_to_boxes(agent, [u[0] + alpha * d[0], u[1] + alpha * d[1]]);
+        let pt = ev.eval(preds, cand);
+        stats.evaluations += 1;
+        if merit_of(config, agent, &pt, cand) <= m0 - 1e-4 * alpha * predicted {
+            return Some((alpha, cand, pt));
+        }
+        alpha *= 0.5;
+    }
+    None
 }
 
 /// Makes a symmetric 2×2 matrix [h0 h1; h1 h2] positive definite by shifting its spectrum.

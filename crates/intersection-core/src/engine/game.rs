@@ -140,6 +140,39 @@ pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Object
     out
 }
 
+/// One Gauss-Seidel sweep: a best response of each agent of `order` in turn, each answering
+/// the decisions of those before it (`global`: the first sweep searches the whole
+/// acceleration box). The largest change of a decision, and whether the budget ran out
+/// before the sweep ended (the decisions made so far are kept).
+#[allow(clippy::too_many_arguments)]
+fn sweep_once(
+    model: &CostModel,
+    agents: &[Agent],
+    objectives: &[Objective],
+    order: &[usize],
+    global: bool,
+    (u, preds): (&mut [[f64; 2]], &mut [Pred]),
+    stats: &mut SolveStats,
+    budget: &mut dyn Budget,
+) -> (f64, bool) {
+    let mut residual = 0.0f64;
+    for &i in order {
+        if budget.exhausted() {
+            return (residual, true);
+        }
+        let (ui, _, s) = best_response(model, agents, preds, &objectives[i], i, u[i], global);
+        stats.best_responses += 1;
+        stats.sqp_iterations += s.sqp_iterations;
+        stats.qp_solves += s.qp_solves;
+        stats.qp_failures += s.qp_failures;
+        stats.qp_reference_solves += s.qp_reference_solves;
+        stats.evaluations += u64::from(s.evaluations);
+        residual = residual.max((ui[0] - u[i][0]).abs().max((ui[1] - u[i][1]).abs()));
+        u[i] = ui;
+    }
+    (residual, false)
+}
+
 /// A snapshot of the iterate: total safety violation, decisions, predictions, violations,
 /// residual.
 type Iterate = (f64, Vec<[f64; 2]>, Vec<Pred>, Vec<Violation>, f64);
@@ -185,40 +218,30 @@ pub fn solve_game(
     let mut residual = f64::INFINITY;
     // Only the first sweep searches the whole acceleration box; later sweeps refine locally,
     // which keeps Gauss-Seidel from flipping players between basins as their neighbours move.
-    'sweeps: for sweep in 0..g.max_sweeps {
+    for sweep in 0..g.max_sweeps {
         stats.sweeps += 1;
-        residual = 0.0;
         // Symmetric Gauss-Seidel: forward and backward sweeps alternate, so influence travels
         // both ways along a queue (in the cooperative modes a leader's objective carries its
         // followers' costs) within two sweeps.
-        let forward = sweep % 2 == 0;
-        for k in 0..optimised.len() {
-            let i = if forward {
-                optimised[k]
-            } else {
-                optimised[optimised.len() - 1 - k]
-            };
-            if budget.exhausted() {
-                status = SolveStatus::BudgetExhausted;
-                break 'sweeps;
-            }
-            let (ui, _, s) = best_response(
-                model,
-                agents,
-                &mut preds,
-                &objectives[i],
-                i,
-                u[i],
-                sweep == 0,
-            );
-            stats.best_responses += 1;
-            stats.sqp_iterations += s.sqp_iterations;
-            stats.qp_solves += s.qp_solves;
-            stats.qp_failures += s.qp_failures;
-            stats.qp_reference_solves += s.qp_reference_solves;
-            stats.evaluations += u64::from(s.evaluations);
-            residual = residual.max((ui[0] - u[i][0]).abs().max((ui[1] - u[i][1]).abs()));
-            u[i] = ui;
+        let order: Vec<usize> = if sweep % 2 == 0 {
+            optimised.clone()
+        } else {
+            optimised.iter().rev().copied().collect()
+        };
+        let (r, exhausted) = sweep_once(
+            model,
+            agents,
+            objectives,
+            &order,
+            sweep == 0,
+            (&mut u, &mut preds),
+            &mut stats,
+            budget,
+        );
+        residual = r;
+        if exhausted {
+            status = SolveStatus::BudgetExhausted;
+            break;
         }
         for i in 0..n {
             violations[i] = current_violation(model, agents, &preds, i, u[i]);

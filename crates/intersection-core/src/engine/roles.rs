@@ -48,22 +48,55 @@ pub fn assign_roles(
     agents: &mut [Agent],
     is_player: &[bool],
 ) -> GateCounts {
-    let gate = config.risk.gate_enabled;
-    let gamma0 = config.risk.gamma_safe;
-    let on = config.risk.weight_on;
     let mut counts = GateCounts::default();
     let fields: Vec<RiskField> = agents
         .iter()
         .map(|a| RiskField::new(&config.risk, &a.params, &a.state, a.steer_now_rad, a.kappa))
         .collect();
-    let n = agents.len();
     let mut candidates: Vec<(f64, LateralConflict)> = Vec::new();
     let mut on_route: Vec<Vec<usize>> = vec![Vec::new(); x.routes.len()];
     for (k, a) in agents.iter().enumerate() {
         on_route[a.route].push(k);
     }
-    for j in 0..n {
-        // Leader: the nearest vehicle ahead on a lane this route shares (itself included).
+    let roles = Roles {
+        config,
+        x,
+        fields: &fields,
+        on_route: &on_route,
+    };
+    for j in 0..agents.len() {
+        agents[j].leader = roles.leader(agents, j);
+        agents[j].w_log = roles.leader_weight(agents, j, &mut counts);
+        agents[j].conflict = None;
+        agents[j].w_lat = 0.0;
+        if !is_player[j] {
+            continue;
+        }
+        roles.lateral_candidates(agents, is_player, j, &mut candidates);
+        counts.lateral_candidates += candidates.len() as u32;
+        if let Some(cf) = roles.select_conflict(agents, j, &candidates, &mut counts) {
+            counts.lateral_on += 1;
+            agents[j].conflict = Some(cf);
+            agents[j].w_lat = config.risk.weight_on;
+        }
+    }
+    counts
+}
+
+/// What the role rules read: the configuration, the layout, every agent's risk field, and the
+/// agents by route.
+struct Roles<'a> {
+    config: &'a Config,
+    x: &'a Intersection,
+    fields: &'a [RiskField],
+    on_route: &'a [Vec<usize>],
+}
+
+impl Roles<'_> {
+    /// The leader of `j`: the nearest vehicle ahead on a lane its route shares (its own route
+    /// included).
+    fn leader(&self, agents: &[Agent], j: usize) -> Option<Leader> {
+        let x = self.x;
         let route = agents[j].route;
         let mut best: Option<(f64, Leader)> = None;
         // Candidates: vehicles on this route (the whole route shared), then on each route that
@@ -83,7 +116,7 @@ pub fn assign_roles(
             (s.other, from, s.separate_at_m, s.offset_m)
         });
         for (other, from, to, offset) in same.chain(shared) {
-            for &k in &on_route[other] {
+            for &k in &self.on_route[other] {
                 if k == j {
                     continue;
                 }
@@ -107,28 +140,40 @@ pub fn assign_roles(
                 }
             }
         }
-        agents[j].leader = best.map(|(_, l)| l);
-        agents[j].w_log = 0.0;
-        if let Some(l) = agents[j].leader {
-            counts.leaders += 1;
-            let hot =
-                !gate || field_on_prediction(config, x, &fields[j], &agents[l.agent]) > gamma0;
-            if hot {
-                counts.leaders_on += 1;
-                agents[j].w_log = on;
-            }
-        }
+        best.map(|(_, l)| l)
+    }
 
-        // Lateral conflict: the candidate with the largest term among those the gate passes.
-        agents[j].conflict = None;
-        agents[j].w_lat = 0.0;
-        if !is_player[j] {
-            continue;
+    /// ω_log of `j`: on when it has a leader whose predicted positions its risk field reaches
+    /// above γ_0 (always, with the gate off).
+    fn leader_weight(&self, agents: &[Agent], j: usize, counts: &mut GateCounts) -> f64 {
+        let Some(l) = agents[j].leader else {
+            return 0.0;
+        };
+        counts.leaders += 1;
+        let r = &self.config.risk;
+        let hot = !r.gate_enabled
+            || field_on_prediction(self.config, self.x, &self.fields[j], &agents[l.agent])
+                > r.gamma_safe;
+        if !hot {
+            return 0.0;
         }
-        let floor = config.cost.speed_floor_mps;
-        let xi = config.cost.lateral_xi_s2;
-        // Candidates with their lateral term at the start of the tick; the gate is evaluated
-        // lazily, largest term first, since the first candidate it passes is the one selected.
+        counts.leaders_on += 1;
+        r.weight_on
+    }
+
+    /// The lateral candidates of player `j`: every player on a crossing route with a conflict
+    /// point neither has passed, with its lateral term at the start of the tick, largest first.
+    fn lateral_candidates(
+        &self,
+        agents: &[Agent],
+        is_player: &[bool],
+        j: usize,
+        candidates: &mut Vec<(f64, LateralConflict)>,
+    ) {
+        let x = self.x;
+        let route = agents[j].route;
+        let floor = self.config.cost.speed_floor_mps;
+        let xi = self.config.cost.lateral_xi_s2;
         candidates.clear();
         for &cp_idx in &x.conflicts_of_route[route] {
             let cp = &x.conflict_points[cp_idx];
@@ -138,7 +183,7 @@ pub fn assign_roles(
             }
             let other_route = cp.other(route);
             let s_other = cp.s_on(other_route);
-            for &k in &on_route[other_route] {
+            for &k in &self.on_route[other_route] {
                 if k == j || !is_player[k] {
                     continue;
                 }
@@ -159,34 +204,35 @@ pub fn assign_roles(
                 ));
             }
         }
-        counts.lateral_candidates += candidates.len() as u32;
         candidates.sort_by(|a, b| {
             b.0.total_cmp(&a.0)
                 .then(a.1.agent.cmp(&b.1.agent))
                 .then(a.1.point.cmp(&b.1.point))
         });
-        let mut chosen = None;
-        for (term, cf) in candidates.iter().copied() {
-            if !gate {
-                chosen = Some((term, cf));
-                break;
-            }
+    }
+
+    /// The conflict `j`'s lateral term is on for: the first candidate (largest term first)
+    /// that the gate passes, the field of either vehicle reaching the other's predicted
+    /// positions above γ_0. The gate is evaluated lazily, so usually on few candidates.
+    fn select_conflict(
+        &self,
+        agents: &[Agent],
+        j: usize,
+        candidates: &[(f64, LateralConflict)],
+        counts: &mut GateCounts,
+    ) -> Option<LateralConflict> {
+        let r = &self.config.risk;
+        if !r.gate_enabled {
+            return candidates.first().map(|c| c.1);
+        }
+        let (x, f) = (self.x, self.fields);
+        candidates.iter().map(|c| c.1).find(|cf| {
             counts.lateral_evaluated += 1;
             let k = cf.agent;
-            if field_on_prediction(config, x, &fields[j], &agents[k]) > gamma0
-                || field_on_prediction(config, x, &fields[k], &agents[j]) > gamma0
-            {
-                chosen = Some((term, cf));
-                break;
-            }
-        }
-        if let Some((_, cf)) = chosen {
-            counts.lateral_on += 1;
-            agents[j].conflict = Some(cf);
-            agents[j].w_lat = on;
-        }
+            field_on_prediction(self.config, x, &f[j], &agents[k]) > r.gamma_safe
+                || field_on_prediction(self.config, x, &f[k], &agents[j]) > r.gamma_safe
+        })
     }
-    counts
 }
 
 /// Builds an agent (without roles) from a validated state.
