@@ -84,7 +84,7 @@ pub enum OverrideReason {
     /// RSS safe distance to the vehicle ahead on the lane.
     Following { other: String },
     /// Keep the time to collision with a vehicle ahead in the order, at a crossing or merge,
-    /// at least `safety.ttc_min_s` one tick on.
+    /// at least `safety.ttc_min_s` a tick and a response time on.
     Ttc { other: String },
     /// The vehicle does not follow its decisions: told to stop, everyone yields to it.
     NonCompliant,
@@ -494,7 +494,7 @@ impl Rules<'_> {
     /// vehicle `i` on the crossing route that leads there (earlier in the order, or an
     /// obstacle `j` can still stop for) and has not left the area, with when it will have left
     /// it. None for a vehicle that is [`Rules::far`].
-    fn area_leaders(&self, j: usize, decided: &Decided) -> Vec<Leader> {
+    fn area_leaders(&self, j: usize, decided: &Decided) -> Vec<AreaLeader> {
         let mut leaders = Vec::new();
         if self.far(j) {
             return leaders;
@@ -518,7 +518,7 @@ impl Rules<'_> {
                 else {
                     continue;
                 };
-                leaders.push(Leader {
+                leaders.push(AreaLeader {
                     i,
                     area: Area {
                         start_j,
@@ -533,14 +533,15 @@ impl Rules<'_> {
 
     /// Time to collision: for each vehicle ahead of `j` at a conflict area (an obstacle
     /// excepted: the area rule keeps `j` out of its way wherever it may be), the largest
-    /// acceleration that keeps their path-based TTC one tick on at least `safety.ttc_min_s`,
-    /// with the leader at its decided acceleration. Only where braking within b_safe, without
+    /// acceleration that keeps their path-based TTC at least `safety.ttc_min_s` (plus
+    /// `TTC_MARGIN_S`) a tick and a response time on, with the leader at its decided
+    /// acceleration. Only where braking within b_safe, without
     /// going below the in-zone floor, can do so: this rule shapes an approach, it never brakes
     /// hard (the area rules keep the vehicles apart).
     fn time_to_collision(
         &self,
         j: usize,
-        leaders: &[Leader],
+        leaders: &[AreaLeader],
         decided: &Decided,
     ) -> Vec<(f64, OverrideReason)> {
         let bound = self.sc.ttc_min_s;
@@ -681,7 +682,7 @@ impl Rules<'_> {
     ///   keep the ability to stop before the contested area itself with b_safe
     ///   (`YieldInZone`: stop-ability is judged at the area, not at the zone entry); and only
     ///   when even that is lost, brake at b_max (`Emergency`).
-    fn area_cap(&self, j: usize, leader: &Leader) -> (f64, OverrideReason) {
+    fn area_cap(&self, j: usize, leader: &AreaLeader) -> (f64, OverrideReason) {
         let (i, area, t_exit_i) = (leader.i, &leader.area, leader.t_exit_s);
         let sc = self.sc;
         let aj = self.agent(j);
@@ -846,7 +847,7 @@ struct Area {
 
 /// A vehicle `i` that leads `j` at a conflict area, and when it will have left it (s from now;
 /// infinite for an obstacle).
-struct Leader {
+struct AreaLeader {
     i: usize,
     area: Area,
     t_exit_s: f64,
@@ -858,7 +859,7 @@ struct Leader {
 const TTC_MARGIN_S: f64 = 0.05;
 
 /// Bisections of the TTC rule's search (each a TTC search): the cap to within 2⁻¹² of the
-/// acceleration range, about 3 mm/s².
+/// acceleration range, about 2 mm/s².
 const TTC_BISECTIONS: u32 = 12;
 
 /// The supervisor's own priority order, kept between ticks: vehicles join at its end in the
