@@ -570,6 +570,51 @@ mod tests {
         assert!((slow - 1.975).abs() < 1e-3, "TTC {slow}");
     }
 
+    /// The supervisor's question, "is the TTC below h?", agrees with the measure: a pair the
+    /// measure puts more than a sampling step below h touches within h, and one said to touch
+    /// within h has a measured TTC at most h.
+    #[test]
+    fn touch_within_agrees_with_the_measured_ttc() {
+        use crate::engine::geometry::ttc::touch_within;
+        let x = intersection();
+        let (ra, sa, rb, sb) = right_angle_crossing(&x);
+        let mut checked = 0;
+        let mut both = [0, 0];
+        for da in [4.0, 8.0, 12.0, 20.0] {
+            for db in [3.0, 9.0, 15.0, 24.0] {
+                for (va, vb) in [(8.0, 8.0), (10.0, 5.0), (4.0, 9.0), (6.0, 0.5)] {
+                    let a = Mover {
+                        route: ra,
+                        s_m: sa - da,
+                        speed_mps: va,
+                    };
+                    let b = Mover {
+                        route: rb,
+                        s_m: sb - db,
+                        speed_mps: vb,
+                    };
+                    let ttc = path_ttc_s(&x, a, b, L, W);
+                    for h in [0.5, 1.5, 3.0] {
+                        let touches = touch_within(&x, a, b, L, W, h);
+                        if touches {
+                            assert!(
+                                ttc.is_some_and(|t| t <= h + 1e-9),
+                                "{da} {db} {va} {vb} {h}"
+                            );
+                        }
+                        if ttc.is_some_and(|t| t < h - TTC_STEP_S) {
+                            assert!(touches, "{da} {db} {va} {vb} {h}: TTC {ttc:?}");
+                        }
+                        both[usize::from(touches)] += 1;
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(checked, 192);
+        assert!(both[0] > 10 && both[1] > 10, "{both:?}: both answers occur");
+    }
+
     #[test]
     fn vehicles_that_never_meet_have_no_ttc() {
         // A 5 m before the crossing at 10 m/s is past it by (5 + 3.15)/10 = 0.815 s; B 30 m

@@ -11,6 +11,7 @@ use super::{Intersection, Path, Vec2};
 pub const TTC_HORIZON_S: f64 = 10.0;
 /// The coarse sampling step of the TTC search (s), refined by bisection at the first overlap.
 pub const TTC_STEP_S: f64 = 0.1;
+
 /// A vehicle as the TTC sees it: where it is on its route and how fast it goes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Mover {
@@ -45,25 +46,12 @@ pub fn path_ttc_s(
     length_m: f64,
     width_m: f64,
 ) -> Option<f64> {
-    path_ttc_within_s(x, a, b, length_m, width_m, TTC_HORIZON_S)
-}
-
-/// [`path_ttc_s`] looking only `horizon_s` ahead: None if the footprints would not touch
-/// within it. A rule that asks only whether the TTC is below a bound looks no further than
-/// the bound, which costs a few samples for most pairs.
-pub fn path_ttc_within_s(
-    x: &Intersection,
-    a: Mover,
-    b: Mover,
-    length_m: f64,
-    width_m: f64,
-    horizon_s: f64,
-) -> Option<f64> {
-    first_touch(x, a, b, (length_m, width_m), horizon_s, 30)
+    first_touch(x, a, b, (length_m, width_m), TTC_HORIZON_S, 30)
 }
 
 /// Whether the footprints would touch within `horizon_s` (the TTC is below it), without
-/// refining when.
+/// refining when: a rule that asks only that looks no further than its bound, which costs a
+/// few samples for most pairs.
 pub fn touch_within(
     x: &Intersection,
     a: Mover,
