@@ -570,6 +570,14 @@ mod tests {
         assert!((slow - 1.975).abs() < 1e-3, "TTC {slow}");
     }
 
+    fn mover(route: usize, s_m: f64, speed_mps: f64) -> Mover {
+        Mover {
+            route,
+            s_m,
+            speed_mps,
+        }
+    }
+
     /// The supervisor's question, "is the TTC below h?", agrees with the measure: a pair the
     /// measure puts more than a sampling step below h touches within h, and one said to touch
     /// within h has a measured TTC at most h.
@@ -583,16 +591,7 @@ mod tests {
         for da in [4.0, 8.0, 12.0, 20.0] {
             for db in [3.0, 9.0, 15.0, 24.0] {
                 for (va, vb) in [(8.0, 8.0), (10.0, 5.0), (4.0, 9.0), (6.0, 0.5)] {
-                    let a = Mover {
-                        route: ra,
-                        s_m: sa - da,
-                        speed_mps: va,
-                    };
-                    let b = Mover {
-                        route: rb,
-                        s_m: sb - db,
-                        speed_mps: vb,
-                    };
+                    let (a, b) = (mover(ra, sa - da, va), mover(rb, sb - db, vb));
                     let ttc = path_ttc_s(&x, a, b, L, W);
                     for h in [0.5, 1.5, 3.0] {
                         let touches = touch_within(&x, a, b, L, W, h);
@@ -624,16 +623,7 @@ mod tests {
         let (ra, sa, rb, sb) = right_angle_crossing(&x);
         let mut checked = 0;
         for (da, va, db, vb) in [(5.0, 10.0, 30.0, 10.0), (5.0, 10.0, 24.0, 0.0)] {
-            let a = Mover {
-                route: ra,
-                s_m: sa - da,
-                speed_mps: va,
-            };
-            let b = Mover {
-                route: rb,
-                s_m: sb - db,
-                speed_mps: vb,
-            };
+            let (a, b) = (mover(ra, sa - da, va), mover(rb, sb - db, vb));
             assert_eq!(path_ttc_s(&x, a, b, L, W), None, "{da} {va} {db} {vb}");
             checked += 1;
         }
