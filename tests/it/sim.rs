@@ -17,9 +17,6 @@ fn sim(
     duration_s: Option<f64>,
     adversaries: Vec<(String, Behaviour)>,
 ) -> SimResult {
-    let cfg = Config::default();
-    let x = Intersection::from_config(&cfg).unwrap();
-    let sc = build(name, &x, demand, seed).unwrap();
     let options = SimOptions {
         mode,
         seed,
@@ -27,18 +24,23 @@ fn sim(
         adversaries,
         ..Default::default()
     };
-    run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap()
+    sim_of(&Config::default(), name, demand, &options)
 }
 
 /// [`sim`] of a paper case with a configuration of its own.
 fn sim_with(cfg: &Config, name: &str, mode: GameMode) -> SimResult {
-    let x = Intersection::from_config(cfg).unwrap();
-    let sc = build(name, &x, None, 0).unwrap();
     let options = SimOptions {
         mode,
         ..Default::default()
     };
-    run(cfg, &sc, &options, &mut |_, _, _| {}).unwrap()
+    sim_of(cfg, name, None, &options)
+}
+
+/// Builds the scenario on `cfg`'s layout and runs it.
+fn sim_of(cfg: &Config, name: &str, demand: Option<f64>, options: &SimOptions) -> SimResult {
+    let x = Intersection::from_config(cfg).unwrap();
+    let sc = build(name, &x, demand, options.seed).unwrap();
+    run(cfg, &sc, options, &mut |_, _, _| {}).unwrap()
 }
 
 fn assert_safe(r: &SimResult, what: &str) {
@@ -133,7 +135,7 @@ fn case1_orders_as_the_paper_with_the_supervisor() {
 
 /// The supervisor's TTC rule (`safety.ttc_min_s`, docs/MODEL.md §8): in paper Case 3, V3 keeps
 /// the time gap behind V1 at their crossing while both turn inside the zone. Without the rule
-/// their path-based TTC falls from 1.60 s at the start to about 1.38 s, in every mode; with it
+/// their path-based TTC falls from 1.60 s at the start to 1.38–1.40 s, in every mode; with it
 /// no pair of the case ends below min(1.5 s, its start).
 #[test]
 fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {

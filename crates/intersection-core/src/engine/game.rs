@@ -140,8 +140,8 @@ pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Object
     out
 }
 
-/// One Gauss-Seidel sweep: a best response of each agent of `order` in turn, each answering
-/// the decisions of those before it (`global`: the first sweep searches the whole
+/// One Gauss-Seidel sweep: a best response of each agent of `optimised` in turn (forward, or
+/// from the last), each answering the decisions of those before it (`global`: the first sweep searches the whole
 /// acceleration box). The largest change of a decision, and whether the budget ran out
 /// before the sweep ended (the decisions made so far are kept).
 #[allow(clippy::too_many_arguments)]
@@ -149,14 +149,19 @@ fn sweep_once(
     model: &CostModel,
     agents: &[Agent],
     objectives: &[Objective],
-    order: &[usize],
+    (optimised, forward): (&[usize], bool),
     global: bool,
     (u, preds): (&mut [[f64; 2]], &mut [Pred]),
     stats: &mut SolveStats,
     budget: &mut dyn Budget,
 ) -> (f64, bool) {
     let mut residual = 0.0f64;
-    for &i in order {
+    for k in 0..optimised.len() {
+        let i = if forward {
+            optimised[k]
+        } else {
+            optimised[optimised.len() - 1 - k]
+        };
         if budget.exhausted() {
             return (residual, true);
         }
@@ -223,16 +228,11 @@ pub fn solve_game(
         // Symmetric Gauss-Seidel: forward and backward sweeps alternate, so influence travels
         // both ways along a queue (in the cooperative modes a leader's objective carries its
         // followers' costs) within two sweeps.
-        let order: Vec<usize> = if sweep % 2 == 0 {
-            optimised.clone()
-        } else {
-            optimised.iter().rev().copied().collect()
-        };
         let (r, exhausted) = sweep_once(
             model,
             agents,
             objectives,
-            &order,
+            (&optimised, sweep % 2 == 0),
             sweep == 0,
             (&mut u, &mut preds),
             &mut stats,

@@ -588,15 +588,16 @@ impl Rules<'_> {
             })
         };
         let hi = self.accel_max();
-        if ok(hi) {
-            return None;
-        }
         let vj = aj.state.speed_mps;
         let period = self.config.tick.period_s();
         let lo = (-self.sc.brake_mps2)
             .max((self.floor(j) - vj) / period)
             .min(hi);
+        // `largest_in` asks `ok(hi)` first: the common case, nothing to cap, costs one check.
         let a = largest_in(lo, hi, TTC_BISECTIONS, ok)?;
+        if a >= hi {
+            return None;
+        }
         let other = self.input.ids[i].to_string();
         Some((a, OverrideReason::Ttc { other }))
     }
