@@ -9,10 +9,6 @@
 //! long queue at oversaturation), and every rate says what it is per.
 
 use crate::config::GameMode;
-#[cfg(test)]
-use crate::engine::geometry::footprint::rects_overlap;
-#[cfg(test)]
-pub(crate) use crate::engine::geometry::ttc::pose_at;
 pub use crate::engine::geometry::ttc::{path_ttc_s, Mover, TTC_HORIZON_S, TTC_STEP_S};
 use crate::engine::geometry::{ConflictKind, Vec2};
 use crate::engine::Intersection;
@@ -487,6 +483,8 @@ pub fn longest_queue_veh(
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::engine::geometry::footprint::rects_overlap;
+    use crate::engine::geometry::ttc::pose_at;
     use std::f64::consts::FRAC_PI_2;
 
     const L: f64 = 4.5;
