@@ -14,16 +14,32 @@ use super::geometry::Vec2;
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::RiskConfig;
 
-/// One vehicle's risk field, frozen at a state.
+/// One vehicle's risk field, frozen at a state. The path's frame (direction, and for a turn
+/// its centre and the angle of G_r around it) is computed once here, not at every point: the
+/// gates evaluate the field at some thousands of points a tick.
 #[derive(Debug, Clone, Copy)]
 pub struct RiskField {
     rear_axle: Vec2,
-    heading: f64,
+    dir: Vec2,
     curvature: f64,
+    /// The turning circle, when the path is not a line.
+    arc: Option<Arc>,
     reach_m: f64,
     height: f64,
     sigma_slope: f64,
     sigma0: f64,
+    /// γ_0, and the distance from G_r beyond which Γ ≤ γ_0 everywhere (None: nowhere above).
+    gamma_safe: f64,
+    gate_radius_m: Option<f64>,
+}
+
+/// The turning circle of a field whose path curves.
+#[derive(Debug, Clone, Copy)]
+struct Arc {
+    centre: Vec2,
+    radius_m: f64,
+    /// The angle of G_r seen from the centre.
+    start_rad: f64,
 }
 
 impl RiskField {
@@ -36,33 +52,82 @@ impl RiskField {
         kappa: f64,
     ) -> RiskField {
         let dir = Vec2::from_heading(state.heading_rad);
-        RiskField {
-            rear_axle: state.position().minus(dir.scale(params.rear_axle_m)),
-            heading: state.heading_rad,
-            curvature: steer_rad.tan() / params.wheelbase_m(),
+        let rear_axle = state.position().minus(dir.scale(params.rear_axle_m));
+        let curvature = steer_rad.tan() / params.wheelbase_m();
+        let arc = (curvature.abs() >= 1e-6).then(|| {
+            let r = 1.0 / curvature; // signed: positive to the left
+            let centre = rear_axle.plus(dir.left().scale(r));
+            Arc {
+                centre,
+                radius_m: r.abs(),
+                start_rad: rear_axle.minus(centre).angle(),
+            }
+        });
+        let mut field = RiskField {
+            rear_axle,
+            dir,
+            curvature,
+            arc,
             reach_m: state.speed_mps * cfg.prediction_time_s,
             height: cfg.height_coefficient * kappa.exp(),
             sigma_slope: cfg.widening_slope + cfg.widening_steer_gain_per_rad * steer_rad.abs(),
             sigma0: params.width_m / 4.0,
+            gamma_safe: cfg.gamma_safe,
+            gate_radius_m: None,
+        };
+        field.gate_radius_m = field.radius_above(cfg.gamma_safe);
+        field
+    }
+
+    /// A distance from G_r beyond which Γ ≤ `gamma` at every point, or None if Γ ≤ `gamma`
+    /// everywhere. Γ is at most Λ_max·exp(−dist²/(2σ_max²)), with Λ_max = a·(v·t_p)² and
+    /// σ_max the larger |σ| of the two ends of the reach, so above `gamma` needs dist < D =
+    /// σ_max·√(2·ln(Λ_max/γ)); and a point at arc length s ≤ v·t_p and dist from the path
+    /// lies within s + dist of G_r. The bound is widened a little for rounding.
+    fn radius_above(&self, gamma: f64) -> Option<f64> {
+        let lambda_max = self.height * self.reach_m * self.reach_m;
+        if gamma <= 0.0 || !lambda_max.is_finite() {
+            return Some(f64::INFINITY);
         }
+        if lambda_max <= gamma {
+            return None;
+        }
+        let sigma_max = self
+            .sigma0
+            .abs()
+            .max((self.sigma_slope * self.reach_m + self.sigma0).abs());
+        let lateral = sigma_max * (2.0 * (lambda_max / gamma).ln()).sqrt();
+        Some((self.reach_m + lateral) * (1.0 + 1e-9) + 1e-6)
+    }
+
+    /// Whether Γ at `p` exceeds γ_0 (the gate's test, eq. 19). The same answer as
+    /// `at(p) > γ_0`, without evaluating the field at points too far from it to reach γ_0.
+    pub fn above_gate(&self, p: Vec2) -> bool {
+        let Some(radius) = self.gate_radius_m else {
+            return false;
+        };
+        let rel = p.minus(self.rear_axle);
+        if rel.dot(rel) > radius * radius {
+            return false;
+        }
+        self.at(p) > self.gamma_safe
     }
 
     /// Γ at point `p`.
     pub fn at(&self, p: Vec2) -> f64 {
-        let dir = Vec2::from_heading(self.heading);
-        let rel = p.minus(self.rear_axle);
-        let (s, dist) = if self.curvature.abs() < 1e-6 {
-            (rel.dot(dir), dir.cross(rel).abs())
-        } else {
-            let r = 1.0 / self.curvature; // signed: positive to the left
-            let centre = self.rear_axle.plus(dir.left().scale(r));
-            let radial = p.minus(centre);
-            let dist = (radial.norm() - r.abs()).abs();
-            // Angle travelled around the centre from G_r in the direction of motion.
-            let start = self.rear_axle.minus(centre).angle();
-            let mut turned = self.curvature.signum() * (radial.angle() - start);
-            turned = turned.rem_euclid(2.0 * std::f64::consts::PI);
-            (turned * r.abs(), dist)
+        let (s, dist) = match self.arc {
+            None => {
+                let rel = p.minus(self.rear_axle);
+                (rel.dot(self.dir), self.dir.cross(rel).abs())
+            }
+            Some(arc) => {
+                let radial = p.minus(arc.centre);
+                let dist = (radial.norm() - arc.radius_m).abs();
+                // Angle travelled around the centre from G_r in the direction of motion.
+                let mut turned = self.curvature.signum() * (radial.angle() - arc.start_rad);
+                turned = turned.rem_euclid(2.0 * std::f64::consts::PI);
+                (turned * arc.radius_m, dist)
+            }
         };
         if s < 0.0 || s > self.reach_m {
             return 0.0;
@@ -123,6 +188,40 @@ mod tests {
         let s = r * ang;
         let want = 0.0064 * (s - 17.5).powi(2);
         assert!((f.at(p) - want).abs() < 1e-9, "{} vs {want}", f.at(p));
+    }
+
+    #[test]
+    fn the_gate_test_agrees_with_the_field_and_skips_far_points() {
+        let c = Config::default();
+        let p = VehicleParams {
+            front_axle_m: 1.35,
+            rear_axle_m: 1.35,
+            length_m: 4.5,
+            width_m: 1.8,
+        };
+        let (mut checked, mut above, mut skipped) = (0, 0, 0);
+        for (speed, steer, kappa) in [(5.0, 0.0, 0.0), (8.0, 0.2, 0.6), (3.0, -0.4, 1.0)] {
+            let s = State {
+                x_m: 1.0,
+                y_m: -2.0,
+                heading_rad: 0.7,
+                speed_mps: speed,
+            };
+            let f = RiskField::new(&c.risk, &p, &s, steer, kappa);
+            let radius = f.gate_radius_m.expect("these fields reach above γ_0");
+            for ix in -60..=60 {
+                for iy in -60..=60 {
+                    let q = Vec2::new(0.5 * ix as f64, 0.5 * iy as f64);
+                    assert_eq!(f.above_gate(q), f.at(q) > c.risk.gamma_safe, "{q:?}");
+                    checked += 1;
+                    above += usize::from(f.above_gate(q));
+                    skipped += usize::from(q.minus(f.rear_axle).norm() > radius);
+                }
+            }
+        }
+        assert_eq!(checked, 3 * 121 * 121);
+        assert!(above > 100, "{above} points above γ_0");
+        assert!(skipped > checked / 4, "{skipped} of {checked} skipped");
     }
 
     #[test]

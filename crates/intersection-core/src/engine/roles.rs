@@ -7,10 +7,11 @@
 
 use super::aggressiveness::{efficiency_weight, safety_weight};
 use super::cost::{Agent, LateralConflict, Leader};
-use super::geometry::{Intersection, VehicleClass};
+use super::geometry::{Intersection, Vec2, VehicleClass};
 use super::risk_field::RiskField;
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::Config;
+use std::cell::OnceCell;
 
 /// Counts of the gate decisions of one tick.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -26,18 +27,18 @@ pub struct GateCounts {
     pub lateral_on: u32,
 }
 
-/// Largest value of `field` at the positions `agent` is predicted to occupy over t_p, moving
-/// along its route at its current speed.
-fn field_on_prediction(config: &Config, x: &Intersection, field: &RiskField, agent: &Agent) -> f64 {
+/// The positions `agent` is predicted to occupy over t_p, moving along its route at its
+/// current speed, one per sample period (the points a risk gate samples).
+fn predicted_positions(config: &Config, x: &Intersection, agent: &Agent) -> Vec<Vec2> {
     let r = &config.risk;
     let path = &x.routes[agent.route].path;
     let n = (r.prediction_time_s / r.sample_period_s).round() as usize;
     (0..=n)
         .map(|k| {
             let t = k as f64 * r.sample_period_s;
-            field.at(path.point_at(agent.s_m + agent.state.speed_mps * t))
+            path.point_at(agent.s_m + agent.state.speed_mps * t)
         })
-        .fold(0.0, f64::max)
+        .collect()
 }
 
 /// Fills in leaders, conflicts and gates for `agents`; `is_player[k]` says which agents are in
@@ -58,10 +59,12 @@ pub fn assign_roles(
     for (k, a) in agents.iter().enumerate() {
         on_route[a.route].push(k);
     }
+    let predicted: Vec<OnceCell<Vec<Vec2>>> = agents.iter().map(|_| OnceCell::new()).collect();
     let roles = Roles {
         config,
         x,
         fields: &fields,
+        predicted: &predicted,
         on_route: &on_route,
     };
     for j in 0..agents.len() {
@@ -83,16 +86,26 @@ pub fn assign_roles(
     counts
 }
 
-/// What the role rules read: the configuration, the layout, every agent's risk field, and the
-/// agents by route.
+/// What the role rules read: the configuration, the layout, every agent's risk field and
+/// predicted positions (each computed when a gate first needs it: the roles do not move the
+/// agents), and the agents by route.
 struct Roles<'a> {
     config: &'a Config,
     x: &'a Intersection,
     fields: &'a [RiskField],
+    predicted: &'a [OnceCell<Vec<Vec2>>],
     on_route: &'a [Vec<usize>],
 }
 
 impl Roles<'_> {
+    /// The gate's test (eq. 19): whether the risk field of `j` exceeds γ_0 at any position `k`
+    /// is predicted to occupy over t_p.
+    fn reaches(&self, agents: &[Agent], j: usize, k: usize) -> bool {
+        let positions =
+            self.predicted[k].get_or_init(|| predicted_positions(self.config, self.x, &agents[k]));
+        positions.iter().any(|&p| self.fields[j].above_gate(p))
+    }
+
     /// The leader of `j`: the nearest vehicle ahead on a lane its route shares (its own route
     /// included).
     fn leader(&self, agents: &[Agent], j: usize) -> Option<Leader> {
@@ -151,9 +164,7 @@ impl Roles<'_> {
         };
         counts.leaders += 1;
         let r = &self.config.risk;
-        let hot = !r.gate_enabled
-            || field_on_prediction(self.config, self.x, &self.fields[j], &agents[l.agent])
-                > r.gamma_safe;
+        let hot = !r.gate_enabled || self.reaches(agents, j, l.agent);
         if !hot {
             return 0.0;
         }
@@ -225,12 +236,9 @@ impl Roles<'_> {
         if !r.gate_enabled {
             return candidates.first().map(|c| c.1);
         }
-        let (x, f) = (self.x, self.fields);
         candidates.iter().map(|c| c.1).find(|cf| {
             counts.lateral_evaluated += 1;
-            let k = cf.agent;
-            field_on_prediction(self.config, x, &f[j], &agents[k]) > r.gamma_safe
-                || field_on_prediction(self.config, x, &f[k], &agents[j]) > r.gamma_safe
+            self.reaches(agents, j, cf.agent) || self.reaches(agents, cf.agent, j)
         })
     }
 }

@@ -450,46 +450,67 @@ impl<'c> Pass<'c> {
             target = target.max(t);
         }
         let mut slots = Vec::new();
+        // The arrival speed of the profile that meets `target`, kept with the target it was
+        // found for (the search is the costly part of a timing).
+        let mut v_arr = (target, arrival_speed(d, v, target, r));
         for _ in 0..6 {
-            let v_arr = arrival_speed(d, v, target, r);
-            slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
-            let need = target + self.conflict_wait_s(j, &slots, gap).0;
+            if v_arr.0 != target {
+                v_arr = (target, arrival_speed(d, v, target, r));
+            }
+            slots = occupancy(cx, j, target, v_arr.1, r.accel_mps2);
+            let need = target + self.conflict_wait_s(j, &slots, gap);
             if need <= target + 1e-3 {
                 break;
             }
             target = need;
         }
-        let mut waits_for = self.conflict_wait_s(j, &slots, gap + BINDING_S).1;
+        let mut waits_for = self.waited_for(j, &slots, gap + BINDING_S);
         if let Some((l, t)) = behind_leader {
             if target <= t + BINDING_S {
                 waits_for.push(l);
             }
         }
+        if v_arr.0 != target {
+            v_arr = (target, arrival_speed(d, v, target, r));
+        }
         Timing {
-            arrival: Some((target, arrival_speed(d, v, target, r))),
+            arrival: Some(v_arr),
             slots,
             waits_for,
         }
     }
 
-    /// How much later than planned in `slots` vehicle `j` must be to find every conflict area
-    /// on its route free of the placed vehicles' occupancy by `gap`, and which of them its plan
-    /// touches (those it must wait for).
-    fn conflict_wait_s(&self, j: usize, slots: &[Slot], gap: f64) -> (f64, Vec<usize>) {
+    /// The placed vehicles whose occupancy of a conflict area on `j`'s route is still within
+    /// `gap` of `j`'s entry in `slots`, with the time each of them holds `j` back (s).
+    fn holding<'s>(
+        &'s self,
+        j: usize,
+        slots: &'s [Slot],
+        gap: f64,
+    ) -> impl Iterator<Item = (usize, f64)> + 's {
         let route = self.cx.agents[j].route;
-        let mut wait = 0.0f64;
-        let mut touched = Vec::new();
-        for s in slots {
+        slots.iter().flat_map(move |s| {
             let other = self.cx.x.conflict_points[s.point].other(route);
-            for &(i, r_i, out_s) in &self.exits[s.point] {
-                let clear = out_s + EXIT_MARGIN_S + gap;
-                if r_i == other && s.in_s < clear {
-                    wait = wait.max(clear - s.in_s);
-                    touched.push(i);
-                }
-            }
-        }
-        (wait, touched)
+            self.exits[s.point]
+                .iter()
+                .filter(move |&&(_, r_i, _)| r_i == other)
+                .filter_map(move |&(i, _, out_s)| {
+                    let clear = out_s + EXIT_MARGIN_S + gap;
+                    (s.in_s < clear).then_some((i, clear - s.in_s))
+                })
+        })
+    }
+
+    /// How much later than planned in `slots` vehicle `j` must be to find every conflict area
+    /// on its route free of the placed vehicles' occupancy by `gap`.
+    fn conflict_wait_s(&self, j: usize, slots: &[Slot], gap: f64) -> f64 {
+        self.holding(j, slots, gap)
+            .fold(0.0f64, |wait, (_, w)| wait.max(w))
+    }
+
+    /// The placed vehicles `j`'s plan in `slots` touches within `gap`: those it waits for.
+    fn waited_for(&self, j: usize, slots: &[Slot], gap: f64) -> Vec<usize> {
+        self.holding(j, slots, gap).map(|(i, _)| i).collect()
     }
 }
 
