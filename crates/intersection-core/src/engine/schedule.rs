@@ -17,7 +17,8 @@ use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
 use super::supervisor::{is_committed, rss_gap_m, time_to_travel};
 use crate::config::Config;
-use std::collections::{BTreeMap, BTreeSet};
+use std::cell::RefCell;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 pub use super::order::{game_slots, OrderObjective};
 
@@ -207,17 +208,79 @@ pub struct Context<'a> {
     /// Held vehicles (stale, over capacity): not planned for, they get safe commands.
     pub held: &'a [bool],
     pub in_zone: &'a [bool],
+    /// Per (agent, target arrival), the arrival speed of the profile that meets it: a memo of
+    /// [`meet`], a pure function of the agent's distance and speed (fixed for the tick) and
+    /// the target. The order planner times the same vehicle for the same target many times
+    /// over (about four in five searches repeat one already made, in dense traffic).
+    arrival_speeds: RefCell<HashMap<(usize, u64), f64>>,
+    /// Per agent, where its slot begins ([`Context::entry_m`]) and whether it is approaching
+    /// ([`Context::approaching`]): fixed for the tick, asked for at every timing.
+    entry_m: Vec<f64>,
+    approaching: Vec<bool>,
 }
 
-impl Context<'_> {
+impl<'a> Context<'a> {
+    /// The facts of one tick, with an empty memo.
+    pub fn new(
+        config: &'a Config,
+        x: &'a Intersection,
+        agents: &'a [Agent],
+        ids: &'a [&'a str],
+        held: &'a [bool],
+        in_zone: &'a [bool],
+    ) -> Self {
+        let entry_m: Vec<f64> = agents
+            .iter()
+            .map(|a| {
+                let extra = 0.5 * (a.params.length_m - config.vehicle.length_m).max(0.0);
+                x.first_edge_m(a.route, extra)
+            })
+            .collect();
+        let approaching = agents
+            .iter()
+            .zip(&entry_m)
+            .map(|(a, &entry)| {
+                a.class == VehicleClass::RV && entry - a.s_m > 0.0 && !is_committed(config, x, a)
+            })
+            .collect();
+        Context {
+            config,
+            x,
+            agents,
+            ids,
+            held,
+            in_zone,
+            arrival_speeds: RefCell::new(HashMap::new()),
+            entry_m,
+            approaching,
+        }
+    }
+
+    /// The speed at the entry of the profile that meets `target` for agent `j` (a creep for
+    /// one that stops first).
+    fn arrival_speed(&self, j: usize, target: f64, r: Rates) -> f64 {
+        let key = (j, target.to_bits());
+        if let Some(&v) = self.arrival_speeds.borrow().get(&key) {
+            return v;
+        }
+        let v = match meet(
+            self.to_entry_m(j),
+            self.agents[j].state.speed_mps,
+            target,
+            r,
+        ) {
+            Meet::Drive(p) => p.arrive_speed_mps,
+            Meet::Stop { arrive_speed_mps } => arrive_speed_mps,
+        };
+        self.arrival_speeds.borrow_mut().insert(key, v);
+        v
+    }
     /// Where the vehicle's slot begins: the conflict-zone entry, or the start of the first
     /// conflict area on its route if that comes earlier (an area around a crossing near the
     /// zone's edge, or a merge, can begin before the zone). Slots, stop lines and arrival times
     /// are all measured from here, as the supervisor's yield rule measures its stop line.
     fn entry_m(&self, i: usize) -> f64 {
-        let a = &self.agents[i];
-        let extra = 0.5 * (a.params.length_m - self.config.vehicle.length_m).max(0.0);
-        self.x.first_edge_m(a.route, extra)
+        self.entry_m[i]
     }
     /// Distance to where the vehicle's slot begins (negative once past it).
     pub fn to_entry_m(&self, i: usize) -> f64 {
@@ -234,9 +297,7 @@ impl Context<'_> {
     }
     /// Before the zone and still able to stop before it (so it can be given a slot).
     pub(super) fn approaching(&self, i: usize) -> bool {
-        self.agents[i].class == VehicleClass::RV
-            && self.to_entry_m(i) > 0.0
-            && !is_committed(self.config, self.x, &self.agents[i])
+        self.approaching[i]
     }
 }
 
@@ -450,14 +511,9 @@ impl<'c> Pass<'c> {
             target = target.max(t);
         }
         let mut slots = Vec::new();
-        // The arrival speed of the profile that meets `target`, kept with the target it was
-        // found for (the search is the costly part of a timing).
-        let mut v_arr = (target, arrival_speed(d, v, target, r));
         for _ in 0..6 {
-            if v_arr.0 != target {
-                v_arr = (target, arrival_speed(d, v, target, r));
-            }
-            slots = occupancy(cx, j, target, v_arr.1, r.accel_mps2);
+            let v_arr = cx.arrival_speed(j, target, r);
+            slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
             let need = target + self.conflict_wait_s(j, &slots, gap);
             if need <= target + 1e-3 {
                 break;
@@ -470,11 +526,8 @@ impl<'c> Pass<'c> {
                 waits_for.push(l);
             }
         }
-        if v_arr.0 != target {
-            v_arr = (target, arrival_speed(d, v, target, r));
-        }
         Timing {
-            arrival: Some(v_arr),
+            arrival: Some((target, cx.arrival_speed(j, target, r))),
             slots,
             waits_for,
         }
@@ -516,14 +569,6 @@ impl<'c> Pass<'c> {
 
 /// A vehicle enters this close after what binds it (s): it is waiting for that one.
 const BINDING_S: f64 = 0.1;
-
-/// The speed at the entry of the profile that meets `target` (a creep for one that stops first).
-fn arrival_speed(d: f64, v: f64, target: f64, r: Rates) -> f64 {
-    match meet(d, v, target, r) {
-        Meet::Drive(p) => p.arrive_speed_mps,
-        Meet::Stop { arrive_speed_mps } => arrive_speed_mps,
-    }
-}
 
 /// Time a follower keeps behind its lane leader at the entry: the time the leader, at the
 /// entry at `v_l` and accelerating at the comfortable rate, takes to get the follower's length

@@ -578,14 +578,7 @@ fn propose_by_policy(
     signal: Option<&SignalPlan>,
 ) -> Proposal {
     let ids = t.ids();
-    let cx = Context {
-        config: t.config,
-        x: t.x,
-        agents: &t.agents,
-        ids: &ids,
-        held: &t.held,
-        in_zone: &t.in_zone,
-    };
+    let cx = Context::new(t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone);
     match (t.mode, signal) {
         (GameMode::Signal, Some(plan)) => signal_commands(&cx, plan, t.now_s()),
         _ => fcfs(&cx, schedule),
@@ -943,14 +936,7 @@ fn plan_slots(
         OrderObjective::Coalition
     };
     let ids = t.ids();
-    let cx = Context {
-        config: t.config,
-        x: t.x,
-        agents: &t.agents,
-        ids: &ids,
-        held: &t.held,
-        in_zone: &t.in_zone,
-    };
+    let cx = Context::new(t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone);
     Some(game_slots(&cx, schedule, objective, p, budget))
 }
 
