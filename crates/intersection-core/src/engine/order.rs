@@ -173,15 +173,10 @@ impl<'c> Plan<'c> {
         self.order.push(i);
         self.next[i] = None;
         let route = cx.agents[i].route;
-        let conflicting = |r: usize| {
-            cx.x.conflicts_of_route[route]
-                .iter()
-                .any(|&k| cx.x.conflict_points[k].other(route) == r)
-        };
         for j in 0..self.next.len() {
             if self.next[j].is_some()
                 && (cx.agents[j].leader.is_some_and(|l| l.agent == i)
-                    || conflicting(cx.agents[j].route))
+                    || cx.x.routes_conflict(route, cx.agents[j].route))
             {
                 self.next[j] = None;
             }
@@ -246,12 +241,11 @@ fn rollout<'c>(
             .all(|((c, k), p)| c - k <= p * gains + 1e-9)
     };
     let total = |plan: &Plan<'c>| -> f64 { plan.costs(cx, r).iter().sum() };
-    let completed = |plan: &Plan<'c>, i: usize, t: Timing| -> (Plan<'c>, Plan<'c>) {
-        let mut next = plan.clone();
-        next.place(cx, i, t);
-        let mut done = next.clone();
+    let completed = |plan: &Plan<'c>, i: usize, t: Timing| -> Plan<'c> {
+        let mut done = plan.clone();
+        done.place(cx, i, t);
         done.complete(cx);
-        (next, done)
+        done
     };
     let mut plan = Plan::start(cx, r, granted);
     let mut budget = ROLLOUT_BUDGET;
@@ -274,22 +268,22 @@ fn rollout<'c>(
         let Some((g, tg)) = plan.earliest(cx) else {
             break;
         };
-        let (mut best_next, greedy_done) = completed(&plan, g, tg);
-        let mut best = total(&greedy_done);
+        let mut best = total(&completed(&plan, g, tg.clone()));
+        let mut choice = (g, tg);
         let bar = best - REORDER_EPS.max(0.02 * best);
         for i in plan.free(cx).into_iter().filter(|&i| i != g) {
             // `earliest` has just timed every free vehicle.
             let t = plan.next[i]
                 .clone()
                 .unwrap_or_else(|| plan.pass.time_next(i));
-            let (next, done) = completed(&plan, i, t);
+            let done = completed(&plan, i, t.clone());
             let w = total(&done);
             if w < bar && w < best && rational(&done.costs(cx, r)) {
                 best = w;
-                best_next = next;
+                choice = (i, t);
             }
         }
-        plan = best_next;
+        plan.place(cx, choice.0, choice.1);
     }
     plan.complete(cx);
     (plan.order, cut)

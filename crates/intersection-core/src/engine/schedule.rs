@@ -448,6 +448,9 @@ pub(super) struct Pass<'c> {
     placed: Vec<Option<usize>>,
     /// Per conflict point, the placed vehicles' routes and planned exits there.
     exits: Vec<Vec<(usize, usize, f64)>>,
+    /// Per conflict point, the latest planned exit of a placed vehicle on each of its two
+    /// routes (`route_a`, `route_b`); what a wait depends on.
+    latest_exit_s: Vec<[f64; 2]>,
 }
 
 impl<'c> Pass<'c> {
@@ -458,6 +461,7 @@ impl<'c> Pass<'c> {
             timings: Vec::new(),
             placed: vec![None; cx.agents.len()],
             exits: vec![Vec::new(); cx.x.conflict_points.len()],
+            latest_exit_s: vec![[f64::NEG_INFINITY; 2]; cx.x.conflict_points.len()],
         }
     }
 
@@ -488,6 +492,9 @@ impl<'c> Pass<'c> {
         let route = self.cx.agents[j].route;
         for s in &timing.slots {
             self.exits[s.point].push((j, route, s.out_s));
+            let side = usize::from(self.cx.x.conflict_points[s.point].route_a != route);
+            let latest = &mut self.latest_exit_s[s.point][side];
+            *latest = latest.max(s.out_s);
         }
         self.placed[j] = Some(self.timings.len());
         self.timings.push(timing);
@@ -557,8 +564,17 @@ impl<'c> Pass<'c> {
     /// How much later than planned in `slots` vehicle `j` must be to find every conflict area
     /// on its route free of the placed vehicles' occupancy by `gap`.
     fn conflict_wait_s(&self, j: usize, slots: &[Slot], gap: f64) -> f64 {
-        self.holding(j, slots, gap)
-            .fold(0.0f64, |wait, (_, w)| wait.max(w))
+        // The largest of `holding`'s waits, from the latest exit alone.
+        let route = self.cx.agents[j].route;
+        slots.iter().fold(0.0f64, |wait, s| {
+            let other = usize::from(self.cx.x.conflict_points[s.point].route_a == route);
+            let clear = self.latest_exit_s[s.point][other] + EXIT_MARGIN_S + gap;
+            if s.in_s < clear {
+                wait.max(clear - s.in_s)
+            } else {
+                wait
+            }
+        })
     }
 
     /// The placed vehicles `j`'s plan in `slots` touches within `gap`: those it waits for.

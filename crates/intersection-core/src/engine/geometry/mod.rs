@@ -55,6 +55,9 @@ pub struct Intersection {
     /// For each route, its shared segments (with itself as `route`).
     #[serde(skip)]
     pub shared_of_route: Vec<Vec<usize>>,
+    /// For each pair of routes, whether they have a conflict point.
+    #[serde(skip)]
+    routes_conflict: Vec<Vec<bool>>,
     #[serde(skip)]
     route_ids: BTreeMap<String, usize>,
 }
@@ -73,6 +76,11 @@ impl Intersection {
         for (k, sh) in shared_segments.iter().enumerate() {
             shared_of_route[sh.route].push(k);
         }
+        let mut routes_conflict = vec![vec![false; routes.len()]; routes.len()];
+        for cp in &conflict_points {
+            routes_conflict[cp.route_a][cp.route_b] = true;
+            routes_conflict[cp.route_b][cp.route_a] = true;
+        }
         let route_ids = routes
             .iter()
             .enumerate()
@@ -89,8 +97,14 @@ impl Intersection {
             shared_segments,
             conflicts_of_route,
             shared_of_route,
+            routes_conflict,
             route_ids,
         })
+    }
+
+    /// Whether routes `a` and `b` have a conflict point (a crossing, merge or divergence).
+    pub fn routes_conflict(&self, a: usize, b: usize) -> bool {
+        self.routes_conflict[a][b]
     }
 
     /// The index of a route by id (`M1-inside-left`).
