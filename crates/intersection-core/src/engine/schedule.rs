@@ -212,11 +212,14 @@ pub struct Context<'a> {
     /// [`meet`], a pure function of the agent's distance and speed (fixed for the tick) and
     /// the target. The order planner times the same vehicle for the same target many times
     /// over (about four in five searches repeat one already made, in dense traffic).
-    arrival_speeds: RefCell<HashMap<(usize, u64), f64>>,
+    arrival_speeds: RefCell<HashMap<(usize, u64), f64, foldhash::fast::FixedState>>,
     /// Per agent, where its slot begins ([`Context::entry_m`]) and whether it is approaching
     /// ([`Context::approaching`]): fixed for the tick, asked for at every timing.
     entry_m: Vec<f64>,
     approaching: Vec<bool>,
+    /// Per agent, the conflict areas on its route it has not left: (point, start, end), grown
+    /// by half its length beyond the nominal one.
+    areas: Vec<Vec<(usize, f64, f64)>>,
 }
 
 impl<'a> Context<'a> {
@@ -243,6 +246,20 @@ impl<'a> Context<'a> {
                 a.class == VehicleClass::RV && entry - a.s_m > 0.0 && !is_committed(config, x, a)
             })
             .collect();
+        let areas = agents
+            .iter()
+            .map(|a| {
+                let extra = 0.5 * (a.params.length_m - config.vehicle.length_m).max(0.0);
+                x.conflicts_of_route[a.route]
+                    .iter()
+                    .filter_map(|&k| {
+                        let (start, end) = x.conflict_points[k].area_on(a.route);
+                        let (start, end) = (start - extra, end + extra);
+                        (a.s_m <= end).then_some((k, start, end))
+                    })
+                    .collect()
+            })
+            .collect();
         Context {
             config,
             x,
@@ -250,9 +267,10 @@ impl<'a> Context<'a> {
             ids,
             held,
             in_zone,
-            arrival_speeds: RefCell::new(HashMap::new()),
+            arrival_speeds: RefCell::new(HashMap::default()),
             entry_m,
             approaching,
+            areas,
         }
     }
 
@@ -611,24 +629,15 @@ fn headway_s(cx: &Context, j: usize, v_l: f64, r: Rates) -> f64 {
 /// The conflict areas a vehicle has not left, with the times it occupies them when it is at
 /// the zone entry (or where it is, once inside) at `t0` with speed `v0`, accelerating at `a`.
 fn occupancy(cx: &Context, j: usize, t0: f64, v0: f64, a: f64) -> Vec<Slot> {
-    let ag = &cx.agents[j];
-    let from = ag.s_m.max(cx.entry_m(j));
+    let from = cx.agents[j].s_m.max(cx.entry_m(j));
     let v_max = cx.config.limits.speed_max_mps;
-    let extra = 0.5 * (ag.params.length_m - cx.config.vehicle.length_m).max(0.0);
-    cx.x.conflicts_of_route[ag.route]
+    let t = |s: f64| t0 + time_to_travel((s - from).max(0.0), v0, a, v_max, 0.0);
+    cx.areas[j]
         .iter()
-        .filter_map(|&k| {
-            let (start, end) = cx.x.conflict_points[k].area_on(ag.route);
-            let (start, end) = (start - extra, end + extra);
-            if ag.s_m > end {
-                return None;
-            }
-            let t = |s: f64| t0 + time_to_travel((s - from).max(0.0), v0, a, v_max, 0.0);
-            Some(Slot {
-                point: k,
-                in_s: t(start),
-                out_s: t(end),
-            })
+        .map(|&(point, start, end)| Slot {
+            point,
+            in_s: t(start),
+            out_s: t(end),
         })
         .collect()
 }
