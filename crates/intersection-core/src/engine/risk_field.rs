@@ -143,14 +143,17 @@ mod tests {
     use super::*;
     use crate::config::Config;
 
+    /// The tests' vehicle: 2.7 m wheelbase, 4.5 × 1.8 m.
+    const PARAMS: VehicleParams = VehicleParams {
+        front_axle_m: 1.35,
+        rear_axle_m: 1.35,
+        length_m: 4.5,
+        width_m: 1.8,
+    };
+
     fn setup(steer: f64) -> (RiskConfig, RiskField) {
         let c = Config::default();
-        let p = VehicleParams {
-            front_axle_m: 1.35,
-            rear_axle_m: 1.35,
-            length_m: 4.5,
-            width_m: 1.8,
-        };
+        let p = PARAMS;
         let s = State {
             x_m: 0.0,
             y_m: 0.0,
@@ -193,12 +196,6 @@ mod tests {
     #[test]
     fn the_gate_test_agrees_with_the_field_and_skips_far_points() {
         let c = Config::default();
-        let p = VehicleParams {
-            front_axle_m: 1.35,
-            rear_axle_m: 1.35,
-            length_m: 4.5,
-            width_m: 1.8,
-        };
         let (mut checked, mut above, mut skipped) = (0, 0, 0);
         for (speed, steer, kappa) in [(5.0, 0.0, 0.0), (8.0, 0.2, 0.6), (3.0, -0.4, 1.0)] {
             let s = State {
@@ -207,7 +204,7 @@ mod tests {
                 heading_rad: 0.7,
                 speed_mps: speed,
             };
-            let f = RiskField::new(&c.risk, &p, &s, steer, kappa);
+            let f = RiskField::new(&c.risk, &PARAMS, &s, steer, kappa);
             let radius = f.gate_radius_m.expect("these fields reach above γ_0");
             for ix in -60..=60 {
                 for iy in -60..=60 {
