@@ -209,8 +209,8 @@ pub struct Context<'a> {
     pub held: &'a [bool],
     pub in_zone: &'a [bool],
     /// Per (agent, target arrival), the arrival speed of the profile that meets it: a memo of
-    /// [`meet`], a pure function of the agent's distance and speed (fixed for the tick) and
-    /// the target. The order planner times the same vehicle for the same target many times
+    /// [`meet`], a pure function of the agent's distance and speed and the rates (all fixed
+    /// for the tick) and the target. The order planner times the same vehicle for the same target many times
     /// over (about four in five searches repeat one already made, in dense traffic).
     arrival_speeds: RefCell<HashMap<(usize, u64), f64, foldhash::fast::FixedState>>,
     /// Per agent, where its slot begins ([`Context::entry_m`]) and whether it is approaching
@@ -558,31 +558,29 @@ impl<'c> Pass<'c> {
         }
     }
 
-    /// The placed vehicles whose occupancy of a conflict area on `j`'s route is still within
-    /// `gap` of `j`'s entry in `slots`, with the time each of them holds `j` back (s).
-    fn holding<'s>(
-        &'s self,
-        j: usize,
-        slots: &'s [Slot],
-        gap: f64,
-    ) -> impl Iterator<Item = (usize, f64)> + 's {
+    /// The placed vehicles `j`'s plan in `slots` touches within `gap` (their occupancy of a
+    /// conflict area on its route ends less than `gap` before `j` enters it): those it waits
+    /// for.
+    fn waited_for(&self, j: usize, slots: &[Slot], gap: f64) -> Vec<usize> {
         let route = self.cx.agents[j].route;
-        slots.iter().flat_map(move |s| {
-            let other = self.cx.x.conflict_points[s.point].other(route);
-            self.exits[s.point]
-                .iter()
-                .filter(move |&&(_, r_i, _)| r_i == other)
-                .filter_map(move |&(i, _, out_s)| {
-                    let clear = out_s + EXIT_MARGIN_S + gap;
-                    (s.in_s < clear).then_some((i, clear - s.in_s))
-                })
-        })
+        slots
+            .iter()
+            .flat_map(|s| {
+                let other = self.cx.x.conflict_points[s.point].other(route);
+                self.exits[s.point]
+                    .iter()
+                    .filter(move |&&(_, r_i, out_s)| {
+                        r_i == other && s.in_s < out_s + EXIT_MARGIN_S + gap
+                    })
+                    .map(|&(i, _, _)| i)
+            })
+            .collect()
     }
 
     /// How much later than planned in `slots` vehicle `j` must be to find every conflict area
     /// on its route free of the placed vehicles' occupancy by `gap`.
     fn conflict_wait_s(&self, j: usize, slots: &[Slot], gap: f64) -> f64 {
-        // The largest of `holding`'s waits, from the latest exit alone.
+        // Only the latest exit on the other route can bind, at each area.
         let route = self.cx.agents[j].route;
         slots.iter().fold(0.0f64, |wait, s| {
             let other = usize::from(self.cx.x.conflict_points[s.point].route_a == route);
@@ -593,11 +591,6 @@ impl<'c> Pass<'c> {
                 wait
             }
         })
-    }
-
-    /// The placed vehicles `j`'s plan in `slots` touches within `gap`: those it waits for.
-    fn waited_for(&self, j: usize, slots: &[Slot], gap: f64) -> Vec<usize> {
-        self.holding(j, slots, gap).map(|(i, _)| i).collect()
     }
 }
 
