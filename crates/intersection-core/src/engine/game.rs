@@ -141,9 +141,9 @@ pub fn objectives(agents: &[Agent], is_player: &[bool], p: &[f64]) -> Vec<Object
 }
 
 /// One Gauss-Seidel sweep: a best response of each agent of `optimised` in turn (forward, or
-/// from the last), each answering the decisions of those before it (`global`: the first sweep searches the whole
-/// acceleration box). The largest change of a decision, and whether the budget ran out
-/// before the sweep ended (the decisions made so far are kept).
+/// from the last), each answering the decisions of those before it (`global`: the first
+/// sweep searches the whole acceleration box). The largest change of a decision, and whether
+/// the budget ran out before the sweep ended (the decisions made so far are kept).
 #[allow(clippy::too_many_arguments)]
 fn sweep_once(
     model: &CostModel,

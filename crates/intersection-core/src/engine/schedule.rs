@@ -15,7 +15,7 @@
 
 use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
-use super::supervisor::{is_committed, rss_gap_m, time_to_travel};
+use super::supervisor::{is_committed, length_extra_m, rss_gap_m, time_to_travel};
 use crate::config::Config;
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -232,12 +232,14 @@ impl<'a> Context<'a> {
         held: &'a [bool],
         in_zone: &'a [bool],
     ) -> Self {
+        let extra: Vec<f64> = agents
+            .iter()
+            .map(|a| length_extra_m(config, a.params.length_m))
+            .collect();
         let entry_m: Vec<f64> = agents
             .iter()
-            .map(|a| {
-                let extra = 0.5 * (a.params.length_m - config.vehicle.length_m).max(0.0);
-                x.first_edge_m(a.route, extra)
-            })
+            .zip(&extra)
+            .map(|(a, &extra)| x.first_edge_m(a.route, extra))
             .collect();
         let approaching = agents
             .iter()
@@ -248,8 +250,8 @@ impl<'a> Context<'a> {
             .collect();
         let areas = agents
             .iter()
-            .map(|a| {
-                let extra = 0.5 * (a.params.length_m - config.vehicle.length_m).max(0.0);
+            .zip(&extra)
+            .map(|(a, &extra)| {
                 x.conflicts_of_route[a.route]
                     .iter()
                     .filter_map(|&k| {

@@ -220,6 +220,12 @@ pub(crate) fn rss_gap_m(sc: &SafetyConfig, vr: f64, vf: f64) -> f64 {
         + sc.standstill_gap_m
 }
 
+/// Half the length a vehicle of `length_m` has beyond the configuration's nominal one: its
+/// conflict areas, computed for the nominal footprint, grow by this at each end.
+pub(crate) fn length_extra_m(config: &Config, length_m: f64) -> f64 {
+    0.5 * (length_m - config.vehicle.length_m).max(0.0)
+}
+
 /// Below this speed a vehicle counts as standing.
 const STANDING_MPS: f64 = 0.05;
 
@@ -430,7 +436,7 @@ impl Rules<'_> {
     }
     /// Half the length a vehicle has beyond the nominal one (its areas grow by it).
     fn len_extra(&self, i: usize) -> f64 {
-        0.5 * (self.agent(i).params.length_m - self.config.vehicle.length_m).max(0.0)
+        length_extra_m(self.config, self.agent(i).params.length_m)
     }
     /// Arc length of the vehicle's stop line before the conflict zone.
     fn cz_stop(&self, i: usize) -> f64 {
