@@ -99,6 +99,10 @@ impl Metrics {
                 "decisions the safety supervisor changed"
             );
             describe_counter!(
+                "rsu_giving_way_in_zone_total",
+                "vehicle-ticks of committed vehicles the priority order puts after one that can still stop (giving way inside the zone)"
+            );
+            describe_counter!(
                 "rsu_comfort_exceedances_total",
                 "overrides braking harder than the jerk limit allows"
             );

@@ -353,6 +353,7 @@ fn record(
             counter!("rsu_overrides_total", "rule" => rule).increment(u64::from(n));
         }
         counter!("rsu_overridden_decisions_total").increment(u64::from(sup.overrides));
+        counter!("rsu_giving_way_in_zone_total").increment(u64::from(sup.giving_way));
         counter!("rsu_comfort_exceedances_total").increment(u64::from(sup.comfort_exceedances));
     });
 }

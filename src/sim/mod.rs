@@ -169,6 +169,9 @@ pub struct SimResult {
     pub solve_ms: TimeSummary,
     pub fallbacks: u64,
     pub overrides: u64,
+    /// Vehicle-ticks of committed vehicles giving way inside the zone
+    /// (`SupervisorReport::giving_way`).
+    pub giving_way: u64,
     /// Reports the vehicle table accepted and refused (the daemon's acceptance rules), and of
     /// the accepted those it flagged implausible (held as obstacles for
     /// `server.implausible_hold_ms`).
@@ -219,6 +222,7 @@ struct Tally {
     solve_ms: Vec<f64>,
     fallbacks: u64,
     overrides: u64,
+    giving_way: u64,
     accepted: u64,
     refused: u64,
     implausible: u64,
@@ -238,6 +242,7 @@ impl Tally {
         self.fallbacks +=
             u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
         self.overrides += u64::from(r.safety.overrides);
+        self.giving_way += u64::from(r.safety.giving_way);
         self.emergencies += r.safety.emergencies;
         self.comfort += r.safety.comfort_exceedances;
     }
@@ -1050,6 +1055,7 @@ fn finish(
         solve_ms: TimeSummary::of(&tally.solve_ms),
         fallbacks: tally.fallbacks,
         overrides: tally.overrides,
+        giving_way: tally.giving_way,
         reports_accepted: tally.accepted,
         reports_refused: tally.refused,
         reports_implausible: tally.implausible,

@@ -136,8 +136,14 @@ pub fn table(r: &SimResult) -> String {
     );
     let _ = writeln!(
         o,
-        "solve ms mean {:.3} p50 {:.3} p99 {:.3} max {:.3}  fallbacks {}  overrides {}",
-        r.solve_ms.mean, r.solve_ms.p50, r.solve_ms.p99, r.solve_ms.max, r.fallbacks, r.overrides
+        "solve ms mean {:.3} p50 {:.3} p99 {:.3} max {:.3}  fallbacks {}  overrides {}  giving way {}",
+        r.solve_ms.mean,
+        r.solve_ms.p50,
+        r.solve_ms.p99,
+        r.solve_ms.max,
+        r.fallbacks,
+        r.overrides,
+        r.giving_way
     );
     o
 }

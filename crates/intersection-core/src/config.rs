@@ -69,6 +69,7 @@ pub struct ScheduleConfig {
     pub comfort_accel_mps2: f64,
     pub comfort_brake_mps2: f64,
     pub game_slots: bool,
+    pub give_way_in_zone: bool,
 }
 
 /// The fixed-time traffic light of mode `signal` (`engine::signal`).

@@ -27,7 +27,7 @@
 
 use super::game::Budget;
 use super::schedule::Timing;
-use super::schedule::{approach, commands, update_requests, Context, Pass, Proposal};
+use super::schedule::{approach, commands, time_slots, update_requests, Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
 
 /// How a mode chooses among passing orders.
@@ -54,25 +54,71 @@ const REORDER_WINDOW: usize = 12;
 /// doc), then the same slot timing and profiles as `fcfs`. Also whether the coalition's
 /// look-ahead was cut short by a wall-clock budget (`Budget::past_deadline`; the places it did
 /// not choose then follow the claim's way).
+///
+/// A committed vehicle the context lets give way inside the zone (`Context::gives_way`) is
+/// placed like an approaching one. Where the order would ask it to arrive later than it can
+/// without going below the in-zone floor, it is firmed up (placed first, as committed vehicles
+/// are) and the order is chosen again; at most `FIRM_UP_ROUNDS` times, then every such vehicle
+/// is firmed up, which is the order without giving way in the zone.
 pub fn game_slots(
-    cx: &Context,
+    mut cx: Context,
     state: &mut ScheduleState,
     objective: OrderObjective,
     participation: &[f64],
     budget: &mut dyn Budget,
 ) -> (Proposal, bool) {
     let r = Rates::from_config(cx.config);
-    let requests = update_requests(cx, state);
-    let claim = Plan::claim(cx, r, requests.clone());
+    let requests = update_requests(&cx, state);
+    for round in 0.. {
+        let (order, cut) = choose_order(&cx, r, objective, &requests, participation, budget);
+        if !cx.any_gives_way() {
+            return (commands(&cx, order), cut);
+        }
+        let timings = time_slots(&cx, &order, r);
+        let late: Vec<usize> = order
+            .iter()
+            .zip(&timings)
+            .filter(|&(&i, t)| cx.gives_way(i) && (round >= FIRM_UP_ROUNDS || cx.too_late(i, t)))
+            .map(|(&i, _)| i)
+            .collect();
+        if late.is_empty() {
+            return (commands(&cx, order), cut);
+        }
+        cx.firm_up(&late);
+    }
+    unreachable!("the rounds end once nobody gives way inside the zone")
+}
+
+/// Rounds of [`game_slots`] that firm up only the vehicles asked to be too late.
+const FIRM_UP_ROUNDS: usize = 2;
+
+/// The order the mode's objective prefers among the `requests`, bounded in how often one
+/// vehicle is passed; and whether the look-ahead was cut short.
+fn choose_order(
+    cx: &Context,
+    r: Rates,
+    objective: OrderObjective,
+    requests: &[usize],
+    participation: &[f64],
+    budget: &mut dyn Budget,
+) -> (Vec<usize>, bool) {
+    let claim = Plan::claim(cx, r, requests.to_vec());
     let (mut order, cut) = match objective {
         OrderObjective::Claim => (claim.order, false),
         OrderObjective::Coalition => {
             let claim_costs = claim.costs(cx, r);
-            rollout(cx, r, requests.clone(), participation, &claim_costs, budget)
+            rollout(
+                cx,
+                r,
+                requests.to_vec(),
+                participation,
+                &claim_costs,
+                budget,
+            )
         }
     };
-    bound_passing(cx, &mut order, &requests);
-    (commands(cx, order), cut)
+    bound_passing(cx, &mut order, requests);
+    (order, cut)
 }
 
 /// An order under construction: the forward pass so far, the order it holds and the vehicles
@@ -124,7 +170,8 @@ impl<'c> Plan<'c> {
         plan
     }
 
-    /// The vehicles that may go next: those whose lane leader is not still to place.
+    /// The vehicles that may go next: those whose lane leader is not still to place, nor
+    /// the committed vehicle giving way before them (`Context::follows`).
     fn free(&self, cx: &Context) -> Vec<usize> {
         let waiting = |l: usize| self.to_place[l];
         let free: Vec<usize> = self
@@ -132,6 +179,7 @@ impl<'c> Plan<'c> {
             .iter()
             .copied()
             .filter(|&i| cx.agents[i].leader.is_none_or(|l| !waiting(l.agent)))
+            .filter(|&i| cx.follows(i).is_none_or(|k| !waiting(k)))
             .collect();
         // A leader is always still to place before its follower, so one is free; the
         // fallback only keeps the planner total.

@@ -15,7 +15,9 @@
 
 use super::cost::Agent;
 use super::geometry::{Intersection, VehicleClass};
-use super::supervisor::{is_committed, length_extra_m, rss_gap_m, time_to_travel};
+use super::supervisor::{
+    is_committed, length_extra_m, may_give_way_in_zone, rss_gap_m, time_to_travel,
+};
 use crate::config::Config;
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -220,10 +222,23 @@ pub struct Context<'a> {
     /// Per agent, the conflict areas on its route it has not left: (point, start, end), grown
     /// by half its length beyond the nominal one.
     areas: Vec<Vec<(usize, f64, f64)>>,
+    /// Per agent, whether it is committed but may still be planned to give way inside the
+    /// zone (`schedule.give_way_in_zone`): it is then approaching its next conflict area, its
+    /// slot begins there, and it never holds a speed below the in-zone floor.
+    gives_way: Vec<bool>,
+    /// Per agent giving way inside the zone, the one that gives way before it (committed
+    /// vehicles keep their order among themselves): it is placed only after that one.
+    follows: Vec<Option<usize>>,
+    /// Per agent, the latest arrival a slot may ask of it: that holding the in-zone floor for
+    /// one that gives way inside the zone, unbounded for the others.
+    latest_arrival_s: Vec<f64>,
 }
 
 impl<'a> Context<'a> {
-    /// The facts of one tick, with an empty memo.
+    /// The facts of one tick, with an empty memo. With `give_way` (each agent's rank in last
+    /// tick's priority order), committed vehicles that can still give way inside the zone at
+    /// the comfortable rate ([`may_give_way_in_zone`]) are planned as approaching their next
+    /// conflict area, in the order they had.
     pub fn new(
         config: &'a Config,
         x: &'a Intersection,
@@ -231,23 +246,50 @@ impl<'a> Context<'a> {
         ids: &'a [&'a str],
         held: &'a [bool],
         in_zone: &'a [bool],
+        give_way: Option<&[Option<usize>]>,
     ) -> Self {
         let extra: Vec<f64> = agents
             .iter()
             .map(|a| length_extra_m(config, a.params.length_m))
             .collect();
-        let entry_m: Vec<f64> = agents
+        let mut entry_m: Vec<f64> = agents
             .iter()
             .zip(&extra)
             .map(|(a, &extra)| x.first_edge_m(a.route, extra))
             .collect();
-        let approaching = agents
+        let committed: Vec<bool> = agents.iter().map(|a| is_committed(config, x, a)).collect();
+        let mut approaching: Vec<bool> = agents
             .iter()
             .zip(&entry_m)
-            .map(|(a, &entry)| {
-                a.class == VehicleClass::RV && entry - a.s_m > 0.0 && !is_committed(config, x, a)
-            })
+            .zip(&committed)
+            .map(|((a, &entry), &c)| a.class == VehicleClass::RV && entry - a.s_m > 0.0 && !c)
             .collect();
+        let (stop_lines, follows) = match give_way {
+            Some(before) => {
+                let brake = config.schedule.comfort_brake_mps2;
+                let may = may_give_way_in_zone(config, x, agents, &committed, held, before, brake);
+                let mut follows = vec![None; agents.len()];
+                for w in may.order.windows(2) {
+                    follows[w[1]] = Some(w[0]);
+                }
+                (may.line_m, follows)
+            }
+            None => (vec![None; agents.len()], vec![None; agents.len()]),
+        };
+        let gives_way: Vec<bool> = stop_lines.iter().map(Option::is_some).collect();
+        let mut latest_arrival_s = vec![f64::INFINITY; agents.len()];
+        let r = Rates::from_config(config);
+        let margins = config.safety.stop_margin_m + config.safety.in_zone_stop_margin_m;
+        for (i, line) in stop_lines.iter().enumerate() {
+            let (Some(line), a) = (line, &agents[i]) else {
+                continue;
+            };
+            entry_m[i] = line + margins;
+            approaching[i] = true;
+            let floor = config.safety.cz_min_speed_mps;
+            latest_arrival_s[i] =
+                approach(entry_m[i] - a.s_m, a.state.speed_mps, floor, r).arrive_s;
+        }
         let areas = agents
             .iter()
             .zip(&extra)
@@ -273,6 +315,9 @@ impl<'a> Context<'a> {
             entry_m,
             approaching,
             areas,
+            gives_way,
+            follows,
+            latest_arrival_s,
         }
     }
 
@@ -306,18 +351,72 @@ impl<'a> Context<'a> {
     pub fn to_entry_m(&self, i: usize) -> f64 {
         self.entry_m(i) - self.agents[i].s_m
     }
-    /// Room to the stop line (where the slot begins, less the stop margin).
+    /// Room to the stop line (where the slot begins, less the stop margin, and less
+    /// `in_zone_stop_margin_m` as well for one that gives way inside the zone).
     pub fn to_stop_line_m(&self, i: usize) -> f64 {
-        self.to_entry_m(i) - self.config.safety.stop_margin_m
+        let sc = &self.config.safety;
+        let in_zone = if self.gives_way[i] {
+            sc.in_zone_stop_margin_m
+        } else {
+            0.0
+        };
+        self.to_entry_m(i) - sc.stop_margin_m - in_zone
     }
     /// A full stop within a tick for a vehicle all but standing.
     pub fn hold_mps2(&self, i: usize) -> f64 {
         -(self.agents[i].state.speed_mps / self.config.tick.period_s())
             .min(self.config.safety.rss_brake_max_mps2)
     }
-    /// Before the zone and still able to stop before it (so it can be given a slot).
+    /// Before the zone and still able to stop before it, or giving way inside it (so it can
+    /// be given a slot).
     pub(super) fn approaching(&self, i: usize) -> bool {
         self.approaching[i]
+    }
+    /// Committed, but planned as approaching its next conflict area (see `gives_way`).
+    pub(super) fn gives_way(&self, i: usize) -> bool {
+        self.gives_way[i]
+    }
+    /// The vehicle that must be placed before `i`, which gives way inside the zone after it.
+    pub(super) fn follows(&self, i: usize) -> Option<usize> {
+        self.follows[i].filter(|&k| self.gives_way[k])
+    }
+    /// Whether any vehicle gives way inside the zone.
+    pub(super) fn any_gives_way(&self) -> bool {
+        self.gives_way.contains(&true)
+    }
+    /// Whether `timing` asks more of vehicle `i` than it may give: an arrival later than it
+    /// can make without going below the in-zone floor.
+    pub(super) fn too_late(&self, i: usize, timing: &Timing) -> bool {
+        timing
+            .arrival
+            .is_some_and(|(t, _)| t > self.latest_arrival_s[i] + 1e-6)
+    }
+    /// The same facts with the vehicles of `firm` no longer giving way inside the zone: they
+    /// pass first, as committed vehicles do (the memo is emptied: their entries changed).
+    /// Their lane leaders, which they could not wait behind, and those that give way before
+    /// them in the committed vehicles' order are firmed up with them.
+    pub(super) fn firm_up(&mut self, firm: &[usize]) {
+        let mut firm = firm.to_vec();
+        let mut k = 0;
+        while k < firm.len() {
+            let i = firm[k];
+            let ahead = [self.agents[i].leader.map(|l| l.agent), self.follows[i]];
+            for j in ahead.into_iter().flatten() {
+                if self.gives_way[j] && !firm.contains(&j) {
+                    firm.push(j);
+                }
+            }
+            k += 1;
+        }
+        for &i in &firm {
+            let a = &self.agents[i];
+            let extra = length_extra_m(self.config, a.params.length_m);
+            self.entry_m[i] = self.x.first_edge_m(a.route, extra);
+            self.approaching[i] = false;
+            self.gives_way[i] = false;
+            self.latest_arrival_s[i] = f64::INFINITY;
+        }
+        self.arrival_speeds.borrow_mut().clear();
     }
 }
 

@@ -27,7 +27,8 @@ use super::schedule::{fcfs, game_slots, Context, OrderObjective, Proposal, Sched
 use super::signal::{signal_commands, SignalPlan};
 use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
 use super::supervisor::{
-    distance_during, supervise, Supervision, SupervisorInput, SupervisorReport, SupervisorState,
+    distance_during, previous_ranks, supervise, Supervision, SupervisorInput, SupervisorReport,
+    SupervisorState,
 };
 use super::vehicle_model::{State, VehicleParams};
 use crate::config::{Config, ConfigError, GameMode};
@@ -449,7 +450,13 @@ impl Engine {
         let v_s = t.costs(&nc.preds);
         let mut settled = coalition(&t, &mut solver, &nc, &v_s, &start_mode);
         let mut u = safe_commands(&t, &mut settled);
-        let planned = plan_slots(&t, &mut self.schedule, &settled.p, &mut *solver.budget);
+        let planned = plan_slots(
+            &t,
+            &mut self.schedule,
+            &self.supervisor,
+            &settled.p,
+            &mut *solver.budget,
+        );
         let planned = planned.map(|(plan, cut)| {
             if cut {
                 // The tick's work was cut at the wall-clock budget, as a game cut there is.
@@ -464,8 +471,16 @@ impl Engine {
             .as_ref()
             .or(planned.as_ref())
             .map(|pr| pr.order.as_slice());
-        let (supervision, safety) =
-            supervise_stage(&t, &mut self.supervisor, &settled.p, order, &mut u);
+        // Only the order planner's order may put a committed vehicle after others.
+        let give_way = policy.is_none() && t.config.schedule.give_way_in_zone;
+        let (supervision, safety) = supervise_stage(
+            &t,
+            &mut self.supervisor,
+            &settled.p,
+            order,
+            give_way,
+            &mut u,
+        );
         // The decisions sent, with their predictions and constraint values.
         let sent = solution_at(&t.model, &t.agents, u);
         let decisions = decisions(&t, &sent, &settled, &v_s, supervision.as_deref());
@@ -578,7 +593,7 @@ fn propose_by_policy(
     signal: Option<&SignalPlan>,
 ) -> Proposal {
     let ids = t.ids();
-    let cx = Context::new(t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone);
+    let cx = Context::new(t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone, None);
     match (t.mode, signal) {
         (GameMode::Signal, Some(plan)) => signal_commands(&cx, plan, t.now_s()),
         _ => fcfs(&cx, schedule),
@@ -924,6 +939,7 @@ fn safe_commands(t: &Tick, s: &mut Settled) -> Vec<[f64; 2]> {
 fn plan_slots(
     t: &Tick,
     schedule: &mut ScheduleState,
+    supervisor: &SupervisorState,
     p: &[f64],
     budget: &mut dyn Budget,
 ) -> Option<(Proposal, bool)> {
@@ -936,8 +952,16 @@ fn plan_slots(
         OrderObjective::Coalition
     };
     let ids = t.ids();
-    let cx = Context::new(t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone);
-    Some(game_slots(&cx, schedule, objective, p, budget))
+    let before = previous_ranks(&ids, &supervisor.order);
+    let give_way = t
+        .config
+        .schedule
+        .give_way_in_zone
+        .then_some(before.as_slice());
+    let cx = Context::new(
+        t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone, give_way,
+    );
+    Some(game_slots(cx, schedule, objective, p, budget))
 }
 
 /// A vehicle that must wait is held to its slot's profile (in its box; never faster than the
@@ -968,6 +992,7 @@ fn supervise_stage(
     state: &mut SupervisorState,
     p: &[f64],
     order: Option<&[usize]>,
+    give_way_in_zone: bool,
     u: &mut [[f64; 2]],
 ) -> (Option<Vec<Supervision>>, SupervisorReport) {
     if !t.config.safety.enabled {
@@ -992,6 +1017,7 @@ fn supervise_stage(
         now_s: t.now_s(),
         participation: p,
         order,
+        give_way_in_zone,
     };
     let (sup, report) = supervise(t.config, t.x, &input, &accel, state);
     for i in 0..n {

@@ -15,7 +15,10 @@
 //!   above the in-zone floor) can. The area rules keep the two apart; this one keeps a follower
 //!   from aiming at the leader's path while the leader is still on it.
 //! - **No circular waiting.** One priority order over all vehicles: the order planner's or a
-//!   baseline's (`SupervisorInput::order`) with committed vehicles first, or else its own:
+//!   baseline's (`SupervisorInput::order`) with committed vehicles first (with
+//!   `schedule.give_way_in_zone`, except the tail of their order that may still give way inside
+//!   the zone, [`may_give_way_in_zone`]; the order among committed vehicles never changes), or
+//!   else its own:
 //!   committed vehicles first (in the order they had), then the rest first come, first served, where two neighbours that
 //!   can both still stop swap when the game plans the later one to arrive clearly earlier (a
 //!   bounded number of times, never within a lane). A vehicle only waits for vehicles before it,
@@ -152,6 +155,9 @@ pub struct SupervisorReport {
     pub following: u32,
     /// Decisions capped to keep the time to collision (`Ttc`).
     pub ttc: u32,
+    /// Committed vehicles the priority order puts after a vehicle that can still stop before
+    /// the zone: they give way inside it (`schedule.give_way_in_zone`).
+    pub giving_way: u32,
     pub emergencies: u32,
     /// Overrides that brake harder than the jerk limit allows.
     pub comfort_exceedances: u32,
@@ -191,6 +197,11 @@ pub struct SupervisorInput<'a> {
     /// vehicles still come first in the order they had; the rest keep the policy's order.
     /// None: the supervisor's own order (first come, first served, with the game's swaps).
     pub order: Option<&'a [usize]>,
+    /// The policy's order may put a committed vehicle after others where it can still give
+    /// way inside the zone ([`may_give_way_in_zone`] at b_safe): the order planner's, with
+    /// `schedule.give_way_in_zone`. Such a vehicle keeps the policy's place; every other
+    /// committed vehicle still comes first.
+    pub give_way_in_zone: bool,
 }
 
 /// Whether a vehicle is committed to the conflict zone: inside or past it, or moving and unable
@@ -205,6 +216,121 @@ pub fn is_committed(config: &Config, x: &Intersection, a: &Agent) -> bool {
     let v = a.state.speed_mps;
     a.class != VehicleClass::RV
         || (v >= STANDING_MPS && stop_distance(v, -b_max, sc.response_time_s, b_max) > edge - a.s_m)
+}
+
+/// Where vehicle `j` would stop if it gave way inside the conflict zone: before the first
+/// contested conflict area ahead of it on its route (one whose other route carries a vehicle
+/// that has not left it), its start grown by `j`'s extra length, less `stop_margin_m` and
+/// `in_zone_stop_margin_m`. None while `j` is inside a contested area, or has none ahead.
+/// `on_route` lists the agents by route.
+fn in_zone_stop_line_m(
+    config: &Config,
+    x: &Intersection,
+    agents: &[Agent],
+    on_route: &[Vec<usize>],
+    j: usize,
+) -> Option<f64> {
+    let sc = &config.safety;
+    let a = &agents[j];
+    let extra = length_extra_m(config, a.params.length_m);
+    let mut next: Option<f64> = None;
+    for &k in &x.conflicts_of_route[a.route] {
+        let cp = &x.conflict_points[k];
+        let (start, end) = cp.area_on(a.route);
+        let (start, end) = (start - extra, end + extra);
+        let other = cp.other(a.route);
+        let (_, end_other) = cp.area_on(other);
+        let contested = on_route[other].iter().any(|&i| {
+            i != j && agents[i].s_m <= end_other + length_extra_m(config, agents[i].params.length_m)
+        });
+        if a.s_m > end || !contested {
+            continue; // left it, or nobody else will be there
+        }
+        if a.s_m >= start {
+            return None; // inside it
+        }
+        next = Some(next.map_or(start, |n: f64| n.min(start)));
+    }
+    next.map(|start| start - sc.stop_margin_m - sc.in_zone_stop_margin_m)
+}
+
+/// The committed vehicles that may still give way inside the conflict zone, and where each
+/// would stop (see [`may_give_way_in_zone`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct GiveWay {
+    /// Per agent, its in-zone stop line where it may give way.
+    pub(crate) line_m: Vec<Option<f64>>,
+    /// Those vehicles in the order they had among the committed ones: they keep it.
+    pub(crate) order: Vec<usize>,
+}
+
+/// Which vehicles may still give way inside the conflict zone (docs/MODEL.md §8.3, "Giving
+/// way inside the zone"), and where they would stop: committed ones (`committed`), not
+/// `excluded`, in last tick's priority order (`before`, their rank there), at the in-zone floor
+/// speed or above, outside every contested conflict area, that braking at `brake_mps2` from
+/// now on would stand still before their in-zone stop line ([`in_zone_stop_line_m`]).
+///
+/// Committed vehicles keep the order they had among themselves, and none may be put after
+/// one that can still stop unless all the committed vehicles after it may too: so only the
+/// tail of that order may give way, and the order among committed vehicles never changes.
+/// Where a committed vehicle cannot, none of the vehicles ahead of it on its lane may either:
+/// it could not wait behind one that waits. The order planner asks this at the comfortable
+/// rate (whom it may plan to give way); the supervisor at b_safe (whom it lets keep the
+/// planner's place).
+pub(crate) fn may_give_way_in_zone(
+    config: &Config,
+    x: &Intersection,
+    agents: &[Agent],
+    committed: &[bool],
+    excluded: &[bool],
+    before: &[Option<usize>],
+    brake_mps2: f64,
+) -> GiveWay {
+    let sc = &config.safety;
+    let n = agents.len();
+    let mut on_route: Vec<Vec<usize>> = vec![Vec::new(); x.routes.len()];
+    for (i, a) in agents.iter().enumerate() {
+        on_route[a.route].push(i);
+    }
+    let line = |i: usize| {
+        let a = &agents[i];
+        let v = a.state.speed_mps;
+        if !(committed[i] && !excluded[i] && a.class != VehicleClass::OV) || v < sc.cz_min_speed_mps
+        {
+            return None;
+        }
+        in_zone_stop_line_m(config, x, agents, &on_route, i)
+            .filter(|line| v * v / (2.0 * brake_mps2) <= line - a.s_m)
+    };
+    let mut line_m: Vec<Option<f64>> = (0..n).map(line).collect();
+    let mut order: Vec<usize> = (0..n).filter(|&i| committed[i]).collect();
+    order.sort_by_key(|&i| (before[i].unwrap_or(usize::MAX), i));
+    // Each pass only takes vehicles out, so this ends within n passes.
+    for _ in 0..=n {
+        let mut changed = false;
+        // The lane leaders of a committed vehicle that cannot give way cannot either.
+        for i in 0..n {
+            if committed[i] && line_m[i].is_none() {
+                let mut leader = agents[i].leader;
+                for _ in 0..n {
+                    let Some(l) = leader else { break };
+                    changed |= line_m[l.agent].take().is_some();
+                    leader = agents[l.agent].leader;
+                }
+            }
+        }
+        // Only the tail of the committed order may give way.
+        if let Some(last) = order.iter().rposition(|&i| line_m[i].is_none()) {
+            for &i in &order[..last] {
+                changed |= line_m[i].take().is_some();
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    order.retain(|&i| line_m[i].is_some());
+    GiveWay { line_m, order }
 }
 
 /// The RSS safe distance (bumper to bumper) of a rear vehicle at `vr` behind a front one at
@@ -275,7 +401,9 @@ pub fn supervise(
         .iter()
         .map(|a| is_committed(config, x, a))
         .collect();
-    let order = priority_order(config, x, input, state, &committed);
+    let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
+    let (first, gives_way) = firm(config, x, input, state, &committed, &obstacle);
+    let order = priority_order(config, x, input, state, &first, &gives_way);
     state.order = order.iter().map(|&i| input.ids[i].to_string()).collect();
     let mut rank = vec![0u32; n];
     for (r, &i) in order.iter().enumerate() {
@@ -285,7 +413,6 @@ pub fn supervise(
     for (i, a) in input.agents.iter().enumerate() {
         on_route[a.route].push(i);
     }
-    let obstacle: Vec<bool> = (0..n).map(|i| input.stale[i] || noncompliant[i]).collect();
     let rules = Rules {
         config,
         sc: &config.safety,
@@ -298,7 +425,10 @@ pub fn supervise(
         on_route: &on_route,
     };
 
-    let mut report = SupervisorReport::default();
+    let mut report = SupervisorReport {
+        giving_way: giving_way(&order, &committed),
+        ..SupervisorReport::default()
+    };
     let mut decided = Decided {
         accel_mps2: accel.to_vec(),
         floor_mps: (0..n).map(|i| rules.floor(i)).collect(),
@@ -337,6 +467,56 @@ pub fn supervise(
         e.commands = [Some(decided.accel_mps2[i]), e.commands[0]];
     }
     (out, report)
+}
+
+/// The vehicles the priority order puts first: the committed ones, except, where the policy's
+/// order may ask it (`SupervisorInput::give_way_in_zone`), those that can still give way
+/// inside the zone braking at b_safe (obstacles never: they are not trusted to).
+fn firm(
+    config: &Config,
+    x: &Intersection,
+    input: &SupervisorInput,
+    state: &SupervisorState,
+    committed: &[bool],
+    obstacle: &[bool],
+) -> (Vec<bool>, Vec<usize>) {
+    if !(input.give_way_in_zone && input.order.is_some()) {
+        return (committed.to_vec(), Vec::new());
+    }
+    let before = previous_ranks(input.ids, &state.order);
+    let may = may_give_way_in_zone(
+        config,
+        x,
+        input.agents,
+        committed,
+        obstacle,
+        &before,
+        config.safety.brake_mps2,
+    );
+    let firm = committed
+        .iter()
+        .zip(&may.line_m)
+        .map(|(&c, m)| c && m.is_none())
+        .collect();
+    (firm, may.order)
+}
+
+/// Each vehicle's place in a previous priority order (`order`, by id), if it had one.
+pub(crate) fn previous_ranks(ids: &[&str], order: &[String]) -> Vec<Option<usize>> {
+    let rank: BTreeMap<&str, usize> = order
+        .iter()
+        .enumerate()
+        .map(|(k, id)| (id.as_str(), k))
+        .collect();
+    ids.iter().map(|id| rank.get(id).copied()).collect()
+}
+
+/// How many committed vehicles `order` puts after one that is not committed.
+fn giving_way(order: &[usize], committed: &[bool]) -> u32 {
+    let first_free = order.iter().position(|&i| !committed[i]);
+    first_free.map_or(0, |k| {
+        order[k..].iter().filter(|&&i| committed[i]).count() as u32
+    })
 }
 
 /// The persistent record of each vehicle: its planned arrival (the key of the supervisor's own
@@ -400,18 +580,20 @@ fn update_record(
     }
 }
 
-/// The one priority order over all vehicles: a policy's, with the committed vehicles first
-/// (`policy_order`), or the supervisor's own, kept between ticks (`own_order`).
+/// The one priority order over all vehicles: a policy's, with the `firm` vehicles (the
+/// committed ones but those `giving_way`, [`firm`]) first (`policy_order`), or the
+/// supervisor's own, kept between ticks (`own_order`, where `firm` is `committed`).
 fn priority_order(
     config: &Config,
     x: &Intersection,
     input: &SupervisorInput,
     state: &mut SupervisorState,
-    committed: &[bool],
+    firm: &[bool],
+    giving_way: &[usize],
 ) -> Vec<usize> {
     match input.order {
-        Some(policy) => policy_order(input, state, policy, committed),
-        None => own_order(config, x, input, state, committed),
+        Some(policy) => policy_order(input, state, policy, firm, giving_way),
+        None => own_order(config, x, input, state, firm),
     }
 }
 
@@ -531,6 +713,7 @@ impl Rules<'_> {
                         point: [cp.point.x, cp.point.y],
                     },
                     t_exit_s,
+                    clears: self.committed[i] && !self.obstacle[i] && decided.floor_mps[i] > 0.0,
                 });
             }
         }
@@ -680,12 +863,14 @@ impl Rules<'_> {
     }
 
     /// The cap on `j` at one area where `i` leads and leaves at `t_exit_i` (s from now):
-    /// - `j` can still stop and `i` is committed (and trusted): approach so as to arrive no
-    ///   earlier than `i`'s exit plus the gap (`Gap`);
+    /// - `j` can still stop and `i` will clear the area (`AreaLeader::clears`): approach so as
+    ///   to arrive no earlier than `i`'s exit plus the gap (`Gap`);
     /// - `j` can still stop otherwise: keep that ability with b_safe until `i` has left
     ///   (`Yield`);
-    /// - `j` cannot stop before the zone: arrive no earlier than the exit plus the gap without
-    ///   going below the in-zone floor (`Gap`); where no such speed exists, slow down so as to
+    /// - `j` cannot stop before the zone and `i` will clear the area: arrive no earlier than
+    ///   the exit plus the gap without going below the in-zone floor (`Gap`);
+    /// - where no such speed exists, or `i` may yet stop (it can still stop before the zone,
+    ///   or gives way inside it: `j` gives way inside the zone behind it), slow down so as to
     ///   keep the ability to stop before the contested area itself with b_safe
     ///   (`YieldInZone`: stop-ability is judged at the area, not at the zone entry); and only
     ///   when even that is lost, brake at b_max (`Emergency`).
@@ -701,7 +886,7 @@ impl Rules<'_> {
         let need = t_exit_i + sc.gap_min_s;
         let d_area = area.start_j - aj.s_m;
         let can_stop = self.can_stop_before(j, area.start_j);
-        if can_stop && self.committed[i] && !self.obstacle[i] {
+        if can_stop && leader.clears {
             let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, 0.0) >= need;
             let a = largest(-b_max, self.accel_max(), ok).unwrap_or(-b_max);
             return (a, OverrideReason::Gap { other, point });
@@ -721,10 +906,12 @@ impl Rules<'_> {
             .unwrap_or(-b_max);
             return (a, OverrideReason::Yield { other, point });
         }
-        let floor = self.floor(j);
-        let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, floor) >= need;
-        if let Some(a) = largest(-b_max, self.accel_max(), ok) {
-            return (a, OverrideReason::Gap { other, point });
+        if leader.clears {
+            let floor = self.floor(j);
+            let ok = |a: f64| time_to_travel(d_area, vj, a, v_max, floor) >= need;
+            if let Some(a) = largest(-b_max, self.accel_max(), ok) {
+                return (a, OverrideReason::Gap { other, point });
+            }
         }
         if vj < 0.05 {
             return (self.hold(j), OverrideReason::Gap { other, point });
@@ -858,6 +1045,10 @@ struct AreaLeader {
     i: usize,
     area: Area,
     t_exit_s: f64,
+    /// The leader is committed, trusted and keeps its in-zone floor: it will go on and clear
+    /// the area. Only then may a follower time its arrival on the exit instead of keeping the
+    /// ability to stop before the area.
+    clears: bool,
 }
 
 /// Kept above `safety.ttc_min_s` by the TTC rule (s): a vehicle reaches a new acceleration
@@ -921,12 +1112,16 @@ fn own_order(
     order
 }
 
-/// A policy's order with the committed vehicles first, in the order they had.
+/// A policy's order with the `firm` vehicles (those that cannot wait for anyone) first, in
+/// the order they had; then the rest in the policy's order, except that the committed
+/// vehicles `giving_way` keep theirs among themselves (a merge of the two by the policy's
+/// places).
 fn policy_order(
     input: &SupervisorInput,
     state: &SupervisorState,
     policy: &[usize],
-    committed: &[bool],
+    firm: &[bool],
+    giving_way: &[usize],
 ) -> Vec<usize> {
     let n = input.agents.len();
     let before: BTreeMap<&str, usize> = state
@@ -939,7 +1134,7 @@ fn policy_order(
     for (k, &i) in policy.iter().enumerate() {
         place[i] = place[i].min(k);
     }
-    let mut first: Vec<usize> = (0..n).filter(|&i| committed[i]).collect();
+    let mut first: Vec<usize> = (0..n).filter(|&i| firm[i]).collect();
     first.sort_by_key(|&i| {
         (
             before.get(input.ids[i]).copied().unwrap_or(usize::MAX),
@@ -947,10 +1142,30 @@ fn policy_order(
             i,
         )
     });
-    let mut rest: Vec<usize> = (0..n).filter(|&i| !committed[i]).collect();
-    rest.sort_by_key(|&i| (place[i], i));
-    first.extend(rest);
+    let mut free: Vec<usize> = (0..n)
+        .filter(|&i| !firm[i] && !giving_way.contains(&i))
+        .collect();
+    free.sort_by_key(|&i| (place[i], i));
+    first.extend(merge_by(&free, giving_way, |i| (place[i], i)));
     first
+}
+
+/// The two sequences interleaved, each in its own order: at every step the head with the
+/// smaller key goes first.
+fn merge_by<K: Ord>(a: &[usize], b: &[usize], key: impl Fn(usize) -> K) -> Vec<usize> {
+    let (mut i, mut j) = (0, 0);
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    while i < a.len() || j < b.len() {
+        let take_a = j >= b.len() || (i < a.len() && key(a[i]) <= key(b[j]));
+        if take_a {
+            out.push(a[i]);
+            i += 1;
+        } else {
+            out.push(b[j]);
+            j += 1;
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -984,5 +1199,190 @@ mod tests {
         assert!((a - 1.25).abs() < 1e-9);
         assert_eq!(largest(-8.0, 8.0, |_| false), None);
         assert_eq!(largest(-8.0, 8.0, |_| true), Some(8.0));
+    }
+}
+
+#[cfg(test)]
+mod give_way_tests {
+    use super::*;
+    use crate::engine::roles::make_agent;
+    use crate::engine::vehicle_model::{State, VehicleParams};
+
+    /// A vehicle on `route` at arc length `s_m` and `speed_mps`.
+    fn on(c: &Config, x: &Intersection, vehicle: usize, route: usize, s_m: f64, v: f64) -> Agent {
+        let path = &x.routes[route].path;
+        let p = path.point_at(s_m);
+        let state = State {
+            x_m: p.x,
+            y_m: p.y,
+            heading_rad: path.heading_at(s_m),
+            speed_mps: v,
+        };
+        let params = VehicleParams::from_config(&c.vehicle);
+        make_agent(c, x, vehicle, route, params, state, 0.0, 0.0, 0.0)
+    }
+
+    /// Which of `agents` may give way, at b_safe, nobody excluded.
+    fn may(c: &Config, x: &Intersection, agents: &[Agent]) -> Vec<Option<f64>> {
+        let committed: Vec<bool> = agents.iter().map(|a| is_committed(c, x, a)).collect();
+        let excluded = vec![false; agents.len()];
+        let before: Vec<Option<usize>> = (0..agents.len()).map(Some).collect();
+        let brake = c.safety.brake_mps2;
+        may_give_way_in_zone(c, x, agents, &committed, &excluded, &before, brake).line_m
+    }
+
+    /// Stop-ability is judged at the contested area: a committed vehicle inside the zone, short
+    /// of the one area another vehicle will cross, may give way there while braking at the
+    /// rate asked would stop it before that area's in-zone stop line; not once it is inside
+    /// the area, too fast, or with nobody to give way to; and not ahead of a committed lane
+    /// follower that could not.
+    #[test]
+    fn who_may_give_way_inside_the_zone() {
+        let c = Config::default();
+        let x = Intersection::from_config(&c).unwrap();
+        let sc = &c.safety;
+        let margins = sc.stop_margin_m + sc.in_zone_stop_margin_m;
+        // A crossing whose area on route `a` begins at least 8 m into the zone, with no other
+        // area of route `a` on route `b`.
+        let (a, b, start) = x
+            .conflict_points
+            .iter()
+            .filter_map(|cp| {
+                let (a, b) = (cp.route_a, cp.route_b);
+                let start = cp.area_on(a).0;
+                let once = x.conflicts_of_route[a]
+                    .iter()
+                    .filter(|&&k| x.conflict_points[k].other(a) == b)
+                    .count()
+                    == 1;
+                (a != b && once && start - x.routes[a].cz_entry_s_m >= 8.0).then_some((a, b, start))
+            })
+            .next()
+            .expect("a crossing well inside the zone");
+        let entry = x.routes[a].cz_entry_s_m;
+        let s_j = entry + 0.5;
+        let line = start - margins;
+        assert!(line - s_j > 2.0, "room to stop: {}", line - s_j);
+        let v_slow = (2.0 * sc.brake_mps2 * (line - s_j - 0.5))
+            .sqrt()
+            .max(sc.cz_min_speed_mps);
+        let other = on(&c, &x, 1, b, x.routes[b].cz_entry_s_m - 15.0, 5.0);
+        let mut checked = 0;
+
+        let got = may(&c, &x, &[on(&c, &x, 0, a, s_j, v_slow), other.clone()]);
+        assert!(is_committed(&c, &x, &on(&c, &x, 0, a, s_j, v_slow)));
+        assert_eq!(got[0], Some(line), "slow, short of the contested area");
+        assert_eq!(got[1], None, "not committed");
+        checked += 2;
+
+        let fast = (2.0 * sc.brake_mps2 * (line - s_j) + 1.0).sqrt();
+        let got = may(&c, &x, &[on(&c, &x, 0, a, s_j, fast), other.clone()]);
+        assert_eq!(
+            got[0], None,
+            "too fast to stop before the line at {fast} m/s"
+        );
+        checked += 1;
+
+        let got = may(
+            &c,
+            &x,
+            &[on(&c, &x, 0, a, start + 0.5, v_slow), other.clone()],
+        );
+        assert_eq!(got[0], None, "inside the contested area");
+        checked += 1;
+
+        let got = may(&c, &x, &[on(&c, &x, 0, a, s_j, v_slow)]);
+        assert_eq!(got[0], None, "nobody to give way to");
+        checked += 1;
+
+        let got = may(
+            &c,
+            &x,
+            &[
+                on(&c, &x, 0, a, s_j, sc.cz_min_speed_mps * 0.5),
+                other.clone(),
+            ],
+        );
+        assert_eq!(got[0], None, "below the in-zone floor");
+        checked += 1;
+
+        // A committed follower just behind, too fast to stop before the line: its leader may
+        // not give way either (the follower could not wait behind it).
+        let mut leader = on(&c, &x, 0, a, s_j, v_slow);
+        leader.leader = None;
+        let mut follower = on(&c, &x, 2, a, entry - 1.0, 8.0);
+        follower.leader = Some(super::super::cost::Leader {
+            agent: 0,
+            offset_m: 0.0,
+        });
+        assert!(is_committed(&c, &x, &follower));
+        let got = may(&c, &x, &[leader, other, follower]);
+        assert_eq!(got, vec![None, None, None]);
+        checked += 1;
+        assert_eq!(checked, 7);
+    }
+
+    /// Only the tail of last tick's committed order may give way: a committed vehicle that
+    /// cannot takes every one before it in that order with it, so the order among committed
+    /// vehicles never changes.
+    #[test]
+    fn only_the_tail_of_the_committed_order_gives_way() {
+        let c = Config::default();
+        let x = Intersection::from_config(&c).unwrap();
+        let brake = c.safety.brake_mps2;
+        // Two committed vehicles on crossing routes, each short of the area they share.
+        let cp = x
+            .conflict_points
+            .iter()
+            .find(|cp| {
+                cp.route_a != cp.route_b
+                    && [cp.route_a, cp.route_b]
+                        .iter()
+                        .all(|&r| cp.area_on(r).0 - x.routes[r].cz_entry_s_m >= 8.0)
+            })
+            .expect("a crossing well inside the zone on both routes");
+        let (a, b) = (cp.route_a, cp.route_b);
+        let slow = 1.5;
+        let fast = 8.0;
+        let ja = on(&c, &x, 0, a, x.routes[a].cz_entry_s_m + 0.5, slow);
+        let jb = on(&c, &x, 1, b, x.routes[b].cz_entry_s_m + 0.5, fast);
+        let agents = [ja, jb];
+        let committed = [true, true];
+        assert!(agents.iter().all(|v| is_committed(&c, &x, v)));
+        let none = [false, false];
+        let may = |before: [Option<usize>; 2]| {
+            may_give_way_in_zone(&c, &x, &agents, &committed, &none, &before, brake)
+        };
+        // The slow one last: it may give way (the fast one cannot stop in time).
+        let tail = may([Some(1), Some(0)]);
+        assert!(
+            tail.line_m[0].is_some() && tail.line_m[1].is_none(),
+            "{tail:?}"
+        );
+        assert_eq!(tail.order, vec![0]);
+        // The slow one first: the fast one after it cannot wait, so neither may.
+        let head = may([Some(0), Some(1)]);
+        assert_eq!(head.line_m, vec![None, None]);
+        assert!(head.order.is_empty());
+    }
+
+    /// Merging keeps each sequence's own order and takes the smaller key first.
+    #[test]
+    fn merge_keeps_both_orders() {
+        let place = [5usize, 1, 3, 0, 4];
+        // `b` is out of key order (4 before 2): it stays so.
+        let merged = merge_by(&[3, 1, 0], &[4, 2], |i| place[i]);
+        assert_eq!(merged, vec![3, 1, 4, 2, 0]);
+        let merged = merge_by(&[1, 0], &[3, 2], |i| place[i]);
+        assert_eq!(merged, vec![3, 1, 2, 0]);
+    }
+
+    /// The count of committed vehicles ordered after one that is not.
+    #[test]
+    fn giving_way_counts_committed_vehicles_after_a_free_one() {
+        let committed = [true, false, true, true];
+        assert_eq!(giving_way(&[0, 2, 1, 3], &committed), 1);
+        assert_eq!(giving_way(&[1, 0, 2, 3], &committed), 3);
+        assert_eq!(giving_way(&[0, 2, 3, 1], &committed), 0);
     }
 }
