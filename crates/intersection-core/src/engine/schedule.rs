@@ -236,9 +236,8 @@ pub struct Context<'a> {
 
 impl<'a> Context<'a> {
     /// The facts of one tick, with an empty memo. With `give_way` (each agent's rank in last
-    /// tick's priority order), committed vehicles that can still give way inside the zone at
-    /// the comfortable rate ([`may_give_way_in_zone`]) are planned as approaching their next
-    /// conflict area, in the order they had.
+    /// tick's priority order), committed vehicles that may still give way inside the zone are
+    /// planned as approaching ([`Context::let_give_way`]).
     pub fn new(
         config: &'a Config,
         x: &'a Intersection,
@@ -252,44 +251,18 @@ impl<'a> Context<'a> {
             .iter()
             .map(|a| length_extra_m(config, a.params.length_m))
             .collect();
-        let mut entry_m: Vec<f64> = agents
+        let entry_m: Vec<f64> = agents
             .iter()
             .zip(&extra)
             .map(|(a, &extra)| x.first_edge_m(a.route, extra))
             .collect();
         let committed: Vec<bool> = agents.iter().map(|a| is_committed(config, x, a)).collect();
-        let mut approaching: Vec<bool> = agents
+        let approaching: Vec<bool> = agents
             .iter()
             .zip(&entry_m)
             .zip(&committed)
             .map(|((a, &entry), &c)| a.class == VehicleClass::RV && entry - a.s_m > 0.0 && !c)
             .collect();
-        let (stop_lines, follows) = match give_way {
-            Some(before) => {
-                let brake = config.schedule.comfort_brake_mps2;
-                let may = may_give_way_in_zone(config, x, agents, &committed, held, before, brake);
-                let mut follows = vec![None; agents.len()];
-                for w in may.order.windows(2) {
-                    follows[w[1]] = Some(w[0]);
-                }
-                (may.line_m, follows)
-            }
-            None => (vec![None; agents.len()], vec![None; agents.len()]),
-        };
-        let gives_way: Vec<bool> = stop_lines.iter().map(Option::is_some).collect();
-        let mut latest_arrival_s = vec![f64::INFINITY; agents.len()];
-        let r = Rates::from_config(config);
-        let margins = config.safety.stop_margin_m + config.safety.in_zone_stop_margin_m;
-        for (i, line) in stop_lines.iter().enumerate() {
-            let (Some(line), a) = (line, &agents[i]) else {
-                continue;
-            };
-            entry_m[i] = line + margins;
-            approaching[i] = true;
-            let floor = config.safety.cz_min_speed_mps;
-            latest_arrival_s[i] =
-                approach(entry_m[i] - a.s_m, a.state.speed_mps, floor, r).arrive_s;
-        }
         let areas = agents
             .iter()
             .zip(&extra)
@@ -304,7 +277,7 @@ impl<'a> Context<'a> {
                     .collect()
             })
             .collect();
-        Context {
+        let mut cx = Context {
             config,
             x,
             agents,
@@ -315,9 +288,37 @@ impl<'a> Context<'a> {
             entry_m,
             approaching,
             areas,
-            gives_way,
-            follows,
-            latest_arrival_s,
+            gives_way: vec![false; agents.len()],
+            follows: vec![None; agents.len()],
+            latest_arrival_s: vec![f64::INFINITY; agents.len()],
+        };
+        if let Some(before) = give_way {
+            cx.let_give_way(&committed, before);
+        }
+        cx
+    }
+
+    /// Plans the committed vehicles that may still give way inside the zone at the
+    /// comfortable rate ([`may_give_way_in_zone`], with `before` their ranks in last tick's
+    /// priority order) as approaching their next contested area, in the order they had.
+    fn let_give_way(&mut self, committed: &[bool], before: &[Option<usize>]) {
+        let (config, x, agents) = (self.config, self.x, self.agents);
+        let brake = config.schedule.comfort_brake_mps2;
+        let may = may_give_way_in_zone(config, x, agents, committed, self.held, before, brake);
+        for w in may.order.windows(2) {
+            self.follows[w[1]] = Some(w[0]);
+        }
+        let r = Rates::from_config(config);
+        let sc = &config.safety;
+        for (i, line) in may.line_m.iter().enumerate() {
+            let Some(line) = line else { continue };
+            let a = &agents[i];
+            self.entry_m[i] = line + sc.stop_margin_m + sc.in_zone_stop_margin_m;
+            self.approaching[i] = true;
+            self.gives_way[i] = true;
+            let d = self.entry_m[i] - a.s_m;
+            self.latest_arrival_s[i] =
+                approach(d, a.state.speed_mps, sc.cz_min_speed_mps, r).arrive_s;
         }
     }
 

@@ -264,13 +264,13 @@ pub(crate) struct GiveWay {
     pub(crate) order: Vec<usize>,
 }
 
-/// Which vehicles may still give way inside the conflict zone (docs/MODEL.md §8.3, "Giving
-/// way inside the zone"), and where they would stop: committed ones (`committed`), not
-/// `excluded`, in last tick's priority order (`before`, their rank there), at the in-zone floor
-/// speed or above, outside every contested conflict area, that braking at `brake_mps2` from
-/// now on would stand still before their in-zone stop line ([`in_zone_stop_line_m`]).
+/// Which vehicles may still give way inside the conflict zone (docs/MODEL.md §8.8, item 8),
+/// and where they would stop: committed ones (`committed`), not `excluded`, at the in-zone
+/// floor speed or above, outside every contested conflict area, that braking at `brake_mps2`
+/// from now on would stand still before their in-zone stop line ([`in_zone_stop_line_m`]).
 ///
-/// Committed vehicles keep the order they had among themselves, and none may be put after
+/// Committed vehicles keep the order they had among themselves (`before`: each one's rank in
+/// last tick's priority order; those without one come after, by index), and none may be put after
 /// one that can still stop unless all the committed vehicles after it may too: so only the
 /// tail of that order may give way, and the order among committed vehicles never changes.
 /// Where a committed vehicle cannot, none of the vehicles ahead of it on its lane may either:
