@@ -560,8 +560,9 @@ fn game_without_the_order_planner_is_safe() {
 }
 
 /// Giving way inside the zone (`schedule.give_way_in_zone`, docs/MODEL.md §8.8): with the key
-/// on, in random traffic the order planner puts committed vehicles after vehicles that can
-/// still stop, and the runs stay safe, on perfect and lossy links in every game mode. With the
+/// on, in random traffic at 600 veh/h per lane (at 300 it is rarer: 3 vehicle-ticks in these 12
+/// runs) the order planner puts committed vehicles after vehicles that can still stop, and the
+/// runs stay safe, on perfect and lossy links in every game mode. With the
 /// key off (the default) it never happens, nor under the baselines, whose orders keep every
 /// committed vehicle first.
 #[test]
@@ -576,17 +577,17 @@ fn committed_vehicles_give_way_inside_the_zone_only_when_the_planner_asks() {
         for seed in 0..2 {
             for lossy in [false, true] {
                 let what = format!("{mode} seed {seed} lossy {lossy}");
-                let r = random_minute(&on, &x, mode, 300.0, seed, lossy);
+                let r = random_minute(&on, &x, mode, 600.0, seed, lossy);
                 assert_safe(&r, &what);
                 giving_way += r.giving_way;
-                let r = random_minute(&off, &x, mode, 300.0, seed, lossy);
+                let r = random_minute(&off, &x, mode, 600.0, seed, lossy);
                 assert_eq!(r.giving_way, 0, "{what}, key off");
                 runs += 2;
             }
         }
     }
     for mode in [GameMode::Fcfs, GameMode::Signal] {
-        let r = random_minute(&on, &x, mode, 300.0, 0, false);
+        let r = random_minute(&on, &x, mode, 600.0, 0, false);
         assert_eq!(r.giving_way, 0, "{mode}");
         runs += 1;
     }
