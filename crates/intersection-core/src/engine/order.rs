@@ -27,7 +27,8 @@
 
 use super::game::Budget;
 use super::schedule::Timing;
-use super::schedule::{approach, commands, time_slots, update_requests, Context, Pass, Proposal};
+use super::schedule::{approach, commands, commands_timed, time_slots, update_requests};
+use super::schedule::{Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
 
 /// How a mode chooses among passing orders.
@@ -82,7 +83,7 @@ pub fn game_slots(
             .map(|(&i, _)| i)
             .collect();
         if late.is_empty() {
-            return (commands(&cx, order), cut);
+            return (commands_timed(&cx, order, timings), cut);
         }
         cx.firm_up(&late);
     }

@@ -431,9 +431,14 @@ pub fn fcfs(cx: &Context, state: &mut ScheduleState) -> Proposal {
 /// The accelerations that meet the forward pass's times for `order`, with the vehicles not in
 /// it after (nearest the zone first).
 pub(super) fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
+    let slots = time_slots(cx, &order, Rates::from_config(cx.config));
+    commands_timed(cx, order, slots)
+}
+
+/// [`commands`] with the forward pass's timings for `order` already made.
+pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>) -> Proposal {
     let n = cx.agents.len();
     let r = Rates::from_config(cx.config);
-    let slots = time_slots(cx, &order, r);
     let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
     let mut planned = vec![None; n];
     let mut awaited = vec![false; n];
