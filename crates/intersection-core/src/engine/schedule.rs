@@ -212,12 +212,16 @@ pub struct Context<'a> {
     pub in_zone: &'a [bool],
     /// Per (agent, target arrival), the arrival speed of the profile that meets it: a memo of
     /// [`meet`], a pure function of the agent's distance and speed and the rates (all fixed
-    /// for the tick) and the target. The order planner times the same vehicle for the same target many times
-    /// over (about four in five searches repeat one already made, in dense traffic).
+    /// for the tick) and the target. The order planner times the same vehicle for the same
+    /// target many times over (about four in five searches repeat one already made, in dense
+    /// traffic).
     arrival_speeds: RefCell<HashMap<(usize, u64), f64, foldhash::fast::FixedState>>,
     /// Per agent, where its slot begins ([`Context::entry_m`]) and whether it is approaching
     /// ([`Context::approaching`]): fixed for the tick, asked for at every timing.
     entry_m: Vec<f64>,
+    /// Per agent, where a slot begins for one not giving way inside the zone: the zone entry
+    /// or the route's first conflict area, if earlier ([`Intersection::first_edge_m`]).
+    first_edge_m: Vec<f64>,
     approaching: Vec<bool>,
     /// Per agent, the conflict areas on its route it has not left: (point, start, end), grown
     /// by half its length beyond the nominal one.
@@ -251,11 +255,12 @@ impl<'a> Context<'a> {
             .iter()
             .map(|a| length_extra_m(config, a.params.length_m))
             .collect();
-        let entry_m: Vec<f64> = agents
+        let first_edge_m: Vec<f64> = agents
             .iter()
             .zip(&extra)
             .map(|(a, &extra)| x.first_edge_m(a.route, extra))
             .collect();
+        let entry_m = first_edge_m.clone();
         let committed: Vec<bool> = agents.iter().map(|a| is_committed(config, x, a)).collect();
         let approaching: Vec<bool> = agents
             .iter()
@@ -286,6 +291,7 @@ impl<'a> Context<'a> {
             in_zone,
             arrival_speeds: RefCell::new(HashMap::default()),
             entry_m,
+            first_edge_m,
             approaching,
             areas,
             gives_way: vec![false; agents.len()],
@@ -410,9 +416,7 @@ impl<'a> Context<'a> {
             k += 1;
         }
         for &i in &firm {
-            let a = &self.agents[i];
-            let extra = length_extra_m(self.config, a.params.length_m);
-            self.entry_m[i] = self.x.first_edge_m(a.route, extra);
+            self.entry_m[i] = self.first_edge_m[i];
             self.approaching[i] = false;
             self.gives_way[i] = false;
             self.latest_arrival_s[i] = f64::INFINITY;
