@@ -427,15 +427,18 @@ impl<'a> World<'a> {
             a.kappa,
             self.params,
         );
-        self.tracks.push(VehicleTrack::new(
-            a.id.clone(),
-            a.kappa,
-            a.route,
-            behaviour == Behaviour::Compliant,
-            a.time_s,
-            t,
-            a.s_m,
-        ));
+        self.tracks.push(
+            VehicleTrack::new(
+                a.id.clone(),
+                a.kappa,
+                a.route,
+                behaviour == Behaviour::Compliant,
+                a.time_s,
+                t,
+                a.s_m,
+            )
+            .watching(&self.x),
+        );
         self.live.push(Live {
             history: VecDeque::from([(t, sim.state, 0.0, 0.0)]),
             sim,
@@ -642,15 +645,12 @@ impl<'a> World<'a> {
         let x = &self.x;
         let s_now: Vec<f64> = self.live.iter().map(|l| l.sim.route_s_m(x)).collect();
         let measured = t_next >= self.options.warmup_s;
-        // Pairs first: they compare with the positions of the previous tick.
         sample_pairs(
             x,
             &self.live,
             &s_now,
-            &self.tracks,
             &mut self.pairs,
             self.params,
-            t_next,
             measured,
         );
         let blocked = waiting_on_adversaries(&self.live);
@@ -860,17 +860,14 @@ fn footprint_collisions(
 }
 
 /// One tick's sample of every pair of vehicles whose routes relate: distance, TTC along the
-/// routes, arrival-time gap, passage times. `s_now` are the vehicles' arc lengths now, the
-/// tracks still hold the previous tick's.
-#[allow(clippy::too_many_arguments)]
+/// routes, arrival-time gap. `s_now` are the vehicles' arc lengths now. (When each passed a
+/// conflict point, for the post-encroachment time, is kept on its own track.)
 fn sample_pairs(
     x: &Intersection,
     live: &[Live],
     s_now: &[f64],
-    tracks: &[VehicleTrack],
     pairs: &mut BTreeMap<(usize, usize), PairTrack>,
     params: crate::engine::vehicle_model::VehicleParams,
-    t_next: f64,
     measured: bool,
 ) {
     for i in 0..live.len() {
@@ -899,12 +896,9 @@ fn sample_pairs(
                 params.length_m,
                 params.width_m,
             );
-            let prev = (tracks[la.track].s_last_m, tracks[lb.track].s_last_m);
             entry.sample(
-                t_next,
                 (s_now[i], la.sim.state.speed_mps, la.sim.position()),
                 (s_now[j], lb.sim.state.speed_mps, lb.sim.position()),
-                Some(prev),
                 ttc,
                 measured,
             );
@@ -991,7 +985,7 @@ fn finish(
             min_ttc_s: p.min_ttc_s,
             start_ttc_s: p.start_ttc_s,
             min_dttc_s: p.min_dttc_s,
-            pet_s: p.pet_s(),
+            pet_s: p.pet_s(&tracks[p.a], &tracks[p.b]),
         })
         .collect();
     let conflicts = related().filter(|p| p.is_conflict()).count() as u32;

@@ -54,6 +54,7 @@ fn assert_safe(r: &SimResult, what: &str) {
 
 #[test]
 fn every_paper_case_in_every_mode_is_safe_and_completes() {
+    let mut checked = 0;
     for name in paper_case_names() {
         for mode in GameMode::ALL {
             let r = sim(&name, mode, 0, None, None, Vec::new());
@@ -64,14 +65,20 @@ fn every_paper_case_in_every_mode_is_safe_and_completes() {
                 r.vehicles.len(),
                 "{what}: every vehicle leaves"
             );
-            // Occupancy of each conflict point is exclusive in time.
-            for p in &r.pairs {
-                if let Some(pet) = p.pet_s {
-                    assert!(pet >= 1.0, "{what}: {}–{} PET {pet}", p.a, p.b);
-                }
+            // Occupancy of each conflict point is exclusive in time, and every crossing or
+            // merging pair has its post-encroachment time (every vehicle left, so each
+            // passed its points), even where the first had left the zone before the second
+            // came.
+            for p in r.pairs.iter().filter(|p| p.kind != "following") {
+                let pet = p
+                    .pet_s
+                    .unwrap_or_else(|| panic!("{what}: {}–{} has no PET", p.a, p.b));
+                assert!(pet >= 1.0, "{what}: {}–{} PET {pet}", p.a, p.b);
+                checked += 1;
             }
         }
     }
+    assert!(checked >= 70, "only {checked} PETs checked");
 }
 
 /// The paper's Case 1 behaviour (docs/MODEL.md, Appendix A), with the supervisor on: the system velocity
@@ -169,6 +176,31 @@ fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
         );
     }
     assert!(checked >= 20, "only {checked} pairs with a TTC checked");
+}
+
+/// Paper Case 3: the four left-turners start inside the zone, committed, and whatever the
+/// order one of them must yield inside the zone to another ("Why Case 3 still has emergency
+/// stops" in docs/RESULTS.md). The vehicle it yields to keeps its plan's pace, as one that a
+/// vehicle waits for at its line does (docs/MODEL.md §8.8 item 7). Before, only waits at a
+/// line counted: the leaders cleared at the game's gentle 0.2–0.3 m/s², and every game mode
+/// ended below `fcfs` (fuzzy 5.48 against 5.60 m/s).
+#[test]
+fn case_3s_game_modes_end_above_fcfs() {
+    let fcfs = sim("paper-case3", GameMode::Fcfs, 0, None, None, vec![]);
+    assert_safe(&fcfs, "paper-case3 fcfs");
+    let mut checked = 0;
+    for mode in [GameMode::Fuzzy, GameMode::Grand, GameMode::Noncooperative] {
+        let r = sim("paper-case3", mode, 0, None, None, vec![]);
+        assert_safe(&r, &format!("paper-case3 {mode}"));
+        assert!(
+            r.system_v_rms_mps > fcfs.system_v_rms_mps,
+            "{mode}: {} against fcfs's {}",
+            r.system_v_rms_mps,
+            fcfs.system_v_rms_mps
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
 }
 
 /// Cases 2 and 3 land within ±25 % of the paper's system velocity in the paper's modes.
@@ -632,39 +664,44 @@ fn lossy_links(options: &mut SimOptions) {
 /// On identical saturated traffic the order planner serves at least what the fixed-time light
 /// serves (docs/BASELINES.md, "Game-ordered slots"): platoons, and vehicles that others wait
 /// for keeping their plan's pace. Before list scheduling and the pace rule the game's modes
-/// served about 1,900 veh/h here against the light's 2,900.
+/// served about 1,900 veh/h here against the light's 2,900. Compared as means over six seeds,
+/// as the issue's capacity target is: one seed's throughput under the game varies by ±10 %
+/// (2,790–3,330 veh/h under fuzzy over seeds 0–7), the light's by ±2 %, so a single seed
+/// can fall below the light whatever the build (seed 3 did on session 10's).
 #[test]
 fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
     let cfg = Config::default();
     let x = Intersection::from_config(&cfg).unwrap();
-    let served = |mode: GameMode, seed: u64| {
-        let sc = build("random", &x, Some(600.0), seed).unwrap();
-        let options = SimOptions {
-            mode,
-            seed,
-            duration_s: Some(300.0),
-            warmup_s: 100.0,
-            ..Default::default()
-        };
-        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
-        assert_safe(&r, &format!("{mode} seed {seed} at 600 veh/h"));
-        r.throughput_vph
+    let seeds = 0..6u64;
+    let mut runs = 0;
+    let mut mean_served = |mode: GameMode| {
+        let total: f64 = seeds
+            .clone()
+            .map(|seed| {
+                let sc = build("random", &x, Some(600.0), seed).unwrap();
+                let options = SimOptions {
+                    mode,
+                    seed,
+                    duration_s: Some(300.0),
+                    warmup_s: 100.0,
+                    ..Default::default()
+                };
+                let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                assert_safe(&r, &format!("{mode} seed {seed} at 600 veh/h"));
+                runs += 1;
+                r.throughput_vph
+            })
+            .sum();
+        total / seeds.clone().count() as f64
     };
-    let mut compared = 0;
-    for seed in 0..2 {
-        let light = served(GameMode::Signal, seed);
+    let light = mean_served(GameMode::Signal);
+    assert!(light > 2_000.0, "the light serves {light} veh/h");
+    for mode in [GameMode::Noncooperative, GameMode::Fuzzy] {
+        let planner = mean_served(mode);
         assert!(
-            light > 2_000.0,
-            "seed {seed}: the light serves {light} veh/h"
+            planner >= light,
+            "{mode} serves {planner} veh/h on average, the light {light}"
         );
-        for mode in [GameMode::Noncooperative, GameMode::Fuzzy] {
-            let planner = served(mode, seed);
-            assert!(
-                planner >= light,
-                "seed {seed}: {mode} serves {planner} veh/h, the light {light}"
-            );
-            compared += 1;
-        }
     }
-    assert_eq!(compared, 4);
+    assert_eq!(runs, 18);
 }

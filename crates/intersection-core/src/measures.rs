@@ -137,6 +137,10 @@ pub struct VehicleTrack {
     /// waiting vehicles): not a long stop, the vehicle is held behind an obstacle.
     blocked_since_s: Option<f64>,
     pub longest_blocked_stop_s: f64,
+    /// The conflict points on its route (index, arc length) and when it passed each. Kept
+    /// per vehicle, not per pair, so a post-encroachment time is still measured when the
+    /// first vehicle of a pair has left the zone before the second reaches the point.
+    points: Vec<(usize, f64, Option<f64>)>,
 }
 
 impl VehicleTrack {
@@ -173,13 +177,34 @@ impl VehicleTrack {
             longest_stop_s: 0.0,
             blocked_since_s: None,
             longest_blocked_stop_s: 0.0,
+            points: Vec::new(),
         }
+    }
+
+    /// The track, watching for when the vehicle passes each conflict point on its route.
+    pub fn watching(mut self, x: &Intersection) -> Self {
+        self.points = x.conflicts_of_route[self.route]
+            .iter()
+            .map(|&k| (k, x.conflict_points[k].s_on(self.route), None))
+            .collect();
+        self
+    }
+
+    /// When the vehicle passed conflict point `point` (its centre reached the point's arc
+    /// length), if it has.
+    pub fn passed_s(&self, point: usize) -> Option<f64> {
+        self.points.iter().find(|p| p.0 == point).and_then(|p| p.2)
     }
 
     /// A sample at a tick: speed, the acceleration being applied, and whether the vehicle is
     /// waiting on an adversary.
     pub fn sample(&mut self, t: f64, s: f64, v: f64, a: f64, period_s: f64, blocked: bool) {
         self.n += 1;
+        for p in self.points.iter_mut().filter(|p| p.2.is_none()) {
+            if self.s_last_m < p.1 && s >= p.1 {
+                p.2 = Some(t);
+            }
+        }
         self.s_last_m = s;
         self.v_max = self.v_max.max(v);
         self.v_sq += v * v;
@@ -243,6 +268,8 @@ pub enum Relation {
     /// A conflict point with arc lengths on each route.
     Point {
         kind: ConflictKind,
+        /// Index of the conflict point (`Intersection::conflict_points`).
+        point: usize,
         s_a: f64,
         s_b: f64,
     },
@@ -259,10 +286,13 @@ pub fn relations(x: &Intersection, ra: usize, rb: usize) -> Vec<Relation> {
             offset: 0.0,
         }];
     }
-    let mut out: Vec<Relation> = x
-        .conflicts_between(ra, rb)
-        .map(|cp| Relation::Point {
+    let mut out: Vec<Relation> = x.conflicts_of_route[ra]
+        .iter()
+        .map(|&k| (k, &x.conflict_points[k]))
+        .filter(|(_, cp)| cp.other(ra) == rb)
+        .map(|(point, cp)| Relation::Point {
             kind: cp.kind,
+            point,
             s_a: cp.s_on(ra),
             s_b: cp.s_on(rb),
         })
@@ -293,8 +323,6 @@ pub struct PairTrack {
     pub start_ttc_s: Option<f64>,
     pub min_dttc_s: Option<f64>,
     sampled: bool,
-    /// Times each vehicle passed each point relation (by index).
-    pub passed: Vec<(Option<f64>, Option<f64>)>,
 }
 
 /// The smaller of a running minimum and a new value, if any.
@@ -308,7 +336,6 @@ fn min_opt(m: Option<f64>, v: Option<f64>) -> Option<f64> {
 impl PairTrack {
     /// The track of vehicles `a` and `b` (their track indices), related by `relations`.
     pub fn new(a: usize, b: usize, relations: Vec<Relation>) -> Self {
-        let n = relations.len();
         PairTrack {
             a,
             b,
@@ -319,7 +346,6 @@ impl PairTrack {
             start_ttc_s: None,
             min_dttc_s: None,
             sampled: false,
-            passed: vec![(None, None); n],
         }
     }
 
@@ -338,14 +364,12 @@ impl PairTrack {
         }
     }
 
-    /// A sample at `t`: each vehicle's arc length, speed and centre, their arc lengths at the
-    /// previous tick, the pair's TTC now (`path_ttc_s`), and whether `t` is after the warm-up.
+    /// A sample: each vehicle's arc length, speed and centre, the pair's TTC now
+    /// (`path_ttc_s`), and whether it is after the warm-up.
     pub fn sample(
         &mut self,
-        t: f64,
         (sa, va, pa): (f64, f64, Vec2),
         (sb, vb, pb): (f64, f64, Vec2),
-        prev: Option<(f64, f64)>,
         ttc_s: Option<f64>,
         measured: bool,
     ) {
@@ -358,21 +382,13 @@ impl PairTrack {
         if measured {
             self.min_ttc_measured_s = min_opt(self.min_ttc_measured_s, ttc_s);
         }
-        for (k, r) in self.relations.iter().enumerate() {
+        for r in &self.relations {
             let Relation::Point { s_a, s_b, .. } = *r else {
                 continue;
             };
             if sa < s_a && sb < s_b && va > 0.1 && vb > 0.1 {
                 let dttc = ((s_a - sa) / va - (s_b - sb) / vb).abs();
                 self.min_dttc_s = min_opt(self.min_dttc_s, Some(dttc));
-            }
-            if let Some((psa, psb)) = prev {
-                if psa < s_a && sa >= s_a && self.passed[k].0.is_none() {
-                    self.passed[k].0 = Some(t);
-                }
-                if psb < s_b && sb >= s_b && self.passed[k].1.is_none() {
-                    self.passed[k].1 = Some(t);
-                }
             }
         }
     }
@@ -382,11 +398,17 @@ impl PairTrack {
         self.min_ttc_measured_s.is_some_and(|t| t < CONFLICT_TTC_S)
     }
 
-    /// The smallest post-encroachment time over the pair's conflict areas, once both have passed one.
-    pub fn pet_s(&self) -> Option<f64> {
-        self.passed
+    /// The smallest post-encroachment time over the pair's conflict points, once both have
+    /// passed one: `a` and `b` are the two vehicles' tracks (`self.a`, `self.b`).
+    pub fn pet_s(&self, a: &VehicleTrack, b: &VehicleTrack) -> Option<f64> {
+        self.relations
             .iter()
-            .filter_map(|(a, b)| Some((a.as_ref()? - b.as_ref()?).abs()))
+            .filter_map(|r| match *r {
+                Relation::Point { point, .. } => {
+                    Some((a.passed_s(point)? - b.passed_s(point)?).abs())
+                }
+                Relation::Lane { .. } => None,
+            })
             .reduce(f64::min)
     }
 }
@@ -528,6 +550,39 @@ mod tests {
                     && straight(x, b, sb - 25.0, sb + 10.0)
             })
             .expect("the default layout has straight crossings at right angles")
+    }
+
+    #[test]
+    fn a_pet_is_measured_after_the_first_vehicle_has_left() {
+        let x = intersection();
+        let (ra, sa, rb, sb) = right_angle_crossing(&x);
+        let point = x.conflicts_of_route[ra]
+            .iter()
+            .copied()
+            .find(|&k| x.conflict_points[k].other(ra) == rb)
+            .unwrap();
+        let track = |id: &str, route, s| {
+            VehicleTrack::new(id.into(), 0.0, route, true, 0.0, 0.0, s).watching(&x)
+        };
+        let mut a = track("A", ra, sa - 10.0);
+        let mut b = track("B", rb, sb - 30.0);
+        let pair = PairTrack::new(0, 1, relations(&x, ra, rb));
+        // A passes its point at t = 2 s and is sampled no more (it has left); B passes its
+        // point at t = 5 s. No pair sample is needed for either.
+        for (t, s) in [(1.0, sa - 5.0), (2.0, sa + 0.1), (3.0, sa + 8.0)] {
+            a.sample(t, s, 8.0, 0.0, 0.1, false);
+        }
+        assert_eq!(pair.pet_s(&a, &b), None, "B has not passed");
+        for (t, s) in [(4.0, sb - 2.0), (5.0, sb), (6.0, sb + 5.0)] {
+            b.sample(t, s, 8.0, 0.0, 0.1, false);
+        }
+        assert_eq!(a.passed_s(point), Some(2.0));
+        assert_eq!(b.passed_s(point), Some(5.0));
+        assert_eq!(pair.pet_s(&a, &b), Some(3.0));
+        // A point it started beyond is never "passed".
+        let mut c = track("C", ra, sa + 1.0);
+        c.sample(1.0, sa + 3.0, 8.0, 0.0, 0.1, false);
+        assert_eq!(c.passed_s(point), None);
     }
 
     #[test]
@@ -675,9 +730,9 @@ mod tests {
         let at = |s| (s, 5.0, Vec2::new(s, 0.0));
         let samples = [(3.0, false), (1.2, false), (2.0, true), (1.4, true)];
         for (ttc, measured) in samples {
-            p.sample(0.0, at(0.0), at(10.0), None, Some(ttc), measured);
+            p.sample(at(0.0), at(10.0), Some(ttc), measured);
         }
-        p.sample(0.0, at(0.0), at(10.0), None, None, true);
+        p.sample(at(0.0), at(10.0), None, true);
         assert_eq!(p.start_ttc_s, Some(3.0));
         assert_eq!(p.min_ttc_s, Some(1.2));
         assert_eq!(p.min_ttc_measured_s, Some(1.4));

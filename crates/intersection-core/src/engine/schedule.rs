@@ -603,10 +603,15 @@ impl<'c> Pass<'c> {
         } else {
             let a = &cx.agents[j];
             let floor = cx.config.safety.cz_min_speed_mps;
+            let slots = occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0);
+            // It cannot wait at a line, but it waits all the same for an earlier vehicle
+            // whose occupancy its own (at its speed) would touch: the supervisor makes it
+            // yield inside the zone until that one has cleared.
+            let waits_for = self.waited_for(j, &slots, cx.config.safety.gap_min_s + BINDING_S);
             Timing {
                 arrival: None,
-                slots: occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0),
-                waits_for: Vec::new(),
+                slots,
+                waits_for,
             }
         }
     }

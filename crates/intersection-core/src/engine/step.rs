@@ -965,8 +965,9 @@ fn plan_slots(
 }
 
 /// A vehicle that must wait is held to its slot's profile (in its box; never faster than the
-/// game's command), and one that a later vehicle's slot is timed on keeps its plan's pace
-/// (`Proposal::floor_mps2`): inside the zone it clears at the comfortable rate, at its slot's
+/// game's command), and one that a later vehicle's slot is timed on, or that a committed
+/// vehicle must yield to, keeps its plan's pace (`Proposal::floor_mps2`, docs/MODEL.md §8.8
+/// item 7): inside the zone it clears at the comfortable rate, at its slot's
 /// time it goes on its fastest profile. Elsewhere the game's command stands. The safety
 /// layer's own commands are left alone; the supervisor then keeps the slots' order.
 fn hold_to_slots(t: &Tick, plan: &Proposal, fallback: &[Fallback], u: &mut [[f64; 2]]) {
