@@ -182,8 +182,8 @@ fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
 /// order one of them must yield inside the zone to another ("Why Case 3 still has emergency
 /// stops" in docs/RESULTS.md). The vehicle it yields to keeps its plan's pace, as one that a
 /// vehicle waits for at its line does (docs/MODEL.md §8.8 item 7). Before, only waits at a
-/// line counted: the leaders cleared at the game's gentle 0.2–0.3 m/s², and every game mode
-/// ended below `fcfs` (fuzzy 5.48 against 5.60 m/s).
+/// line counted: the first leader, V1, cleared at the game's gentle 0.2–0.3 m/s², and every
+/// game mode ended below `fcfs` (fuzzy 5.48 against 5.60 m/s).
 #[test]
 fn case_3s_game_modes_end_above_fcfs() {
     let fcfs = sim("paper-case3", GameMode::Fcfs, 0, None, None, vec![]);
