@@ -286,10 +286,8 @@ pub fn relations(x: &Intersection, ra: usize, rb: usize) -> Vec<Relation> {
             offset: 0.0,
         }];
     }
-    let mut out: Vec<Relation> = x.conflicts_of_route[ra]
-        .iter()
-        .map(|&k| (k, &x.conflict_points[k]))
-        .filter(|(_, cp)| cp.other(ra) == rb)
+    let mut out: Vec<Relation> = x
+        .conflicts_between(ra, rb)
         .map(|(point, cp)| Relation::Point {
             kind: cp.kind,
             point,
@@ -556,10 +554,9 @@ mod tests {
     fn a_pet_is_measured_after_the_first_vehicle_has_left() {
         let x = intersection();
         let (ra, sa, rb, sb) = right_angle_crossing(&x);
-        let point = x.conflicts_of_route[ra]
-            .iter()
-            .copied()
-            .find(|&k| x.conflict_points[k].other(ra) == rb)
+        let (point, _) = x
+            .conflicts_between(ra, rb)
+            .find(|(_, cp)| cp.s_on(ra) == sa)
             .unwrap();
         let track = |id: &str, route, s| {
             VehicleTrack::new(id.into(), 0.0, route, true, 0.0, 0.0, s).watching(&x)

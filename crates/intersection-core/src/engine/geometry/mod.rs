@@ -117,12 +117,16 @@ impl Intersection {
         self.route_index(&format!("{entry}-{lane}-{}", movement.as_str()))
     }
 
-    /// The conflict points between two routes.
-    pub fn conflicts_between(&self, a: usize, b: usize) -> impl Iterator<Item = &ConflictPoint> {
+    /// The conflict points between two routes, each with its index in `conflict_points`.
+    pub fn conflicts_between(
+        &self,
+        a: usize,
+        b: usize,
+    ) -> impl Iterator<Item = (usize, &ConflictPoint)> {
         self.conflicts_of_route[a]
             .iter()
-            .map(|&k| &self.conflict_points[k])
-            .filter(move |cp| cp.other(a) == b)
+            .map(|&k| (k, &self.conflict_points[k]))
+            .filter(move |(_, cp)| cp.other(a) == b)
     }
 
     /// Classifies a vehicle by its footprint and its arc length on its route.

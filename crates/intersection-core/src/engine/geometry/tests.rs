@@ -10,7 +10,7 @@ fn x() -> Intersection {
 fn cps<'a>(x: &'a Intersection, a: &str, b: &str) -> Vec<&'a ConflictPoint> {
     let ia = x.route_index(a).unwrap();
     let ib = x.route_index(b).unwrap();
-    x.conflicts_between(ia, ib).collect()
+    x.conflicts_between(ia, ib).map(|(_, cp)| cp).collect()
 }
 
 fn close(p: Vec2, x0: f64, y0: f64) -> bool {
