@@ -665,20 +665,17 @@ fn lossy_links(options: &mut SimOptions) {
 /// serves (docs/BASELINES.md, "Game-ordered slots"): platoons, and vehicles that others wait
 /// for keeping their plan's pace. Before list scheduling and the pace rule the game's modes
 /// served about 1,900 veh/h here against the light's 2,900. Compared as means over six seeds,
-/// as the capacity target is: one seed's throughput under the game varies by ±10 %
-/// (2,790–3,330 veh/h under fuzzy over seeds 0–7), the light's by ±2 %, so a single seed
-/// can fall below the light whatever the build (seed 3 did on session 10's).
+/// as the capacity target is: over seeds 0–7, one seed's throughput under fuzzy ranged
+/// from 2,790 to 3,330 veh/h (sessions 10 and 12's builds), the light's from 2,826 to 2,934,
+/// so a single seed can fall below the light whatever the build (seed 3 did on session 10's).
 #[test]
 fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
     let cfg = Config::default();
-    let x = Intersection::from_config(&cfg).unwrap();
-    let seeds = 0..6u64;
+    const SEEDS: u64 = 6;
     let mut runs = 0;
     let mut mean_served = |mode: GameMode| {
-        let total: f64 = seeds
-            .clone()
+        let total: f64 = (0..SEEDS)
             .map(|seed| {
-                let sc = build("random", &x, Some(600.0), seed).unwrap();
                 let options = SimOptions {
                     mode,
                     seed,
@@ -686,13 +683,13 @@ fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
                     warmup_s: 100.0,
                     ..Default::default()
                 };
-                let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+                let r = sim_of(&cfg, "random", Some(600.0), &options);
                 assert_safe(&r, &format!("{mode} seed {seed} at 600 veh/h"));
                 runs += 1;
                 r.throughput_vph
             })
             .sum();
-        total / seeds.clone().count() as f64
+        total / SEEDS as f64
     };
     let light = mean_served(GameMode::Signal);
     assert!(light > 2_000.0, "the light serves {light} veh/h");
