@@ -743,3 +743,52 @@ fn shared_costs_decide_whether_a_leader_is_held_back_by_its_follower() {
         decide(GameMode::Noncooperative, SharedCosts::Safety)
     );
 }
+
+/// The pace of a lane leader inside the zone (docs/MODEL.md §8.8 item 7). The forward pass
+/// times a follower's slot as if its leader inside the zone were out of the way, so a leader
+/// that would hold its follower back at the speed it has keeps the comfortable rate. Before,
+/// grand's leader braked at up to 1.3 m/s² inside the zone for its follower's efficiency
+/// term. A leader with nobody behind it is left to the game.
+#[test]
+fn a_leader_inside_the_zone_keeps_the_pace_its_followers_slot_needs() {
+    let comfort = Config::default().schedule.comfort_accel_mps2;
+    // The leader's accelerations over 1.5 s, with a follower `gap_m` behind it (or none).
+    let run = |gap_m: Option<f64>| {
+        let mut e = engine(GameMode::Grand);
+        let mut leader = report("leader");
+        leader.route = "M1-inside-straight".into();
+        leader.x_m = -6.0;
+        leader.speed_mps = 3.0;
+        let mut vehicles = vec![leader.clone()];
+        if let Some(gap_m) = gap_m {
+            let mut follower = leader;
+            follower.id = "follower".into();
+            follower.x_m -= gap_m;
+            follower.speed_mps = 6.0;
+            vehicles.push(follower);
+        }
+        let mut snap = Snapshot { tick: 1, vehicles };
+        let mut accel = Vec::new();
+        for _ in 0..15 {
+            let out = e.step(&snap, &mut Unlimited).unwrap();
+            let of = |id: &str| out.decisions.iter().find(|d| d.vehicle_id == id);
+            if gap_m.is_some() {
+                assert_eq!(of("follower").unwrap().leader.as_deref(), Some("leader"));
+            }
+            accel.push(of("leader").unwrap().accel_mps2);
+            snap = drive(&e, &snap, &out);
+        }
+        accel
+    };
+    // After the jerk limit's ramp (0.2 m/s² a tick) it is at the comfortable rate.
+    let followed = run(Some(12.0));
+    assert!(
+        followed[10..].iter().all(|&a| a >= comfort - 1e-9),
+        "followed 12 m behind: {followed:?}"
+    );
+    let alone = run(None);
+    assert!(
+        alone[10..].iter().all(|&a| a < comfort - 0.1),
+        "alone: {alone:?}"
+    );
+}

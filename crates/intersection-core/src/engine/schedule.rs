@@ -13,7 +13,7 @@
 //! state ([`ScheduleState`]). The supervisor then checks every command as it does the game's:
 //! the policy proposes, the supervisor disposes (it takes the policy's order as its priority).
 
-use super::cost::Agent;
+use super::cost::{Agent, Leader};
 use super::geometry::{Intersection, VehicleClass};
 use super::supervisor::{
     is_committed, length_extra_m, may_give_way_in_zone, rss_gap_m, time_to_travel,
@@ -445,10 +445,7 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
     let r = Rates::from_config(cx.config);
     let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
     let mut planned = vec![None; n];
-    let mut awaited = vec![false; n];
-    for &k in slots.iter().flat_map(|t| &t.waits_for) {
-        awaited[k] = true;
-    }
+    let awaited = awaited(cx, &order, &slots, r);
     let mut floor = vec![None; n];
     for (&i, plan) in order.iter().zip(&slots) {
         let v = cx.agents[i].state.speed_mps;
@@ -469,6 +466,12 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
             }
         };
     }
+    // One past the zone that a slot depends on keeps the comfortable pace as well.
+    for (k, f) in floor.iter_mut().enumerate() {
+        if awaited[k] && f.is_none() && !order.contains(&k) {
+            *f = Some(go(cx.agents[k].state.speed_mps, r));
+        }
+    }
     let mut full = order;
     let rest = ungranted(cx, &full);
     full.extend(rest);
@@ -478,6 +481,73 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
         planned_arrival_s: planned,
         floor_mps2: floor,
     }
+}
+
+/// Per agent, whether a planned timing in `slots` depends on it keeping its pace: those the
+/// forward pass recorded a slot as waiting for, and a lane leader inside or past the zone
+/// that would hold back a follower with a slot ([`held_back_by`]). The forward pass times such
+/// a follower as if that leader were out of its way: through its conflict areas it
+/// accelerates at the comfortable rate. That holds only while the leader ahead of it does not
+/// dawdle.
+fn awaited(cx: &Context, order: &[usize], slots: &[Timing], r: Rates) -> Vec<bool> {
+    let mut awaited = vec![false; cx.agents.len()];
+    for &k in slots.iter().flat_map(|t| &t.waits_for) {
+        awaited[k] = true;
+    }
+    for (&j, timing) in order.iter().zip(slots) {
+        let (Some(arrival), Some(l)) = (timing.arrival, cx.agents[j].leader) else {
+            continue;
+        };
+        if !cx.approaching(l.agent) && held_back_by(cx, j, l, arrival, r) {
+            awaited[l.agent] = true;
+        }
+    }
+    awaited
+}
+
+/// Whether follower `j`, arriving at its slot's start at `t0` (s from now) with speed `v0` and
+/// accelerating on at the comfortable rate until it has left its last conflict area, would
+/// come within the RSS safe distance of its lane `leader` if that one went on at the speed it
+/// has now. Sampled every [`HELD_BACK_STEP_S`].
+fn held_back_by(cx: &Context, j: usize, leader: Leader, (t0, v0): (f64, f64), r: Rates) -> bool {
+    let sc = &cx.config.safety;
+    let (follower, lead) = (&cx.agents[j], &cx.agents[leader.agent]);
+    let lengths_m = 0.5 * (follower.params.length_m + lead.params.length_m);
+    let entry_m = cx.entry_m(j);
+    let last_m = cx.areas[j]
+        .iter()
+        .map(|&(_, _, end)| end)
+        .fold(entry_m, f64::max);
+    let lead_m = lead.s_m - leader.offset_m;
+    let v_l = lead.state.speed_mps;
+    let mut dt = 0.0;
+    loop {
+        let s_f = entry_m + distance_up_to(v0, r.accel_mps2, r.v_max_mps, dt);
+        if s_f > last_m || dt > HELD_BACK_HORIZON_S {
+            return false;
+        }
+        let v_f = (v0 + r.accel_mps2 * dt).min(r.v_max_mps);
+        let s_l = lead_m + v_l * (t0 + dt);
+        if s_l - s_f - lengths_m < rss_gap_m(sc, v_f, v_l) {
+            return true;
+        }
+        dt += HELD_BACK_STEP_S;
+    }
+}
+
+/// Step (s) at which [`held_back_by`] samples the follower's way through its areas.
+const HELD_BACK_STEP_S: f64 = 0.25;
+/// How long (s) after its arrival [`held_back_by`] follows a follower at most.
+const HELD_BACK_HORIZON_S: f64 = 30.0;
+
+/// Distance covered in `t` from speed `v` accelerating at `a` ≥ 0 up to `v_max`.
+fn distance_up_to(v: f64, a: f64, v_max: f64, t: f64) -> f64 {
+    let t_up = if a > 0.0 {
+        ((v_max - v) / a).clamp(0.0, t)
+    } else {
+        0.0
+    };
+    v * t_up + 0.5 * a * t_up * t_up + (v + a * t_up).min(v_max) * (t - t_up)
 }
 
 /// The order the supervisor will keep: committed vehicles cannot wait for anyone, so they
