@@ -825,9 +825,11 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
         s.collisions, s.collisions_with_adversaries, s.gridlocks, s.long_stops, s.longest_wait_s
     );
     println!(
-        "emergency stops {} ({:.3} per vehicle)  comfort exceedances {}  conflicts {} ({:.1} per 1000 vehicles)",
+        "emergency stops {} ({:.3} per vehicle)  hard brakes {} ({:.3})  comfort exceedances {}  conflicts {} ({:.1} per 1000 vehicles)",
         s.emergency_stops,
         s.emergency_stops_per_vehicle,
+        s.hard_brakes,
+        s.hard_brakes_per_vehicle,
         s.comfort_exceedances,
         s.conflicts,
         s.conflicts_per_1000_vehicles

@@ -44,6 +44,10 @@ pub struct CampaignSummary {
     pub emergency_stops: u32,
     pub comfort_exceedances: u32,
     pub emergency_stops_per_vehicle: f64,
+    /// Compliant vehicles that braked harder than b_safe, whoever commanded it
+    /// (`SimResult::hard_brakes`), and per vehicle.
+    pub hard_brakes: u32,
+    pub hard_brakes_per_vehicle: f64,
     pub conflicts: u32,
     pub conflicts_per_1000_vehicles: f64,
     pub throughput_vph_mean: f64,
@@ -135,6 +139,8 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         emergency_stops: 0,
         comfort_exceedances: 0,
         emergency_stops_per_vehicle: 0.0,
+        hard_brakes: 0,
+        hard_brakes_per_vehicle: 0.0,
         conflicts: 0,
         conflicts_per_1000_vehicles: 0.0,
         throughput_vph_mean: 0.0,
@@ -159,6 +165,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         sum.longest_wait_s = sum.longest_wait_s.max(r.longest_wait_s);
         sum.emergency_stops += r.emergency_stops;
         sum.comfort_exceedances += r.comfort_exceedances;
+        sum.hard_brakes += r.hard_brakes;
         sum.conflicts += r.conflicts;
         sum.throughput_vph_mean += r.throughput_vph;
         sum.solve_ms_p99_max = sum.solve_ms_p99_max.max(r.solve_ms.p99);
@@ -179,6 +186,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         sum.throughput_vph_mean /= results.len() as f64;
     }
     sum.emergency_stops_per_vehicle = f64::from(sum.emergency_stops) / (sum.vehicles.max(1) as f64);
+    sum.hard_brakes_per_vehicle = f64::from(sum.hard_brakes) / (sum.vehicles.max(1) as f64);
     if present > 0 {
         sum.conflicts_per_1000_vehicles = 1000.0 * f64::from(sum.conflicts) / f64::from(present);
     }

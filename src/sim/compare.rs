@@ -62,6 +62,9 @@ pub struct CompareRow {
     pub min_pet_s: Option<f64>,
     pub emergency_stops_per_vehicle: f64,
     pub comfort_exceedances_per_vehicle: f64,
+    /// Compliant vehicles that braked harder than b_safe, whoever commanded it
+    /// (`SimResult::hard_brakes`), per vehicle.
+    pub hard_brakes_per_vehicle: f64,
     pub collisions: u32,
     pub collisions_with_adversaries: u32,
     pub gridlocks: u32,
@@ -105,6 +108,7 @@ struct Digest {
     min_pet_s: Option<f64>,
     emergencies: u32,
     comfort: u32,
+    hard_brakes: u32,
     collisions: u32,
     collisions_with_adversaries: u32,
     gridlocks: u32,
@@ -164,6 +168,7 @@ pub fn compare(
                 min_pet_s: r.min_pet_s(),
                 emergencies: r.emergency_stops,
                 comfort: r.comfort_exceedances,
+                hard_brakes: r.hard_brakes,
                 collisions: r.collisions,
                 collisions_with_adversaries: r.collisions_with_adversaries,
                 gridlocks: r.gridlocks,
@@ -255,6 +260,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         min_pet_s: min(|g| g.min_pet_s),
         emergency_stops_per_vehicle: f64::from(sum(|g| g.emergencies)) / vehicles,
         comfort_exceedances_per_vehicle: f64::from(sum(|g| g.comfort)) / vehicles,
+        hard_brakes_per_vehicle: f64::from(sum(|g| g.hard_brakes)) / vehicles,
         collisions: sum(|g| g.collisions),
         collisions_with_adversaries: sum(|g| g.collisions_with_adversaries),
         gridlocks: sum(|g| g.gridlocks),

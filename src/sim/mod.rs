@@ -145,6 +145,12 @@ pub struct SimResult {
     /// Per vehicle that was in the run.
     pub emergency_stops_per_vehicle: f64,
     pub comfort_exceedances_per_vehicle: f64,
+    /// Compliant vehicles that braked harder than b_safe (`safety.brake_mps2`) at least once,
+    /// whoever commanded it: the supervisor (an emergency stop is one), the plan's stop at
+    /// the line, or the game. Emergency stops count supervisor overrides only.
+    pub hard_brakes: u32,
+    /// Per vehicle that was in the run.
+    pub hard_brakes_per_vehicle: f64,
     pub system_v_rms_mps: f64,
     /// Vehicles that left the zone after the warm-up, per hour of measured time.
     pub throughput_vph: f64,
@@ -228,6 +234,8 @@ struct Tally {
     implausible: u64,
     emergencies: u32,
     comfort: u32,
+    /// Set at the end of the run from the tracks (`SimResult::hard_brakes`).
+    hard_brakes: u32,
     collisions: Vec<Collision>,
     collided: std::collections::BTreeSet<(usize, usize)>,
     gridlock: GridlockDetector,
@@ -722,10 +730,16 @@ impl<'a> World<'a> {
     }
 
     /// The run's result at `end_s`.
-    fn into_result(self, end_s: f64) -> SimResult {
+    fn into_result(mut self, end_s: f64) -> SimResult {
         let waiting_arrivals_s: Vec<f64> = self.stream.as_ref().map_or(Vec::new(), |s| {
             s.waiting.iter().flatten().map(|a| a.time_s).collect()
         });
+        let b_safe = self.cfg.safety.brake_mps2;
+        self.tally.hard_brakes = self
+            .tracks
+            .iter()
+            .filter(|t| t.compliant && t.brake_max_mps2() > b_safe + HARD_BRAKE_TOLERANCE_MPS2)
+            .count() as u32;
         let mut r = finish(
             self.scenario,
             self.options,
@@ -934,6 +948,10 @@ fn trajectory_row(t: f64, l: &Live, s_m: f64) -> TrajectoryRow {
     }
 }
 
+/// Braking within this much (m/s²) of b_safe is not a hard brake: a yielding vehicle's safe
+/// stop brakes at b_safe itself.
+const HARD_BRAKE_TOLERANCE_MPS2: f64 = 0.01;
+
 /// The result of a finished run from its tracks and tallies.
 #[allow(clippy::too_many_arguments)]
 fn finish(
@@ -1029,6 +1047,8 @@ fn finish(
         comfort_exceedances: tally.comfort,
         emergency_stops_per_vehicle: per_vehicle(tally.emergencies),
         comfort_exceedances_per_vehicle: per_vehicle(tally.comfort),
+        hard_brakes: tally.hard_brakes,
+        hard_brakes_per_vehicle: per_vehicle(tally.hard_brakes),
         system_v_rms_mps: system_v_rms,
         throughput_vph: steady.throughput_vph,
         delay_s: steady.delay_s,

@@ -107,9 +107,11 @@ pub fn table(r: &SimResult) -> String {
     );
     let _ = writeln!(
         o,
-        "emergency stops {} ({:.3} per vehicle)  comfort exceedances {} ({:.3} per vehicle)  conflicts {} ({:.1} per 1000 vehicles)  min TTC {}",
+        "emergency stops {} ({:.3} per vehicle)  hard brakes {} ({:.3})  comfort exceedances {} ({:.3} per vehicle)  conflicts {} ({:.1} per 1000 vehicles)  min TTC {}",
         r.emergency_stops,
         r.emergency_stops_per_vehicle,
+        r.hard_brakes,
+        r.hard_brakes_per_vehicle,
         r.comfort_exceedances,
         r.comfort_exceedances_per_vehicle,
         r.conflicts,
@@ -438,7 +440,7 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
     };
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
         "mode",
         "demand",
         "seeds",
@@ -450,6 +452,7 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
         "confl/1000",
         "min PET",
         "e-stop/v",
+        "hard/v",
         "coll",
         "grid",
         "waiting",
@@ -458,13 +461,13 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
     );
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
-        "", "veh/h", "", "veh/h", "s", "s", "s", "", "", "s", "", "", "", "veh", "ms", "x"
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "ms", "x"
     );
     for r in &s.results {
         let _ = writeln!(
             o,
-            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
@@ -476,6 +479,7 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
             r.conflicts_per_1000_vehicles,
             r.min_pet_s.map_or("-".to_string(), |v| format!("{v:.2}")),
             r.emergency_stops_per_vehicle,
+            r.hard_brakes_per_vehicle,
             r.collisions,
             r.gridlocks,
             r.waiting_to_enter,

@@ -188,6 +188,7 @@ fn compare_json_has_every_field_for_every_mode() {
         "conflicts_per_1000_vehicles",
         "min_pet_s",
         "emergency_stops_per_vehicle",
+        "hard_brakes_per_vehicle",
         "collisions",
         "gridlocks",
         "waiting_to_enter",
@@ -250,6 +251,8 @@ fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
         "long_stops",
         "longest_wait_s",
         "emergency_stops_per_vehicle",
+        "hard_brakes",
+        "hard_brakes_per_vehicle",
         "conflicts_per_1000_vehicles",
         "los",
         "queue_length_p95_veh",
@@ -287,5 +290,5 @@ fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
             "{bad}: a clear error: {err}"
         );
     }
-    assert_eq!(top.len(), 11);
+    assert_eq!(top.len(), 13);
 }

@@ -702,3 +702,42 @@ fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
     }
     assert_eq!(runs, 18);
 }
+
+/// `hard_brakes` counts every compliant vehicle that braked harder than b_safe, whoever
+/// commanded it; emergency stops count only the supervisor's overrides at b_max. So a run with
+/// an emergency stop has a hard brake, and the plan's own stop at the line shows up only here
+/// (paper Case 2 under the game: V1 brakes at 5.2 m/s² with no emergency counted).
+#[test]
+fn hard_brakes_count_every_vehicle_that_braked_beyond_b_safe() {
+    let b_safe = Config::default().safety.brake_mps2;
+    let mut checked = 0;
+    let mut uncounted = 0;
+    for name in ["paper-case1-a", "paper-case2", "paper-case3"] {
+        for mode in [GameMode::Fuzzy, GameMode::Fcfs, GameMode::Signal] {
+            let r = sim(name, mode, 0, None, None, vec![]);
+            let hard = r
+                .vehicles
+                .iter()
+                .filter(|v| v.compliant && v.brake_max_mps2 > b_safe + 0.01)
+                .count();
+            assert_eq!(r.hard_brakes as usize, hard, "{name} {mode}");
+            let share = r.hard_brakes_per_vehicle * r.vehicles.len() as f64;
+            assert!((share - hard as f64).abs() < 1e-9, "{name} {mode}");
+            if r.emergency_stops > 0 {
+                assert!(
+                    r.hard_brakes > 0,
+                    "{name} {mode}: an emergency stop brakes at b_max"
+                );
+            }
+            if r.emergency_stops == 0 && r.hard_brakes > 0 {
+                uncounted += 1;
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 9);
+    assert!(
+        uncounted > 0,
+        "hard braking without an emergency stop exists (Case 2)"
+    );
+}

@@ -61,6 +61,8 @@ pub struct VehicleSummary {
     pub v_max_mps: f64,
     pub v_rms_mps: f64,
     pub a_max_mps2: f64,
+    /// The hardest braking it applied (m/s², positive; 0 if it never braked).
+    pub brake_max_mps2: f64,
     pub a_rms_mps2: f64,
     pub jerk_max_mps3: f64,
     pub jerk_rms_mps3: f64,
@@ -126,6 +128,7 @@ pub struct VehicleTrack {
     v_max: f64,
     v_sq: f64,
     a_max: f64,
+    brake_max: f64,
     a_sq: f64,
     j_max: f64,
     j_sq: f64,
@@ -168,6 +171,7 @@ impl VehicleTrack {
             v_max: 0.0,
             v_sq: 0.0,
             a_max: 0.0,
+            brake_max: 0.0,
             a_sq: 0.0,
             j_max: 0.0,
             j_sq: 0.0,
@@ -209,6 +213,7 @@ impl VehicleTrack {
         self.v_max = self.v_max.max(v);
         self.v_sq += v * v;
         self.a_max = self.a_max.max(a.abs());
+        self.brake_max = self.brake_max.max(-a);
         self.a_sq += a * a;
         if let Some(prev) = self.last_accel {
             let j = (a - prev) / period_s;
@@ -231,6 +236,11 @@ impl VehicleTrack {
         }
     }
 
+    /// The hardest braking it has applied so far (m/s², positive; 0 if it never braked).
+    pub fn brake_max_mps2(&self) -> f64 {
+        self.brake_max
+    }
+
     /// Whether the vehicle was in the run at or after `t_s` (it had not left before).
     pub fn present_after(&self, t_s: f64) -> bool {
         self.exit_s.is_none_or(|e| e >= t_s)
@@ -249,6 +259,7 @@ impl VehicleTrack {
             v_max_mps: self.v_max,
             v_rms_mps: (self.v_sq / n).sqrt(),
             a_max_mps2: self.a_max,
+            brake_max_mps2: self.brake_max,
             a_rms_mps2: (self.a_sq / n).sqrt(),
             jerk_max_mps3: self.j_max,
             jerk_rms_mps3: (self.j_sq / self.j_n.max(1) as f64).sqrt(),
@@ -509,6 +520,27 @@ mod tests {
 
     const L: f64 = 4.5;
     const W: f64 = 1.8;
+
+    #[test]
+    fn a_track_keeps_its_hardest_braking() {
+        let mut t = VehicleTrack::new("v".into(), 0.0, 0, true, 0.0, 0.0, 0.0);
+        let mut checked = 0;
+        for (k, (a, hardest)) in [
+            (1.0, 0.0),
+            (-2.5, 2.5),
+            (-6.0, 6.0),
+            (3.0, 6.0),
+            (-1.0, 6.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            t.sample(0.1 * k as f64, k as f64, 5.0, a, 0.1, false);
+            assert_eq!(t.brake_max_mps2(), hardest, "after {a}");
+            checked += 1;
+        }
+        assert_eq!(checked, 5);
+    }
 
     fn intersection() -> Intersection {
         Intersection::from_config(&Config::default()).unwrap()
