@@ -466,7 +466,8 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
             }
         };
     }
-    // One past the zone that a slot depends on keeps the comfortable pace as well.
+    // A vehicle past the zone (so not in the order) that a slot depends on keeps the
+    // comfortable pace as well.
     for (k, f) in floor.iter_mut().enumerate() {
         if awaited[k] && f.is_none() && !order.contains(&k) {
             *f = Some(go(cx.agents[k].state.speed_mps, r));
