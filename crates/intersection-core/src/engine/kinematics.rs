@@ -57,3 +57,39 @@ pub fn distance_during(v: f64, a: f64, t: f64) -> f64 {
         v * t + 0.5 * a * t * t
     }
 }
+
+/// Distance covered in `t` from speed `v` accelerating at `a` ≥ 0, the speed capped at
+/// `v_max`.
+pub fn distance_up_to(v: f64, a: f64, v_max: f64, t: f64) -> f64 {
+    let t_up = if a > 0.0 {
+        ((v_max - v) / a).clamp(0.0, t)
+    } else {
+        0.0
+    };
+    v * t_up + 0.5 * a * t_up * t_up + (v + a * t_up).min(v_max) * (t - t_up)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_up_to_is_the_inverse_of_time_to_travel() {
+        // From 4 m/s at 2 m/s²: 12 m to reach 8 m/s in 2 s, then 8 m in the third second.
+        assert!((distance_up_to(4.0, 2.0, 8.0, 3.0) - 20.0).abs() < 1e-12);
+        let mut checked = 0;
+        for v in [0.0, 3.0, 8.0] {
+            for a in [0.0, 1.0, 2.0] {
+                for t in [0.5, 2.0, 6.0] {
+                    let d = distance_up_to(v, a, 8.0, t);
+                    if d > 0.0 {
+                        let back = time_to_travel(d, v, a, 8.0, 0.0);
+                        assert!((back - t).abs() < 1e-9, "v {v} a {a} t {t}: {back}");
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(checked, 24);
+    }
+}

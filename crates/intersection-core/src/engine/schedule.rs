@@ -15,6 +15,7 @@
 
 use super::cost::{Agent, Leader};
 use super::geometry::{Intersection, VehicleClass};
+use super::kinematics::distance_up_to;
 use super::supervisor::{
     is_committed, length_extra_m, may_give_way_in_zone, rss_gap_m, time_to_travel,
 };
@@ -540,16 +541,6 @@ fn held_back_by(cx: &Context, j: usize, leader: Leader, (t0, v0): (f64, f64), r:
 const HELD_BACK_STEP_S: f64 = 0.25;
 /// How long (s) after its arrival [`held_back_by`] follows a follower at most.
 const HELD_BACK_HORIZON_S: f64 = 30.0;
-
-/// Distance covered in `t` from speed `v` accelerating at `a` ≥ 0 up to `v_max`.
-fn distance_up_to(v: f64, a: f64, v_max: f64, t: f64) -> f64 {
-    let t_up = if a > 0.0 {
-        ((v_max - v) / a).clamp(0.0, t)
-    } else {
-        0.0
-    };
-    v * t_up + 0.5 * a * t_up * t_up + (v + a * t_up).min(v_max) * (t - t_up)
-}
 
 /// The order the supervisor will keep: committed vehicles cannot wait for anyone, so they
 /// come first (in their grant order), then the rest of the grants.
