@@ -234,8 +234,6 @@ struct Tally {
     implausible: u64,
     emergencies: u32,
     comfort: u32,
-    /// Set at the end of the run from the tracks (`SimResult::hard_brakes`).
-    hard_brakes: u32,
     collisions: Vec<Collision>,
     collided: std::collections::BTreeSet<(usize, usize)>,
     gridlock: GridlockDetector,
@@ -730,19 +728,14 @@ impl<'a> World<'a> {
     }
 
     /// The run's result at `end_s`.
-    fn into_result(mut self, end_s: f64) -> SimResult {
+    fn into_result(self, end_s: f64) -> SimResult {
         let waiting_arrivals_s: Vec<f64> = self.stream.as_ref().map_or(Vec::new(), |s| {
             s.waiting.iter().flatten().map(|a| a.time_s).collect()
         });
-        let b_safe = self.cfg.safety.brake_mps2;
-        self.tally.hard_brakes = self
-            .tracks
-            .iter()
-            .filter(|t| t.compliant && t.brake_max_mps2() > b_safe + HARD_BRAKE_TOLERANCE_MPS2)
-            .count() as u32;
         let mut r = finish(
             self.scenario,
             self.options,
+            self.cfg.safety.brake_mps2,
             &self.x,
             self.v_max,
             end_s,
@@ -957,6 +950,7 @@ const HARD_BRAKE_TOLERANCE_MPS2: f64 = 0.01;
 fn finish(
     scenario: &Scenario,
     options: &SimOptions,
+    b_safe_mps2: f64,
     x: &Intersection,
     v_max: f64,
     end_s: f64,
@@ -989,6 +983,9 @@ fn finish(
         .filter(|t| t.longest_blocked_stop_s > LONG_STOP_S)
         .count() as u32;
     let longest_wait_s = compliant().map(|t| t.longest_stop_s).fold(0.0, f64::max);
+    let hard_brakes = compliant()
+        .filter(|t| t.brake_max_mps2() > b_safe_mps2 + HARD_BRAKE_TOLERANCE_MPS2)
+        .count() as u32;
     let related = || {
         pairs
             .values()
@@ -1047,8 +1044,8 @@ fn finish(
         comfort_exceedances: tally.comfort,
         emergency_stops_per_vehicle: per_vehicle(tally.emergencies),
         comfort_exceedances_per_vehicle: per_vehicle(tally.comfort),
-        hard_brakes: tally.hard_brakes,
-        hard_brakes_per_vehicle: per_vehicle(tally.hard_brakes),
+        hard_brakes,
+        hard_brakes_per_vehicle: per_vehicle(hard_brakes),
         system_v_rms_mps: system_v_rms,
         throughput_vph: steady.throughput_vph,
         delay_s: steady.delay_s,

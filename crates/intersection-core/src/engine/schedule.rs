@@ -467,15 +467,13 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
             }
         };
     }
+    let rest = ungranted(cx, &order);
     // A vehicle past the zone (so not in the order) that a slot depends on keeps the
     // comfortable pace as well.
-    for (k, f) in floor.iter_mut().enumerate() {
-        if awaited[k] && f.is_none() && !order.contains(&k) {
-            *f = Some(go(cx.agents[k].state.speed_mps, r));
-        }
+    for &k in rest.iter().filter(|&&k| awaited[k]) {
+        floor[k] = Some(go(cx.agents[k].state.speed_mps, r));
     }
     let mut full = order;
-    let rest = ungranted(cx, &full);
     full.extend(rest);
     Proposal {
         accel_mps2: accel,
