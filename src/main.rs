@@ -834,6 +834,10 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
         s.conflicts,
         s.conflicts_per_1000_vehicles
     );
+    println!(
+        "off their path by more than the conflict-area margin {}  farthest {:.2} m",
+        s.off_path, s.max_offpath_m
+    );
     println!("min TTC per compliant pair (s): {}", q(&s.min_ttc_s));
     println!("PET per compliant pair (s):     {}", q(&s.pet_s));
     println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);

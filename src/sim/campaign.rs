@@ -48,6 +48,10 @@ pub struct CampaignSummary {
     /// (`SimResult::hard_brakes`), and per vehicle.
     pub hard_brakes: u32,
     pub hard_brakes_per_vehicle: f64,
+    /// Compliant vehicles off their path by more than the conflict-area margin
+    /// (`SimResult::off_path`), and the farthest any strayed (m).
+    pub off_path: u32,
+    pub max_offpath_m: f64,
     pub conflicts: u32,
     pub conflicts_per_1000_vehicles: f64,
     pub throughput_vph_mean: f64,
@@ -141,6 +145,8 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         emergency_stops_per_vehicle: 0.0,
         hard_brakes: 0,
         hard_brakes_per_vehicle: 0.0,
+        off_path: 0,
+        max_offpath_m: 0.0,
         conflicts: 0,
         conflicts_per_1000_vehicles: 0.0,
         throughput_vph_mean: 0.0,
@@ -166,6 +172,8 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         sum.emergency_stops += r.emergency_stops;
         sum.comfort_exceedances += r.comfort_exceedances;
         sum.hard_brakes += r.hard_brakes;
+        sum.off_path += r.off_path;
+        sum.max_offpath_m = sum.max_offpath_m.max(r.max_offpath_m);
         sum.conflicts += r.conflicts;
         sum.throughput_vph_mean += r.throughput_vph;
         sum.solve_ms_p99_max = sum.solve_ms_p99_max.max(r.solve_ms.p99);

@@ -65,6 +65,10 @@ pub struct CompareRow {
     /// Compliant vehicles that braked harder than b_safe, whoever commanded it
     /// (`SimResult::hard_brakes`), per vehicle.
     pub hard_brakes_per_vehicle: f64,
+    /// Compliant vehicles off their path by more than the conflict-area margin
+    /// (`SimResult::off_path`), per vehicle, and the farthest any strayed (m).
+    pub off_path_per_vehicle: f64,
+    pub max_offpath_m: f64,
     pub collisions: u32,
     pub collisions_with_adversaries: u32,
     pub gridlocks: u32,
@@ -109,6 +113,8 @@ struct Digest {
     emergencies: u32,
     comfort: u32,
     hard_brakes: u32,
+    off_path: u32,
+    max_offpath_m: f64,
     collisions: u32,
     collisions_with_adversaries: u32,
     gridlocks: u32,
@@ -169,6 +175,8 @@ pub fn compare(
                 emergencies: r.emergency_stops,
                 comfort: r.comfort_exceedances,
                 hard_brakes: r.hard_brakes,
+                off_path: r.off_path,
+                max_offpath_m: r.max_offpath_m,
                 collisions: r.collisions,
                 collisions_with_adversaries: r.collisions_with_adversaries,
                 gridlocks: r.gridlocks,
@@ -261,6 +269,8 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         emergency_stops_per_vehicle: f64::from(sum(|g| g.emergencies)) / vehicles,
         comfort_exceedances_per_vehicle: f64::from(sum(|g| g.comfort)) / vehicles,
         hard_brakes_per_vehicle: f64::from(sum(|g| g.hard_brakes)) / vehicles,
+        off_path_per_vehicle: f64::from(sum(|g| g.off_path)) / vehicles,
+        max_offpath_m: runs.iter().map(|g| g.max_offpath_m).fold(0.0, f64::max),
         collisions: sum(|g| g.collisions),
         collisions_with_adversaries: sum(|g| g.collisions_with_adversaries),
         gridlocks: sum(|g| g.gridlocks),

@@ -17,7 +17,7 @@ pub mod steady;
 use crate::arrivals::{incoming_lanes, Arrival, ArrivalStream, Behaviour, RandomTraffic};
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::geometry::footprint::rects_overlap;
-use crate::engine::geometry::{rect_overlaps_square, Path, Segment};
+use crate::engine::geometry::{rect_overlaps_square, Path, Projection, Segment};
 use crate::engine::vehicle_model::{State, VehicleParams};
 use crate::engine::{Decision, Engine, Fallback, Intersection, TickReport, Unlimited};
 use crate::stats::{Spread, TimeSummary};
@@ -151,6 +151,12 @@ pub struct SimResult {
     pub hard_brakes: u32,
     /// Per vehicle that was in the run.
     pub hard_brakes_per_vehicle: f64,
+    /// Compliant vehicles whose centre strayed from their path by more than the margin their
+    /// conflict areas allow (`intersection.conflict_area_margin_m`): the supervisor reasons
+    /// along paths and does not see such a drift.
+    pub off_path: u32,
+    /// The farthest any compliant vehicle's centre strayed from its path (m).
+    pub max_offpath_m: f64,
     pub system_v_rms_mps: f64,
     /// Vehicles that left the zone after the warm-up, per hour of measured time.
     pub throughput_vph: f64,
@@ -649,7 +655,12 @@ impl<'a> World<'a> {
             return;
         }
         let x = &self.x;
-        let s_now: Vec<f64> = self.live.iter().map(|l| l.sim.route_s_m(x)).collect();
+        let projections: Vec<Projection> = self
+            .live
+            .iter()
+            .map(|l| x.routes[l.sim.route].path.project(l.sim.position()))
+            .collect();
+        let s_now: Vec<f64> = projections.iter().map(|p| p.s_m).collect();
         let measured = t_next >= self.options.warmup_s;
         sample_pairs(
             x,
@@ -686,6 +697,7 @@ impl<'a> World<'a> {
                 self.clock.period_s,
                 blocked.contains(l.sim.id.as_str()),
             );
+            self.tracks[l.track].off_path(projections[k].lateral_m);
             if self.options.record {
                 self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
             }
@@ -735,7 +747,10 @@ impl<'a> World<'a> {
         let mut r = finish(
             self.scenario,
             self.options,
-            self.cfg.safety.brake_mps2,
+            Bounds {
+                b_safe_mps2: self.cfg.safety.brake_mps2,
+                off_path_m: self.cfg.intersection.conflict_area_margin_m,
+            },
             &self.x,
             self.v_max,
             end_s,
@@ -945,12 +960,20 @@ fn trajectory_row(t: f64, l: &Live, s_m: f64) -> TrajectoryRow {
 /// stop brakes at b_safe itself.
 const HARD_BRAKE_TOLERANCE_MPS2: f64 = 0.01;
 
+/// What the result counts a compliant vehicle against: braking beyond b_safe
+/// (`safety.brake_mps2`) and straying from its path by more than the margin its conflict areas
+/// allow (`intersection.conflict_area_margin_m`).
+struct Bounds {
+    b_safe_mps2: f64,
+    off_path_m: f64,
+}
+
 /// The result of a finished run from its tracks and tallies.
 #[allow(clippy::too_many_arguments)]
 fn finish(
     scenario: &Scenario,
     options: &SimOptions,
-    b_safe_mps2: f64,
+    bounds: Bounds,
     x: &Intersection,
     v_max: f64,
     end_s: f64,
@@ -984,8 +1007,12 @@ fn finish(
         .count() as u32;
     let longest_wait_s = compliant().map(|t| t.longest_stop_s).fold(0.0, f64::max);
     let hard_brakes = compliant()
-        .filter(|t| t.brake_max_mps2() > b_safe_mps2 + HARD_BRAKE_TOLERANCE_MPS2)
+        .filter(|t| t.brake_max_mps2() > bounds.b_safe_mps2 + HARD_BRAKE_TOLERANCE_MPS2)
         .count() as u32;
+    let off_path = compliant()
+        .filter(|t| t.offpath_max_m() > bounds.off_path_m)
+        .count() as u32;
+    let max_offpath_m = compliant().map(|t| t.offpath_max_m()).fold(0.0, f64::max);
     let related = || {
         pairs
             .values()
@@ -1046,6 +1073,8 @@ fn finish(
         comfort_exceedances_per_vehicle: per_vehicle(tally.comfort),
         hard_brakes,
         hard_brakes_per_vehicle: per_vehicle(hard_brakes),
+        off_path,
+        max_offpath_m,
         system_v_rms_mps: system_v_rms,
         throughput_vph: steady.throughput_vph,
         delay_s: steady.delay_s,

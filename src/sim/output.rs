@@ -120,6 +120,11 @@ pub fn table(r: &SimResult) -> String {
     );
     let _ = writeln!(
         o,
+        "off their path by more than the conflict-area margin {}  farthest {:.2} m",
+        r.off_path, r.max_offpath_m
+    );
+    let _ = writeln!(
+        o,
         "after the {:.0} s warm-up: throughput {:.0} veh/h  delay mean {:.2} p50 {:.2} p95 {:.2} max {:.2} s (n = {})  LOS {}  queue p95 {:.0} veh",
         r.warmup_s,
         r.throughput_vph,

@@ -189,6 +189,8 @@ fn compare_json_has_every_field_for_every_mode() {
         "min_pet_s",
         "emergency_stops_per_vehicle",
         "hard_brakes_per_vehicle",
+        "off_path_per_vehicle",
+        "max_offpath_m",
         "collisions",
         "gridlocks",
         "waiting_to_enter",
@@ -253,6 +255,8 @@ fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
         "emergency_stops_per_vehicle",
         "hard_brakes",
         "hard_brakes_per_vehicle",
+        "off_path",
+        "max_offpath_m",
         "conflicts_per_1000_vehicles",
         "los",
         "queue_length_p95_veh",
@@ -290,5 +294,5 @@ fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
             "{bad}: a clear error: {err}"
         );
     }
-    assert_eq!(top.len(), 13);
+    assert_eq!(top.len(), 15);
 }

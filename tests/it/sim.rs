@@ -703,6 +703,41 @@ fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
     assert_eq!(runs, 18);
 }
 
+/// `off_path` counts the compliant vehicles whose centre strayed from their path by more than
+/// the conflict-area margin, and `max_offpath_m` is the farthest of them; straight-through
+/// vehicles keep their path, so the farthest is a turner's.
+#[test]
+fn off_path_counts_the_vehicles_that_strayed_beyond_the_area_margin() {
+    let margin = Config::default().intersection.conflict_area_margin_m;
+    let mut checked = 0;
+    for name in ["paper-case1-a", "paper-case2", "paper-case3"] {
+        for mode in [GameMode::Fuzzy, GameMode::Fcfs] {
+            let r = sim(name, mode, 0, None, None, vec![]);
+            let compliant: Vec<_> = r.vehicles.iter().filter(|v| v.compliant).collect();
+            let off = compliant
+                .iter()
+                .filter(|v| v.offpath_max_m > margin)
+                .count();
+            assert_eq!(r.off_path as usize, off, "{name} {mode}");
+            let farthest = compliant
+                .iter()
+                .map(|v| v.offpath_max_m)
+                .fold(0.0, f64::max);
+            assert_eq!(r.max_offpath_m, farthest, "{name} {mode}");
+            for v in compliant.iter().filter(|v| v.route.ends_with("straight")) {
+                assert!(
+                    v.offpath_max_m < 0.2,
+                    "{name} {mode} {}: {}",
+                    v.id,
+                    v.offpath_max_m
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 10, "straight-through vehicles checked");
+}
+
 /// `hard_brakes` counts every compliant vehicle that braked harder than b_safe, whoever
 /// commanded it; emergency stops count only the supervisor's overrides at b_max. So a run with
 /// an emergency stop has a hard brake, and the plan's own stop at the line shows up only here

@@ -63,6 +63,8 @@ pub struct VehicleSummary {
     pub a_max_mps2: f64,
     /// The hardest braking it applied (m/s², positive; 0 if it never braked).
     pub brake_max_mps2: f64,
+    /// The farthest its centre strayed from its route's path, either side (m).
+    pub offpath_max_m: f64,
     pub a_rms_mps2: f64,
     pub jerk_max_mps3: f64,
     pub jerk_rms_mps3: f64,
@@ -129,6 +131,7 @@ pub struct VehicleTrack {
     v_sq: f64,
     a_max: f64,
     brake_max: f64,
+    offpath_max: f64,
     a_sq: f64,
     j_max: f64,
     j_sq: f64,
@@ -172,6 +175,7 @@ impl VehicleTrack {
             v_sq: 0.0,
             a_max: 0.0,
             brake_max: 0.0,
+            offpath_max: 0.0,
             a_sq: 0.0,
             j_max: 0.0,
             j_sq: 0.0,
@@ -241,6 +245,16 @@ impl VehicleTrack {
         self.brake_max
     }
 
+    /// Its centre's signed offset from its route's path at a tick (m, left positive).
+    pub fn off_path(&mut self, lateral_m: f64) {
+        self.offpath_max = self.offpath_max.max(lateral_m.abs());
+    }
+
+    /// The farthest its centre has strayed from its path so far (m).
+    pub fn offpath_max_m(&self) -> f64 {
+        self.offpath_max
+    }
+
     /// Whether the vehicle was in the run at or after `t_s` (it had not left before).
     pub fn present_after(&self, t_s: f64) -> bool {
         self.exit_s.is_none_or(|e| e >= t_s)
@@ -260,6 +274,7 @@ impl VehicleTrack {
             v_rms_mps: (self.v_sq / n).sqrt(),
             a_max_mps2: self.a_max,
             brake_max_mps2: self.brake_max,
+            offpath_max_m: self.offpath_max,
             a_rms_mps2: (self.a_sq / n).sqrt(),
             jerk_max_mps3: self.j_max,
             jerk_rms_mps3: (self.j_sq / self.j_n.max(1) as f64).sqrt(),
@@ -537,6 +552,18 @@ mod tests {
         {
             t.sample(0.1 * k as f64, k as f64, 5.0, a, 0.1, false);
             assert_eq!(t.brake_max_mps2(), hardest, "after {a}");
+            checked += 1;
+        }
+        assert_eq!(checked, 5);
+    }
+
+    #[test]
+    fn a_track_keeps_its_farthest_offset_either_side() {
+        let mut t = VehicleTrack::new("v".into(), 0.0, 0, true, 0.0, 0.0, 0.0);
+        let mut checked = 0;
+        for (lateral, farthest) in [(0.1, 0.1), (-0.4, 0.4), (0.3, 0.4), (0.7, 0.7), (0.0, 0.7)] {
+            t.off_path(lateral);
+            assert_eq!(t.offpath_max_m(), farthest, "after {lateral}");
             checked += 1;
         }
         assert_eq!(checked, 5);
