@@ -30,7 +30,7 @@ fn check_config_prints_routes_and_conflict_points() {
     ]);
     assert_eq!(code, 0);
     assert!(out.contains("routes (16)"), "{out}");
-    assert!(out.contains("conflict points (44)"), "{out}");
+    assert!(out.contains("conflict points (46)"), "{out}");
     assert!(out.contains("M1-inside-left"));
 }
 

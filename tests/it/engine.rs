@@ -663,8 +663,10 @@ fn a_passed_deadline_cuts_the_order_planners_look_ahead() {
 /// Stop-ability is judged at the contested conflict area (docs/MODEL.md §8.3): in paper Case 3
 /// the left-turners start at the zone's edge, too close to stop before it, and where no speed
 /// above the in-zone floor keeps the time gap the later one yields inside the zone by slowing
-/// down; it never brakes harder than b_safe doing so, and the supervisor counts the ticks that
-/// take it below the floor as emergencies.
+/// down; it never brakes harder than b_safe doing so (unless a rule that may brake up to b_max
+/// also acts on it: an emergency, or the time gap to a leader it can still stop for, as V5 has
+/// to V1 at the start since opposite left turns conflict), and the supervisor counts the ticks
+/// that take it below the floor as emergencies.
 #[test]
 fn committed_vehicles_yield_inside_the_zone_at_the_contested_area() {
     let c = Config::default();
@@ -681,8 +683,11 @@ fn committed_vehicles_yield_inside_the_zone_at_the_contested_area() {
             yields += 1;
             assert!(d.committed, "{d:?}");
             let v = speed_of(&snap, &d.vehicle_id);
-            let binding_emergency = d.overrides.iter().any(|r| r.rule() == "emergency");
-            if !binding_emergency {
+            let up_to_b_max = d
+                .overrides
+                .iter()
+                .any(|r| matches!(r.rule(), "emergency" | "gap"));
+            if !up_to_b_max {
                 assert!(d.accel_mps2 >= -b_safe - 1e-9, "{d:?}");
             }
             if v + d.accel_mps2 * period < floor {

@@ -704,8 +704,10 @@ fn the_planner_serves_at_least_what_the_light_serves_when_saturated() {
 }
 
 /// `off_path` counts the compliant vehicles whose centre strayed from their path by more than
-/// the conflict-area margin, and `max_offpath_m` is the farthest of them; straight-through
-/// vehicles keep their path, so the farthest is a turner's.
+/// the conflict-area margin, and `max_offpath_m` is the farthest of them. In the paper's cases
+/// every vehicle keeps within the margin, under the game's steering and under lane keeping
+/// (before the yaw error counted the side slip, turners strayed up to 0.8 m), and
+/// straight-through vehicles within 0.2 m.
 #[test]
 fn off_path_counts_the_vehicles_that_strayed_beyond_the_area_margin() {
     let margin = Config::default().intersection.conflict_area_margin_m;
@@ -724,6 +726,7 @@ fn off_path_counts_the_vehicles_that_strayed_beyond_the_area_margin() {
                 .map(|v| v.offpath_max_m)
                 .fold(0.0, f64::max);
             assert_eq!(r.max_offpath_m, farthest, "{name} {mode}");
+            assert_eq!(r.off_path, 0, "{name} {mode}: farthest {farthest:.2} m");
             for v in compliant.iter().filter(|v| v.route.ends_with("straight")) {
                 assert!(
                     v.offpath_max_m < 0.2,

@@ -179,6 +179,10 @@ pub struct RiskConfig {
 #[serde(deny_unknown_fields)]
 pub struct CostConfig {
     pub horizon_s: f64,
+    /// How far ahead the lane-keeping term and limits predict the lateral and yaw error under
+    /// the decision's steering (docs/MODEL.md §5): shorter than `horizon_s`, or the best
+    /// constant steer matches the path's heading a second ahead and cuts every turn.
+    pub lane_keeping_horizon_s: f64,
     pub lateral_xi_s2: f64,
     pub lane_keeping_lateral_weight: f64,
     pub lane_keeping_heading_weight: f64,
@@ -441,6 +445,12 @@ impl Config {
         check_f("risk.sample_period_s", r.sample_period_s, 0.01, 2.0)?;
         let c = &self.cost;
         check_f("cost.horizon_s", c.horizon_s, 0.1, 5.0)?;
+        check_f(
+            "cost.lane_keeping_horizon_s",
+            c.lane_keeping_horizon_s,
+            0.05,
+            c.horizon_s,
+        )?;
         check_f("cost.lateral_xi_s2", c.lateral_xi_s2, 1e-6, 10.0)?;
         check_f(
             "cost.lane_keeping_lateral_weight",

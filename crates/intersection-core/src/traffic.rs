@@ -3,6 +3,7 @@
 //! generator share.
 
 use crate::engine::geometry::Vec2;
+use crate::engine::safe_command::lane_keeping;
 use crate::engine::vehicle_model::{advance, State, VehicleParams};
 use crate::engine::{Decision, Intersection, VehicleReport};
 
@@ -142,15 +143,13 @@ pub struct ExpiryRule {
 
 impl SimVehicle {
     /// A steering angle that follows the route (the vehicle's own lane keeping, used when it
-    /// has no valid decision): curvature feed-forward plus lateral and heading feedback.
+    /// has no valid decision): the engine's law (`engine::safe_command::lane_keeping`) on the
+    /// vehicle's true state, within its own steering stop.
     pub fn lane_keeping_steer(&self, x: &Intersection) -> f64 {
         let path = &x.routes[self.route].path;
         let pr = path.project(self.position());
-        let ahead = pr.s_m + self.state.speed_mps * 0.3;
-        let ff = self.params.steer_for_curvature(path.curvature_at(ahead));
-        let heading_err =
-            crate::engine::geometry::wrap_angle(self.state.heading_rad - pr.heading_rad);
-        (ff - 0.15 * pr.lateral_m - 1.0 * heading_err).clamp(-0.5, 0.5)
+        let yaw_err = pr.yaw_error_rad(self.state.heading_rad, self.params.rear_axle_m);
+        lane_keeping(&self.params, path, pr.s_m, pr.lateral_m, yaw_err).clamp(-0.5, 0.5)
     }
 
     /// The command the vehicle applies at `now_s`: its decision while valid, otherwise the rule

@@ -16,7 +16,7 @@
 //! as its scenarios C, D and F do. The weight is calibrated on the paper's cases
 //! (docs/RESULTS.md).
 
-use super::geometry::{wrap_angle, Intersection, VehicleClass};
+use super::geometry::{Intersection, VehicleClass};
 use super::vehicle_model::{advance, State, VehicleParams};
 use crate::config::{Config, SharedCosts};
 
@@ -164,13 +164,16 @@ impl<'a> CostModel<'a> {
             &agent.state,
             agent.accel_prev_mps2,
             steer,
-            c.cost.horizon_s,
+            c.cost.lane_keeping_horizon_s,
             c.limits.speed_max_mps,
         );
         let pr = self.intersection.routes[agent.route]
             .path
             .project(end.position());
-        (pr.lateral_m, wrap_angle(end.heading_rad - pr.heading_rad))
+        (
+            pr.lateral_m,
+            pr.yaw_error_rad(end.heading_rad, agent.params.rear_axle_m),
+        )
     }
 
     /// Bumper-to-bumper gap from agent `j` to its leader, at predicted states.

@@ -290,7 +290,7 @@ pub fn make_agent(
         class,
         s_m: pr.s_m,
         lateral_m: pr.lateral_m,
-        heading_err_rad: super::geometry::path::wrap_angle(state.heading_rad - pr.heading_rad),
+        heading_err_rad: pr.yaw_error_rad(state.heading_rad, params.rear_axle_m),
         accel_prev_mps2: a_prev,
         accel_box: ((a_prev - step).max(-a_max), (a_prev + step).min(a_max)),
         steer_box: (-d_max, d_max),

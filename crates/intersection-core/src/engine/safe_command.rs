@@ -7,19 +7,33 @@
 
 use super::best_response::Violation;
 use super::cost::Agent;
-use super::geometry::{Intersection, VehicleClass};
+use super::geometry::{Intersection, Path, VehicleClass};
+use super::vehicle_model::VehicleParams;
 use crate::config::Config;
 
-/// A steering angle that follows the route: the curvature a short distance ahead as
-/// feed-forward, plus feedback on the lateral and heading error.
-pub fn lane_keeping_steer(x: &Intersection, a: &Agent) -> f64 {
-    const PREVIEW_S: f64 = 0.3;
+/// A steering angle that follows the route: the path's curvature at the foot point as
+/// feed-forward, plus feedback on the lateral and yaw error (docs/MODEL.md §6.5). The yaw error
+/// is against the yaw of a vehicle that tracks the path exactly (`Projection::yaw_error_rad`),
+/// so the feed-forward alone holds an arc. The one copy of the law: the engine's safe commands
+/// use it, and so does a simulated vehicle steering itself when it has no valid decision
+/// (`traffic::SimVehicle`). Unclamped.
+pub fn lane_keeping(
+    params: &VehicleParams,
+    path: &Path,
+    s_m: f64,
+    lateral_m: f64,
+    yaw_err_rad: f64,
+) -> f64 {
     const LATERAL_GAIN_PER_M: f64 = 0.15;
     const HEADING_GAIN: f64 = 1.0;
+    let ff = params.steer_for_curvature(path.curvature_at(s_m));
+    ff - LATERAL_GAIN_PER_M * lateral_m - HEADING_GAIN * yaw_err_rad
+}
+
+/// The lane-keeping steer of agent `a`, within its steering box.
+pub fn lane_keeping_steer(x: &Intersection, a: &Agent) -> f64 {
     let path = &x.routes[a.route].path;
-    let ahead = a.s_m + a.state.speed_mps * PREVIEW_S;
-    let ff = a.params.steer_for_curvature(path.curvature_at(ahead));
-    let steer = ff - LATERAL_GAIN_PER_M * a.lateral_m - HEADING_GAIN * a.heading_err_rad;
+    let steer = lane_keeping(&a.params, path, a.s_m, a.lateral_m, a.heading_err_rad);
     steer.clamp(a.steer_box.0, a.steer_box.1)
 }
 

@@ -1,9 +1,14 @@
 //! Conflict points and shared lane segments, computed from the route geometry.
 //!
 //! Cross points are transversal intersections of two centrelines (line–line, line–arc,
-//! arc–arc, solved exactly). Confluence points are where two routes from different lanes begin
-//! to share an outgoing lane. Shared segments (the same lane before a diverge or after a merge)
-//! carry the leading-vehicle relation.
+//! arc–arc, solved exactly), and places where two centrelines that do not cross pass so close
+//! that the vehicles on them would touch (opposing left turns do on the default layout: their
+//! bodies, yawed by the side slip, overlap by 0.1 m at the closest point). Confluence points
+//! are where two routes from different lanes begin to share an outgoing lane. Shared segments
+//! (the same lane before a diverge or after a merge) carry the leading-vehicle relation.
+//!
+//! Footprints are drawn as the body of a vehicle whose centre of gravity follows the path
+//! exactly (`Path::body_pose`): on an arc its yaw is the tangent less the side-slip angle.
 
 use super::footprint::rects_overlap;
 use super::layout::Route;
@@ -269,8 +274,12 @@ pub fn find_conflicts(
     routes: &[Route],
     config: &Config,
 ) -> (Vec<ConflictPoint>, Vec<SharedSegment>) {
-    let length = config.vehicle.length_m;
-    let width = config.vehicle.width_m;
+    let body = Body {
+        length_m: config.vehicle.length_m,
+        width_m: config.vehicle.width_m,
+        rear_axle_m: config.vehicle.rear_axle_m,
+    };
+    let (length, width) = (body.length_m, body.width_m);
     let margin = config.intersection.conflict_area_margin_m;
     let mut points = Vec::new();
     let mut shared = Vec::new();
@@ -314,12 +323,30 @@ pub fn find_conflicts(
                 }
             }
             if a < b {
-                for (s_a, s_b, p, angle) in path_crossings(pa, pb) {
+                let crossings = path_crossings(pa, pb);
+                let shares_lane = shared
+                    .iter()
+                    .any(|sh| (sh.route, sh.other) == (a, b) || (sh.route, sh.other) == (b, a));
+                if crossings.is_empty() && !shares_lane {
+                    if let Some(cp) = passing(
+                        a,
+                        b,
+                        pa,
+                        pb,
+                        &body,
+                        margin,
+                        (routes[a].cz_entry_s_m, routes[a].cz_exit_s_m),
+                        (routes[b].cz_entry_s_m, routes[b].cz_exit_s_m),
+                    ) {
+                        points.push(cp);
+                    }
+                }
+                for (s_a, s_b, p, angle) in crossings {
                     let half = length / 2.0 + width / (2.0 * angle.sin().max(0.3)) + margin;
                     // The formula assumes straight paths through the point; where a turn curves
                     // along the other path the footprints overlap over a longer stretch, so the
                     // area is widened to where nominal footprints actually can touch.
-                    let (oa, ob) = footprint_overlap(pa, s_a, pb, s_b, length, width);
+                    let (oa, ob) = footprint_overlap(pa, s_a, pb, s_b, &body);
                     points.push(ConflictPoint {
                         kind: ConflictKind::Cross,
                         route_a: a,
@@ -344,6 +371,70 @@ pub fn find_conflicts(
     (points, shared)
 }
 
+/// A nominal vehicle body: its footprint, and where its centre of gravity sits (for its yaw on
+/// an arc, `Path::body_pose`).
+struct Body {
+    length_m: f64,
+    width_m: f64,
+    rear_axle_m: f64,
+}
+
+impl Body {
+    /// Its footprint at arc length `s` of `path`, `widen_m` wider on each side.
+    fn rect(&self, path: &Path, s: f64, widen_m: f64) -> (Vec2, f64, f64, f64) {
+        let (centre, yaw) = path.body_pose(s, self.rear_axle_m);
+        (centre, yaw, self.length_m, self.width_m + 2.0 * widen_m)
+    }
+}
+
+/// Arc-length sampling step of the footprint searches (m).
+const FOOTPRINT_STEP_M: f64 = 0.25;
+
+/// The pairs of arc lengths (on a over `range_a`, on b over `range_b`, every
+/// `FOOTPRINT_STEP_M`) at which footprints widened by `widen_m` on each side overlap.
+fn overlapping_samples(
+    a: &Path,
+    range_a: (f64, f64),
+    b: &Path,
+    range_b: (f64, f64),
+    body: &Body,
+    widen_m: f64,
+) -> Vec<(f64, f64)> {
+    let samples = |(from, to): (f64, f64)| {
+        let n = ((to - from) / FOOTPRINT_STEP_M).max(0.0) as usize;
+        (0..=n).map(move |i| from + i as f64 * FOOTPRINT_STEP_M)
+    };
+    let reach = body.length_m + body.width_m + 2.0 * widen_m;
+    let mut out = Vec::new();
+    for sa in samples(range_a) {
+        let ra = body.rect(a, sa, widen_m);
+        for sb in samples(range_b) {
+            if ra.0.dist(b.point_at(sb)) > reach {
+                continue;
+            }
+            if rects_overlap(ra, body.rect(b, sb, widen_m)) {
+                out.push((sa, sb));
+            }
+        }
+    }
+    out
+}
+
+/// The arc-length intervals covered by `samples` on each path, one sampling step of slack on
+/// each side; (`at_a`, `at_b`) when there are none.
+fn spans(samples: &[(f64, f64)], (at_a, at_b): (f64, f64)) -> ((f64, f64), (f64, f64)) {
+    let mut ia = (at_a, at_a);
+    let mut ib = (at_b, at_b);
+    for &(sa, sb) in samples {
+        ia = (ia.0.min(sa), ia.1.max(sa));
+        ib = (ib.0.min(sb), ib.1.max(sb));
+    }
+    (
+        (ia.0 - FOOTPRINT_STEP_M, ia.1 + FOOTPRINT_STEP_M),
+        (ib.0 - FOOTPRINT_STEP_M, ib.1 + FOOTPRINT_STEP_M),
+    )
+}
+
 /// The arc-length intervals near a crossing at (`s_a`, `s_b`) in which a nominal footprint on
 /// one path overlaps a nominal footprint somewhere near the crossing on the other.
 fn footprint_overlap(
@@ -351,34 +442,49 @@ fn footprint_overlap(
     s_a: f64,
     b: &Path,
     s_b: f64,
-    length: f64,
-    width: f64,
+    body: &Body,
 ) -> ((f64, f64), (f64, f64)) {
     const REACH_M: f64 = 12.0;
-    const STEP_M: f64 = 0.25;
-    let n = (2.0 * REACH_M / STEP_M) as usize;
-    let rect = |p: &Path, s: f64| (p.point_at(s), p.heading_at(s), length, width);
-    let mut ia = (s_a, s_a);
-    let mut ib = (s_b, s_b);
-    for i in 0..=n {
-        let sa = s_a - REACH_M + i as f64 * STEP_M;
-        let ra = rect(a, sa);
-        for k in 0..=n {
-            let sb = s_b - REACH_M + k as f64 * STEP_M;
-            if ra.0.dist(b.point_at(sb)) > length + width {
-                continue;
-            }
-            if rects_overlap(ra, rect(b, sb)) {
-                ia = (ia.0.min(sa), ia.1.max(sa));
-                ib = (ib.0.min(sb), ib.1.max(sb));
-            }
-        }
-    }
-    // One sampling step of slack on each side.
-    (
-        (ia.0 - STEP_M, ia.1 + STEP_M),
-        (ib.0 - STEP_M, ib.1 + STEP_M),
-    )
+    let near = |s: f64| (s - REACH_M, s + REACH_M);
+    let hits = overlapping_samples(a, near(s_a), b, near(s_b), body, 0.0);
+    spans(&hits, (s_a, s_b))
+}
+
+/// A conflict between two routes whose centrelines neither cross nor share a lane, but on which
+/// nominal bodies widened by the area margin on each side (the drift from its path a vehicle is
+/// allowed, docs/MODEL.md §2) would overlap somewhere in the conflict zone (`cz_a`, `cz_b`, arc
+/// lengths). It is a crossing at the closest such approach: the conflict areas are where the
+/// widened bodies overlap, so the two vehicles are never in them together.
+#[allow(clippy::too_many_arguments)]
+fn passing(
+    a: usize,
+    b: usize,
+    pa: &Path,
+    pb: &Path,
+    body: &Body,
+    margin_m: f64,
+    cz_a: (f64, f64),
+    cz_b: (f64, f64),
+) -> Option<ConflictPoint> {
+    let around = |(from, to): (f64, f64)| (from - body.length_m, to + body.length_m);
+    let hits = overlapping_samples(pa, around(cz_a), pb, around(cz_b), body, margin_m);
+    let &(s_a, s_b) = hits.iter().min_by(|x, y| {
+        let d = |&(sa, sb): &(f64, f64)| pa.point_at(sa).dist(pb.point_at(sb));
+        d(x).total_cmp(&d(y))
+    })?;
+    let (area_a, area_b) = spans(&hits, (s_a, s_b));
+    let (qa, qb) = (pa.point_at(s_a), pb.point_at(s_b));
+    Some(ConflictPoint {
+        kind: ConflictKind::Cross,
+        route_a: a,
+        route_b: b,
+        point: qa.plus(qb).scale(0.5),
+        s_a_m: s_a,
+        s_b_m: s_b,
+        angle_rad: wrap_angle(pb.heading_at(s_b) - pa.heading_at(s_a)).abs(),
+        area_a_m: area_a,
+        area_b_m: area_b,
+    })
 }
 
 /// Walking on from `s_end` on `a`, the first arc length at which `a` is at least `clear_m`

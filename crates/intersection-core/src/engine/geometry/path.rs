@@ -105,6 +105,24 @@ pub struct Projection {
     pub distance_m: f64,
 }
 
+impl Projection {
+    /// The yaw error of a vehicle with yaw `heading_rad` at this foot point: its yaw less the
+    /// yaw of a vehicle whose centre of gravity follows the path here (the tangent less the
+    /// path's side-slip angle, [`path_slip_rad`]). Measured against the tangent alone, exact
+    /// tracking of an arc would be an error of β (0.14 rad on the default left turns).
+    pub fn yaw_error_rad(&self, heading_rad: f64, rear_axle_m: f64) -> f64 {
+        let target = self.heading_rad - path_slip_rad(self.curvature_per_m, rear_axle_m);
+        wrap_angle(heading_rad - target)
+    }
+}
+
+/// The side-slip angle of a vehicle whose centre of gravity follows a path of curvature
+/// `curvature_per_m`: sin β = κ·l_r (`rear_axle_m`, the kinematic single-track model of
+/// docs/MODEL.md §3). Its body points this much to the outside of the path's tangent.
+pub fn path_slip_rad(curvature_per_m: f64, rear_axle_m: f64) -> f64 {
+    (curvature_per_m * rear_axle_m).clamp(-0.99, 0.99).asin()
+}
+
 impl Segment {
     /// The segment's length along the path.
     pub fn length_m(&self) -> f64 {
@@ -258,6 +276,16 @@ impl Path {
     pub fn heading_at(&self, s: f64) -> f64 {
         let (k, t) = self.locate(s);
         self.segments[k].heading_at(t)
+    }
+
+    /// Where a vehicle whose centre of gravity follows the path exactly is at arc length `s`,
+    /// and its body's yaw there: the tangent less the path's side-slip angle
+    /// ([`path_slip_rad`]). A footprint drawn along the tangent would put the body up to β off
+    /// (0.14 rad on the default left turns): the nose points to the outside of the turn and
+    /// the rear axle runs on a smaller circle.
+    pub fn body_pose(&self, s: f64, rear_axle_m: f64) -> (Vec2, f64) {
+        let yaw = self.heading_at(s) - path_slip_rad(self.curvature_at(s), rear_axle_m);
+        (self.point_at(s), yaw)
     }
 
     /// The path's curvature at arc length `s` (1/m, positive counter-clockwise).

@@ -1,5 +1,6 @@
 //! Geometry checks against the paper's cases (docs/MODEL.md §2, docs/MODEL.md Appendix A).
 
+use super::path::path_slip_rad;
 use super::*;
 use crate::config::Config;
 
@@ -96,7 +97,9 @@ fn case2_conflict_points() {
 }
 
 /// The paper says Case 3 has ten conflicts among eight vehicles. We count the pairs of the
-/// eight routes that have at least one conflict point (cross or confluence), and list them.
+/// eight routes that have at least one conflict point (cross or confluence), and list them: the
+/// paper's ten, and the two pairs of opposing left turns, whose paths do not cross but whose
+/// vehicles would touch (docs/MODEL.md §2).
 #[test]
 fn case3_conflicting_pairs() {
     let x = x();
@@ -121,31 +124,117 @@ fn case3_conflicting_pairs() {
             }
         }
     }
-    // Ten pairs, one point each, as the paper says: eight crossings (the left turns V1, V3, V5,
-    // V7 cross their neighbours' left turns and the straights V2, V6; opposite left turns pass
-    // each other without crossing) and two confluences (V4 merges behind V2 into M̂3-outside,
-    // V8 behind V6 into M̂1-outside).
+    // The paper's ten pairs, one point each: eight crossings (the left turns V1, V3, V5, V7
+    // cross their neighbours' left turns and the straights V2, V6) and two confluences (V4
+    // merges behind V2 into M̂3-outside, V8 behind V6 into M̂1-outside). And two more: the
+    // opposite left turns V1–V5 and V3–V7 pass each other without crossing, too close to
+    // pass at once.
     assert_eq!(
         pairs,
         vec![
             (1, 3, 1),
+            (1, 5, 1),
             (1, 6, 1),
             (1, 7, 1),
             (2, 3, 1),
             (2, 4, 1),
             (2, 5, 1),
             (3, 5, 1),
+            (3, 7, 1),
             (5, 7, 1),
             (6, 7, 1),
             (6, 8, 1)
         ]
     );
-    assert_eq!(points, 10);
+    assert_eq!(points, 12);
     let confluences = [(2, 4), (6, 8)];
     for (i, j) in confluences {
         let c = cps(&x, routes[i - 1], routes[j - 1]);
         assert_eq!(c[0].kind, ConflictKind::Confluence);
     }
+}
+
+/// Opposing left turns do not cross, but bodies that track them exactly overlap where they
+/// pass (their yaw is the tangent less the side slip), so the pair has a conflict, kept as a
+/// crossing at the closest approach with areas on both arcs; drawn along the tangents, the
+/// bodies would have missed each other, and no other pair of routes that neither crosses nor
+/// shares a lane comes that close.
+#[test]
+fn opposing_left_turns_conflict_where_their_bodies_would_touch() {
+    let c = Config::default();
+    let x = x();
+    let (l, w, lr) = (c.vehicle.length_m, c.vehicle.width_m, c.vehicle.rear_axle_m);
+    let mut checked = 0;
+    for (a, b) in [
+        ("M1-inside-left", "M3-inside-left"),
+        ("M2-inside-left", "M4-inside-left"),
+    ] {
+        let got = cps(&x, a, b);
+        assert_eq!(got.len(), 1, "{a} {b}");
+        let cp = got[0];
+        assert_eq!(cp.kind, ConflictKind::Cross);
+        let (pa, pb) = (
+            &x.routes[x.route_index(a).unwrap()].path,
+            &x.routes[x.route_index(b).unwrap()].path,
+        );
+        let body = |p: &Path, s: f64| {
+            let (centre, yaw) = p.body_pose(s, lr);
+            (centre, yaw, l, w)
+        };
+        let tangent = |p: &Path, s: f64| (p.point_at(s), p.heading_at(s), l, w);
+        let steps = |(from, to): (f64, f64)| {
+            (0..=((to - from) / 0.1) as usize).map(move |k| from + 0.1 * k as f64)
+        };
+        let (mut bodies, mut tangents) = (0, 0);
+        for sa in steps(cp.area_a_m) {
+            for sb in steps(cp.area_b_m) {
+                bodies += usize::from(footprint::rects_overlap(body(pa, sa), body(pb, sb)));
+                tangents += usize::from(footprint::rects_overlap(tangent(pa, sa), tangent(pb, sb)));
+            }
+        }
+        assert!(bodies > 0, "{a} {b}: the bodies touch");
+        assert_eq!(tangents, 0, "{a} {b}: drawn along the tangents they do not");
+        for (area, s) in [(cp.area_a_m, cp.s_a_m), (cp.area_b_m, cp.s_b_m)] {
+            assert!(
+                area.0 < s && s < area.1 && area.1 - area.0 > 4.0,
+                "{area:?} {s}"
+            );
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    let crossing_free: Vec<_> = x
+        .conflict_points
+        .iter()
+        .filter(|cp| cp.kind == ConflictKind::Cross && cp.angle_rad.sin() < 0.05)
+        .collect();
+    assert_eq!(
+        crossing_free.len(),
+        2,
+        "only the opposing left turns pass that close"
+    );
+}
+
+/// On an arc the body of a vehicle that tracks the path exactly points outside the tangent by
+/// the side-slip angle, and that is no yaw error.
+#[test]
+fn exact_tracking_of_an_arc_has_no_yaw_error() {
+    let c = Config::default();
+    let x = x();
+    let lr = c.vehicle.rear_axle_m;
+    let mut checked = 0;
+    for id in ["M1-inside-left", "M2-outside-right", "M3-inside-straight"] {
+        let path = &x.routes[x.route_index(id).unwrap()].path;
+        for s in [30.0, 45.0, 50.0, 55.0] {
+            let (centre, yaw) = path.body_pose(s, lr);
+            let pr = path.project(centre);
+            assert!(pr.yaw_error_rad(yaw, lr).abs() < 1e-9, "{id} at {s}");
+            let slip = path_slip_rad(path.curvature_at(s), lr);
+            assert!((pr.yaw_error_rad(pr.heading_rad, lr) - slip).abs() < 1e-9);
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 12);
 }
 
 #[test]
