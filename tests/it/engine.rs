@@ -797,3 +797,68 @@ fn a_leader_inside_the_zone_keeps_the_pace_its_followers_slot_needs() {
         "alone: {alone:?}"
     );
 }
+
+/// A vehicle that could no longer stop before its line at the comfortable rate keeps its
+/// precedence over those it went before last tick (docs/MODEL.md §8.8 item 2): a crossing
+/// vehicle whose report now puts it standing at its own line, ready to claim the zone first,
+/// waits for it, in every game mode. Without last tick's order (a fresh engine, the same
+/// snapshot) the claim order puts that vehicle first, and the firm one must brake for it.
+#[test]
+fn a_vehicle_past_its_comfortable_stop_keeps_its_place_in_the_order() {
+    let b_c = Config::default().schedule.comfort_brake_mps2;
+    let firm = |x_m: f64| {
+        let mut a = report("firm");
+        a.route = "M1-inside-straight".into();
+        a.x_m = x_m;
+        a.speed_mps = 6.0;
+        a
+    };
+    let crossing = |y_m: f64, speed_mps: f64| {
+        let mut b = report("crossing");
+        b.route = "M2-inside-straight".into();
+        (b.x_m, b.y_m, b.heading_rad) = (2.0, y_m, std::f64::consts::FRAC_PI_2);
+        b.speed_mps = speed_mps;
+        b
+    };
+    let priorities = |out: &TickOutput| {
+        let of = |id: &str| {
+            let d = out.decisions.iter().find(|d| d.vehicle_id == id).unwrap();
+            (d.priority.unwrap(), d.accel_mps2)
+        };
+        (of("firm"), of("crossing"))
+    };
+    // Tick 2: the firm vehicle 8.6 m before its slot at 6 m/s; the other standing 1 m
+    // before its own, so it can reach the zone first.
+    let now = Snapshot {
+        tick: 2,
+        vehicles: vec![firm(-18.9), crossing(-11.25, 0.0)],
+    };
+    let mut checked = 0;
+    for mode in [GameMode::Noncooperative, GameMode::Grand, GameMode::Fuzzy] {
+        let mut e = engine(mode);
+        let before = Snapshot {
+            tick: 1,
+            vehicles: vec![firm(-19.5), crossing(-40.0, 8.0)],
+        };
+        let ((p_firm, _), (p_cross, _)) = priorities(&e.step(&before, &mut Unlimited).unwrap());
+        assert!(
+            p_firm < p_cross,
+            "{mode}: the firm vehicle goes first at tick 1"
+        );
+        let ((p_firm, a_firm), (p_cross, _)) = priorities(&e.step(&now, &mut Unlimited).unwrap());
+        assert!(p_firm < p_cross, "{mode}: it keeps its place");
+        assert!(
+            a_firm > -b_c,
+            "{mode}: and does not brake for the other ({a_firm})"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+    let mut fresh = engine(GameMode::Noncooperative);
+    let ((p_firm, a_firm), (p_cross, _)) = priorities(&fresh.step(&now, &mut Unlimited).unwrap());
+    assert!(
+        p_cross < p_firm,
+        "without last tick's order the other claims first"
+    );
+    assert!(a_firm < 0.0, "and the firm vehicle must brake ({a_firm})");
+}

@@ -172,15 +172,23 @@ impl<'c> Plan<'c> {
     }
 
     /// The vehicles that may go next: those whose lane leader is not still to place, nor
-    /// the committed vehicle giving way before them (`Context::follows`).
+    /// the committed vehicle giving way before them (`Context::follows`), nor a firm vehicle
+    /// that went before them last tick (`Context::keep_firm_order`).
     fn free(&self, cx: &Context) -> Vec<usize> {
         let waiting = |l: usize| self.to_place[l];
+        let firm_waiting: Vec<usize> = self
+            .rest
+            .iter()
+            .copied()
+            .filter(|&f| cx.is_firm(f))
+            .collect();
         let free: Vec<usize> = self
             .rest
             .iter()
             .copied()
             .filter(|&i| cx.agents[i].leader.is_none_or(|l| !waiting(l.agent)))
             .filter(|&i| cx.follows(i).is_none_or(|k| !waiting(k)))
+            .filter(|&i| !firm_waiting.iter().any(|&f| cx.firmly_before(f, i)))
             .collect();
         // A leader is always still to place before its follower, so one is free; the
         // fallback only keeps the planner total.
@@ -360,7 +368,9 @@ fn lane_fifo(cx: &Context, order: &mut Vec<usize>) {
 /// vehicle; lane order is restored after).
 fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize]) {
     let limit = cx.config.safety.max_overtaken as usize;
-    bound_passing_in(order, requests, limit, |i| cx.approaching(i));
+    bound_passing_in(order, requests, limit, |i| {
+        cx.approaching(i) && !cx.is_firm(i)
+    });
     lane_fifo(cx, order);
 }
 

@@ -237,6 +237,10 @@ pub struct Context<'a> {
     /// Per agent, the latest arrival a slot may ask of it: that holding the in-zone floor for
     /// one that gives way inside the zone, unbounded for the others.
     latest_arrival_s: Vec<f64>,
+    /// Per agent, whether it is *firm* ([`Context::keep_firm_order`]), and its rank in last
+    /// tick's order.
+    firm: Vec<bool>,
+    previous_rank: Vec<Option<usize>>,
 }
 
 impl<'a> Context<'a> {
@@ -298,11 +302,71 @@ impl<'a> Context<'a> {
             gives_way: vec![false; agents.len()],
             follows: vec![None; agents.len()],
             latest_arrival_s: vec![f64::INFINITY; agents.len()],
+            firm: vec![false; agents.len()],
+            previous_rank: vec![None; agents.len()],
         };
         if let Some(before) = give_way {
             cx.let_give_way(&committed, before);
         }
         cx
+    }
+
+    /// Marks the *firm* vehicles: approaching ones, not held, that could no longer stop before
+    /// their stop line at the comfortable rate (v² > 2·b_c·room), whose lane leader, if it is
+    /// approaching too, is firm. A firm vehicle keeps its precedence over every vehicle it
+    /// went before in last tick's order (`before`, each agent's rank in it; a vehicle without
+    /// one counts as after): the order planner places none of them before it
+    /// (docs/MODEL.md §8.8 item 2). So a plan never turns round on a vehicle that could only
+    /// give way by braking harder than b_c. Before, a vehicle stayed open to reordering until
+    /// it could not stop at b_max, and near-ties that flipped from one tick to the next (a
+    /// late or lost report, a few centimetres of noise) made vehicles brake hard at their line.
+    pub fn keep_firm_order(mut self, before: &[Option<usize>]) -> Self {
+        let b_c = self.config.schedule.comfort_brake_mps2;
+        let past_comfort: Vec<bool> = (0..self.agents.len())
+            .map(|i| {
+                let v = self.agents[i].state.speed_mps;
+                // Only a vehicle that had a place can keep one.
+                self.approaching[i]
+                    && !self.held[i]
+                    && before[i].is_some()
+                    && v * v > 2.0 * b_c * self.to_stop_line_m(i).max(0.0)
+            })
+            .collect();
+        let mut firm = past_comfort;
+        // A follower is firm only behind a firm leader (it could not go before it): drop the
+        // others until nothing changes, at most once per vehicle.
+        for _ in 0..self.agents.len() {
+            let mut changed = false;
+            for i in 0..self.agents.len() {
+                let leader = self.agents[i].leader.map(|l| l.agent);
+                if firm[i] && leader.is_some_and(|l| self.approaching[l] && !firm[l]) {
+                    firm[i] = false;
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        self.firm = firm;
+        self.previous_rank = before.to_vec();
+        self
+    }
+
+    /// Whether `i` is firm ([`Context::keep_firm_order`]).
+    pub(super) fn is_firm(&self, i: usize) -> bool {
+        self.firm[i]
+    }
+
+    /// Whether firm vehicle `f` went before `i` last tick, so `i` may not be placed before it.
+    pub(super) fn firmly_before(&self, f: usize, i: usize) -> bool {
+        f != i
+            && self.firm[f]
+            && match (self.previous_rank[f], self.previous_rank[i]) {
+                (Some(rf), Some(ri)) => rf < ri,
+                (Some(_), None) => true,
+                _ => false,
+            }
     }
 
     /// Plans the committed vehicles that may still give way inside the zone at the

@@ -960,7 +960,8 @@ fn plan_slots(
         .then_some(before.as_slice());
     let cx = Context::new(
         t.config, t.x, &t.agents, &ids, &t.held, &t.in_zone, give_way,
-    );
+    )
+    .keep_firm_order(&before);
     Some(game_slots(cx, schedule, objective, p, budget))
 }
 
