@@ -7,6 +7,7 @@
 //! of gravity moves on a circle of curvature sin β / l_r, and the heading turns by
 //! tan β / l_r per metre of longitudinal travel. Speed is clipped to [0, v_max].
 
+use super::geometry::path::path_slip_rad;
 use super::geometry::Vec2;
 use crate::config::VehicleConfig;
 use serde::{Deserialize, Serialize};
@@ -55,8 +56,7 @@ impl VehicleParams {
 
     /// The steering angle whose steady path curvature (at the centre of gravity) is `curvature`.
     pub fn steer_for_curvature(&self, curvature_per_m: f64) -> f64 {
-        let sin_beta = (curvature_per_m * self.rear_axle_m).clamp(-0.99, 0.99);
-        let beta = sin_beta.asin();
+        let beta = path_slip_rad(curvature_per_m, self.rear_axle_m);
         (beta.tan() * self.wheelbase_m() / self.rear_axle_m).atan()
     }
 }

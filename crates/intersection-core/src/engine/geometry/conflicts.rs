@@ -289,7 +289,9 @@ pub fn find_conflicts(
                 continue;
             }
             let (pa, pb) = (&routes[a].path, &routes[b].path);
-            for (from, to, offset) in path_overlaps(pa, pb) {
+            let overlaps = path_overlaps(pa, pb);
+            let shares_lane = !overlaps.is_empty();
+            for (from, to, offset) in overlaps {
                 shared.push(SharedSegment {
                     route: a,
                     other: b,
@@ -324,9 +326,6 @@ pub fn find_conflicts(
             }
             if a < b {
                 let crossings = path_crossings(pa, pb);
-                let shares_lane = shared
-                    .iter()
-                    .any(|sh| (sh.route, sh.other) == (a, b) || (sh.route, sh.other) == (b, a));
                 if crossings.is_empty() && !shares_lane {
                     if let Some(cp) = passing(
                         a,
