@@ -27,6 +27,8 @@ pub const MAX_CONNECT_ATTEMPTS: u32 = 3;
 /// Consecutive failed sessions (connect or unexpected close) before the client gives up.
 const MAX_FAILED_SESSIONS: u32 = 5;
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a leaving client waits for the server to close after its `bye`.
+const BYE_TIMEOUT: Duration = Duration::from_secs(1);
 /// Reports kept waiting for their first decision (older ones count as superseded).
 const PENDING_MAX: usize = 64;
 
@@ -303,6 +305,29 @@ fn schedule(period: Duration, phase: Duration) -> tokio::time::Interval {
     t
 }
 
+/// Says `bye` and waits (at most [`BYE_TIMEOUT`]) for the server's close frame, reading what
+/// is still on the way. Dropping the socket at once would leave unread decisions in its
+/// receive buffer, and the kernel answers such a close with a reset, which can reach the server
+/// before it has read the `bye`: the vehicle would then stay known, as a silent one, until
+/// `tick.drop_after_ms`.
+async fn say_bye(ws: &mut WebSocketStream<Box<dyn Io>>) {
+    if ws
+        .send(Message::Text(r#"{"type":"bye"}"#.into()))
+        .await
+        .is_err()
+    {
+        return;
+    }
+    let _ = tokio::time::timeout(BYE_TIMEOUT, async {
+        while let Some(Ok(m)) = ws.next().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    })
+    .await;
+}
+
 async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) -> End {
     let mut stream = None;
     for attempt in 0..MAX_CONNECT_ATTEMPTS {
@@ -337,8 +362,7 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
     loop {
         tokio::select! {
             _ = ctx.stop.cancelled() => {
-                let _ = ws.send(Message::Text(r#"{"type":"bye"}"#.into())).await;
-                let _ = tokio::time::timeout(Duration::from_millis(500), ws.close(None)).await;
+                say_bye(&mut ws).await;
                 return End::Done;
             }
             intended = ticker.tick() => {
@@ -347,13 +371,8 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
                     Next::Wait => continue,
                     // Past the far edge: leave.
                     Next::Done => {
-                    let _ = ws.send(Message::Text(r#"{"type":"bye"}"#.into())).await;
-                    let _ = tokio::time::timeout(Duration::from_secs(1), async {
-                        while let Some(Ok(m)) = ws.next().await {
-                            if matches!(m, Message::Close(_)) { break; }
-                        }
-                    }).await;
-                    return End::Done;
+                        say_bye(&mut ws).await;
+                        return End::Done;
                     }
                 };
                 let text = state_json(&out, true).to_string();
