@@ -862,3 +862,89 @@ fn a_vehicle_past_its_comfortable_stop_keeps_its_place_in_the_order() {
     );
     assert!(a_firm < 0.0, "and the firm vehicle must brake ({a_firm})");
 }
+
+/// A vehicle already inside a conflict area goes first there (docs/MODEL.md §8.3): one that has
+/// not entered its own stretch of the area yields to it, whatever the order says. A
+/// right-turner stands 1 m inside its merge area with a straight-through vehicle (it had to
+/// stop there after a late yield); the straight-through vehicle, committed and first in the
+/// order (it requested a tick earlier), must not drive into it. Before, only the later vehicle
+/// of a pair in the order yielded, and this is how the one collision among compliant vehicles
+/// in a 1,000-seed lossy campaign came about (docs/RESULTS.md). Driven for 4 s as ideal
+/// vehicles, in every mode: the two never touch, and the standing vehicle is the one let go.
+#[test]
+fn a_vehicle_standing_in_a_conflict_area_is_not_driven_into() {
+    use intersection_manager::engine::geometry::footprint::rects_overlap;
+    let mut checked = 0;
+    for mode in [
+        GameMode::Noncooperative,
+        GameMode::Grand,
+        GameMode::Fuzzy,
+        GameMode::Fcfs,
+    ] {
+        let mut e = engine(mode);
+        let c = e.config().clone();
+        let x = e.intersection().clone();
+        let (turner, straight) = (
+            x.route_index("M1-outside-right").unwrap(),
+            x.route_index("M4-outside-straight").unwrap(),
+        );
+        let (_, cp) = x
+            .conflicts_between(turner, straight)
+            .next()
+            .expect("the right turn merges with the straight-through route");
+        let place = |id: &str, route: usize, s_m: f64, speed_mps: f64| {
+            let r = &x.routes[route];
+            let (p, yaw) = r.path.body_pose(s_m, c.vehicle.rear_axle_m);
+            VehicleReport {
+                id: id.into(),
+                route: r.id.clone(),
+                x_m: p.x,
+                y_m: p.y,
+                heading_rad: yaw,
+                speed_mps,
+                ..report(id)
+            }
+        };
+        let (in_area_m, straight_area_m) = (cp.area_on(turner).0, cp.area_on(straight).0);
+        let straight_s_m = x.routes[straight].cz_entry_s_m + 0.5;
+        assert!(straight_area_m - straight_s_m > 5.0, "{straight_area_m}");
+        // Tick 1: the straight-through vehicle alone, committed, claims first.
+        let first = Snapshot {
+            tick: 1,
+            vehicles: vec![place("straight", straight, straight_s_m - 0.6, 6.0)],
+        };
+        let out = e.step(&first, &mut Unlimited).unwrap();
+        let mut snap = drive(&e, &first, &out);
+        snap.tick = 2;
+        snap.vehicles
+            .push(place("turner", turner, in_area_m + 1.0, 0.0));
+        let mut yielded = false;
+        for _ in 0..40 {
+            let out = e.step(&snap, &mut Unlimited).unwrap();
+            let of = |id: &str| out.decisions.iter().find(|d| d.vehicle_id == id).unwrap();
+            let s = of("straight");
+            yielded |= s.overrides.iter().any(|r| r.other() == Some("turner"));
+            snap = drive(&e, &snap, &out);
+            let body = |id: &str| {
+                let v = snap.vehicles.iter().find(|v| v.id == id).unwrap();
+                let p = intersection_manager::engine::geometry::path::Vec2 { x: v.x_m, y: v.y_m };
+                (p, v.heading_rad, c.vehicle.length_m, c.vehicle.width_m)
+            };
+            assert!(
+                !rects_overlap(body("straight"), body("turner")),
+                "{mode}: tick {}: the straight-through vehicle touched the standing one",
+                snap.tick
+            );
+        }
+        assert!(
+            yielded,
+            "{mode}: the straight-through vehicle never yielded to the turner"
+        );
+        assert!(
+            speed_of(&snap, "turner") > 1.0,
+            "{mode}: the vehicle in the area is let go"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 4);
+}

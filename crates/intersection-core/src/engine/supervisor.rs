@@ -817,11 +817,19 @@ impl Rules<'_> {
         {
             return None; // i stands still before its stop line
         }
-        // Who leads: the earlier in the priority order. The order is total, so nobody waits in
-        // a circle. An obstacle cannot be trusted to yield: a vehicle ahead of it in the order
-        // that can still stop yields to it as well, while a committed one goes on and clears
-        // the area.
-        let i_leads = self.rank[i] < self.rank[j];
+        // Who leads: one already inside the area before one that has not entered its own
+        // stretch (the order may disagree: a vehicle made to yield late, or stale for a tick,
+        // can come to rest inside it); otherwise the earlier in the priority order, which is
+        // total, so nobody waits in a circle at one area (docs/MODEL.md §8.3). An obstacle
+        // cannot be trusted to yield: a vehicle ahead of it in the order that can still stop
+        // yields to it as well, while a committed one goes on and clears the area.
+        let i_inside = s_i_min >= start_i - self.len_extra(i);
+        let j_inside = self.agent(j).s_m >= start_j;
+        let i_leads = if i_inside != j_inside {
+            i_inside
+        } else {
+            self.rank[i] < self.rank[j]
+        };
         let yields_to_obstacle =
             self.obstacle[i] && !self.obstacle[j] && self.can_stop_before(j, start_j);
         if !(i_leads || yields_to_obstacle) {
