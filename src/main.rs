@@ -202,6 +202,10 @@ struct SimArgs {
     /// Standard deviation of position noise in reports (m).
     #[arg(long, default_value_t = 0.0, value_parser = parse_non_negative)]
     position_noise_m: f64,
+    /// The lossy, late, noisy link of `rsu campaign --lossy` and `rsu compare --lossy`: at
+    /// least 50 ms report and 30 ms decision latency, 10 % loss each way, 5 cm noise.
+    #[arg(long)]
+    lossy: bool,
     #[command(flatten)]
     steady: SteadyArgs,
     /// Write trajectories.csv and SVG plots here.
@@ -597,6 +601,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
         report_loss,
         decision_loss,
         position_noise_m,
+        lossy,
         steady,
         out,
         record,
@@ -617,6 +622,11 @@ fn run_sim(args: SimArgs) -> Result<()> {
         position_noise_m,
         record: out.is_some(),
         ..steady.options(mode, Some(duration_s.unwrap_or(sc.duration_s)))?
+    };
+    let options = if lossy {
+        options.with_lossy_link()
+    } else {
+        options
     };
     let tty = std::io::stderr().is_terminal();
     let mut last_print = -10.0;
@@ -841,6 +851,19 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
     println!("min TTC per compliant pair (s): {}", q(&s.min_ttc_s));
     println!("PET per compliant pair (s):     {}", q(&s.pet_s));
     println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
+    let worst = |what: &str, w: &Option<intersection_manager::sim::campaign::WorstRun>| {
+        if let Some(w) = w {
+            let link = if w.lossy { " --lossy" } else { "" };
+            println!(
+                "{what:<28}{:.2}  (rsu sim --scenario {} --seed {} --demand-vph {}{link})",
+                w.value, s.scenario, w.seed, w.demand_vph
+            );
+        }
+    };
+    worst("farthest off path (m):", &s.worst.farthest_off_path);
+    worst("lowest min TTC (s):", &s.worst.lowest_ttc);
+    worst("lowest PET (s):", &s.worst.lowest_pet);
+    worst("most emergency stops:", &s.worst.most_emergency_stops);
     if !s.failures.is_empty() {
         println!("failing runs (demand, seed, lossy): {:?}", s.failures);
     }

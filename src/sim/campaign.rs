@@ -66,6 +66,54 @@ pub struct CampaignSummary {
     pub sim_speed_x: f64,
     /// (demand, seed, lossy) of runs with a collision among compliant vehicles or a gridlock.
     pub failures: Vec<(f64, u64, bool)>,
+    /// The run that holds each extreme of the record, to replay it with `rsu sim`.
+    pub worst: WorstRuns,
+}
+
+/// For each extreme of a campaign's record, the run it came from (the first in job order
+/// where runs tie). None where no run had the measure.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct WorstRuns {
+    /// The compliant vehicle farthest off its path (m).
+    pub farthest_off_path: Option<WorstRun>,
+    /// The lowest minimum TTC of a compliant pair (s).
+    pub lowest_ttc: Option<WorstRun>,
+    /// The lowest post-encroachment time of a compliant pair (s).
+    pub lowest_pet: Option<WorstRun>,
+    /// The most emergency stops in one run.
+    pub most_emergency_stops: Option<WorstRun>,
+}
+
+/// One run of a campaign and its value of a measure.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct WorstRun {
+    pub demand_vph: f64,
+    pub seed: u64,
+    pub lossy: bool,
+    pub value: f64,
+}
+
+impl WorstRuns {
+    /// Keeps `job` where its `value` is beyond the one held (`higher`: larger is worse).
+    fn offer(slot: &mut Option<WorstRun>, job: Job, value: Option<f64>, higher: bool) {
+        let Some(value) = value else { return };
+        let beyond = slot.is_none_or(|w| {
+            if higher {
+                value > w.value
+            } else {
+                value < w.value
+            }
+        });
+        if beyond {
+            let (demand_vph, seed, lossy) = job;
+            *slot = Some(WorstRun {
+                demand_vph,
+                seed,
+                lossy,
+                value,
+            });
+        }
+    }
 }
 
 /// One run of a campaign: (demand, seed, lossy).
@@ -156,6 +204,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         solve_ms_p99_max: 0.0,
         sim_speed_x: 0.0,
         failures: Vec::new(),
+        worst: WorstRuns::default(),
     };
     let (mut wall_s, mut present) = (0.0, 0u32);
     for (job, r) in results {
@@ -181,6 +230,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
             sum.failures.push(*job);
         }
         let compliant = compliant_pairs(r);
+        offer_extremes(&mut sum.worst, *job, r, &compliant);
         ttc.extend(compliant.iter().filter_map(|p| p.min_ttc_s));
         pet.extend(compliant.iter().filter_map(|p| p.pet_s));
         delays.extend(
@@ -204,6 +254,18 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     sum.pet_s = LowQuantiles::of(pet);
     sum
 }
+/// Offers run `job`'s extremes to the campaign's worst runs.
+fn offer_extremes(worst: &mut WorstRuns, job: Job, r: &SimResult, compliant: &[&PairSummary]) {
+    let lowest =
+        |f: fn(&PairSummary) -> Option<f64>| compliant.iter().filter_map(|p| f(p)).reduce(f64::min);
+    let off = (r.max_offpath_m > 0.0).then_some(r.max_offpath_m);
+    WorstRuns::offer(&mut worst.farthest_off_path, job, off, true);
+    WorstRuns::offer(&mut worst.lowest_ttc, job, lowest(|p| p.min_ttc_s), false);
+    WorstRuns::offer(&mut worst.lowest_pet, job, lowest(|p| p.pet_s), false);
+    let stops = (r.emergency_stops > 0).then_some(f64::from(r.emergency_stops));
+    WorstRuns::offer(&mut worst.most_emergency_stops, job, stops, true);
+}
+
 /// The pairs of `r` in which both vehicles are compliant: the safety record is about them, as
 /// its collision count is (an adversary that ignores its decisions can drive into anyone).
 fn compliant_pairs(r: &SimResult) -> Vec<&PairSummary> {
@@ -243,5 +305,48 @@ mod tests {
         let kept = compliant_pairs(&r);
         assert!(kept.iter().all(|p| p.a != "V1" && p.b != "V1"));
         assert_eq!(kept.len() + with_v1, r.pairs.len());
+    }
+
+    /// The worst runs a campaign names hold its extremes, and replaying one alone gives the
+    /// same value (so a user can reproduce it with `rsu sim`).
+    #[test]
+    fn the_worst_runs_hold_the_extremes_and_replay_alone() {
+        let cfg = Config::default();
+        let spec = CampaignSpec {
+            scenario: "random".into(),
+            demands_vph: vec![300.0],
+            seeds: 2,
+            duration_s: 15.0,
+            lossy: true,
+            threads: 1,
+            base: SimOptions::default(),
+        };
+        let sum = campaign(&cfg, &spec, &|_, _| {}).unwrap();
+        assert_eq!(sum.runs, 4);
+        let pet = sum.worst.lowest_pet.expect("conflicting pairs in 4 runs");
+        assert_eq!(Some(pet.value), sum.pet_s.map(|q| q.min));
+        let ttc = sum.worst.lowest_ttc.expect("pairs with a TTC in 4 runs");
+        assert_eq!(Some(ttc.value), sum.min_ttc_s.map(|q| q.min));
+        let off = sum
+            .worst
+            .farthest_off_path
+            .expect("vehicles deviate a little");
+        assert_eq!(off.value, sum.max_offpath_m);
+        let x = Intersection::from_config(&cfg).unwrap();
+        let again = run_job(
+            &cfg,
+            &x,
+            "random",
+            &spec.base,
+            spec.duration_s,
+            (pet.demand_vph, pet.seed, pet.lossy),
+        )
+        .unwrap()
+        .unwrap();
+        let lowest = compliant_pairs(&again)
+            .iter()
+            .filter_map(|p| p.pet_s)
+            .reduce(f64::min);
+        assert_eq!(lowest, Some(pet.value));
     }
 }

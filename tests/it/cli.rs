@@ -296,3 +296,48 @@ fn sim_json_has_the_steady_state_fields_and_adversaries_parse() {
     }
     assert_eq!(top.len(), 15);
 }
+
+/// `rsu campaign` names the run behind each extreme, and `rsu sim` with that seed, demand and
+/// `--lossy` reproduces the value: how a user replays the worst run of a campaign.
+#[test]
+fn a_campaigns_worst_run_replays_with_sim() {
+    let (code, out, err) = rsu(&[
+        "campaign",
+        "--seeds",
+        "2",
+        "--demands-vph",
+        "300",
+        "--duration-s",
+        "10",
+        "--lossy",
+        "--threads",
+        "1",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let w = &v["worst"]["farthest_off_path"];
+    assert_eq!(w["value"], v["max_offpath_m"], "{v}");
+    let (seed, demand) = (w["seed"].to_string(), w["demand_vph"].to_string());
+    let mut args = vec![
+        "sim",
+        "--scenario",
+        "random",
+        "--seed",
+        &seed,
+        "--demand-vph",
+        &demand,
+        "--duration-s",
+        "10",
+        "--format",
+        "json",
+    ];
+    if w["lossy"] == true {
+        args.push("--lossy");
+    }
+    let (code, out, err) = rsu(&args);
+    assert_eq!(code, 0, "{args:?}: {err}");
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(r["max_offpath_m"], w["value"], "{args:?}");
+}
