@@ -948,3 +948,63 @@ fn a_vehicle_standing_in_a_conflict_area_is_not_driven_into() {
     }
     assert_eq!(checked, 4);
 }
+
+/// A vehicle whose report is stale gets the engine's own safe command, and that command's
+/// steer follows the path where the vehicle has most likely got to (its report moved on at its
+/// speed for the report's age; a stale report is not dead-reckoned), not where it last
+/// reported from. A right-turner that went stale 1 m before its arc at 6 m/s is steered onto
+/// the arc. (Steered for its last position, it was steered straight for as long as it stayed
+/// stale, and one such right-turner left its path by 1.56 m in a lossy campaign:
+/// docs/RESULTS.md.)
+#[test]
+fn a_stale_vehicle_is_steered_for_where_it_has_got_to() {
+    let mut checked = 0;
+    for mode in [
+        GameMode::Noncooperative,
+        GameMode::Grand,
+        GameMode::Fuzzy,
+        GameMode::Fcfs,
+    ] {
+        let mut e = engine(mode);
+        let c = e.config().clone();
+        let x = e.intersection().clone();
+        let r = &x.routes[x.route_index("M1-outside-right").unwrap()];
+        let arc_s_m = (0..2000)
+            .map(|k| f64::from(k) * 0.05)
+            .find(|&s| r.path.curvature_at(s).abs() > 1e-6)
+            .expect("a right turn has an arc");
+        let s_m = arc_s_m - 1.0;
+        let (p, yaw) = r.path.body_pose(s_m, c.vehicle.rear_axle_m);
+        let age_ms = f64::from(c.tick.stale_after_ms) + 100.0;
+        let snap = Snapshot {
+            tick: 1,
+            vehicles: vec![VehicleReport {
+                route: r.id.clone(),
+                x_m: p.x,
+                y_m: p.y,
+                heading_rad: yaw,
+                speed_mps: 6.0,
+                report_age_ms: age_ms,
+                ..report("turner")
+            }],
+        };
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        let d = &out.decisions[0];
+        assert_eq!(
+            d.fallback,
+            Fallback::SafeStop,
+            "{mode}: a stale vehicle is held"
+        );
+        let params = VehicleParams::from_config(&c.vehicle);
+        let arc_steer = params.steer_for_curvature(r.path.curvature_at(arc_s_m + 1.0));
+        let straight_steer = params.steer_for_curvature(r.path.curvature_at(s_m));
+        assert!(arc_steer.abs() > 0.2 && straight_steer.abs() < 1e-6);
+        assert!(
+            d.steer_rad * arc_steer.signum() > 0.5 * arc_steer.abs(),
+            "{mode}: steer {} where the arc needs {arc_steer}",
+            d.steer_rad
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 4);
+}

@@ -32,8 +32,18 @@ pub fn lane_keeping(
 
 /// The lane-keeping steer of agent `a`, within its steering box.
 pub fn lane_keeping_steer(x: &Intersection, a: &Agent) -> f64 {
+    lane_keeping_steer_ahead(x, a, 0.0)
+}
+
+/// The lane-keeping steer of agent `a` as if it had gone `ahead_m` further along its path,
+/// keeping its lateral and yaw error: for a vehicle whose report is stale, and so not
+/// dead-reckoned, the steer for where it has most likely got to. A vehicle that went stale
+/// at the start of a turn is steered onto the arc, not along the straight it last reported
+/// from. Within its steering box.
+pub fn lane_keeping_steer_ahead(x: &Intersection, a: &Agent, ahead_m: f64) -> f64 {
     let path = &x.routes[a.route].path;
-    let steer = lane_keeping(&a.params, path, a.s_m, a.lateral_m, a.heading_err_rad);
+    let s_m = a.s_m + ahead_m.max(0.0);
+    let steer = lane_keeping(&a.params, path, s_m, a.lateral_m, a.heading_err_rad);
     steer.clamp(a.steer_box.0, a.steer_box.1)
 }
 

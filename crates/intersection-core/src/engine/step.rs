@@ -22,7 +22,7 @@ use super::decision::{
 use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, SolveStatus};
 use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent, GateCounts};
-use super::safe_command::{lane_keeping_steer, safe_accel};
+use super::safe_command::{lane_keeping_steer, lane_keeping_steer_ahead, safe_accel};
 use super::schedule::{fcfs, game_slots, Context, OrderObjective, Proposal, ScheduleState};
 use super::signal::{signal_commands, SignalPlan};
 use super::snapshot::{Snapshot, SnapshotError, VehicleReport};
@@ -919,7 +919,14 @@ fn safe_commands(t: &Tick, s: &mut Settled) -> Vec<[f64; 2]> {
         s.fallback[i] = Fallback::SafeStop;
         s.reason[i] = Some(why.to_string());
         let steer = if t.held[i] || failed || !ui[1].is_finite() {
-            lane_keeping_steer(t.x, &t.agents[i])
+            let a = &t.agents[i];
+            // A stale report is not dead-reckoned: steer for where the vehicle has got to.
+            let ahead_m = if t.stale[i] {
+                a.state.speed_mps * t.report_of(i).report_age_ms / 1000.0
+            } else {
+                0.0
+            };
+            lane_keeping_steer_ahead(t.x, a, ahead_m)
         } else {
             ui[1]
         };
