@@ -863,6 +863,15 @@ fn a_vehicle_past_its_comfortable_stop_keeps_its_place_in_the_order() {
     assert!(a_firm < 0.0, "and the firm vehicle must brake ({a_firm})");
 }
 
+/// The modes whose vehicles the supervisor's rules below are about: the three game modes and
+/// the first-come-first-served baseline.
+const SUPERVISED_MODES: [GameMode; 4] = [
+    GameMode::Noncooperative,
+    GameMode::Grand,
+    GameMode::Fuzzy,
+    GameMode::Fcfs,
+];
+
 /// A vehicle already inside a conflict area goes first there (docs/MODEL.md §8.3): one that has
 /// not entered its own stretch of the area yields to it, whatever the order says. A
 /// right-turner stands 1 m inside its merge area with a straight-through vehicle (it had to
@@ -875,12 +884,7 @@ fn a_vehicle_past_its_comfortable_stop_keeps_its_place_in_the_order() {
 fn a_vehicle_standing_in_a_conflict_area_is_not_driven_into() {
     use intersection_manager::engine::geometry::footprint::rects_overlap;
     let mut checked = 0;
-    for mode in [
-        GameMode::Noncooperative,
-        GameMode::Grand,
-        GameMode::Fuzzy,
-        GameMode::Fcfs,
-    ] {
+    for mode in SUPERVISED_MODES {
         let mut e = engine(mode);
         let c = e.config().clone();
         let x = e.intersection().clone();
@@ -959,12 +963,7 @@ fn a_vehicle_standing_in_a_conflict_area_is_not_driven_into() {
 #[test]
 fn a_stale_vehicle_is_steered_for_where_it_has_got_to() {
     let mut checked = 0;
-    for mode in [
-        GameMode::Noncooperative,
-        GameMode::Grand,
-        GameMode::Fuzzy,
-        GameMode::Fcfs,
-    ] {
+    for mode in SUPERVISED_MODES {
         let mut e = engine(mode);
         let c = e.config().clone();
         let x = e.intersection().clone();
