@@ -8,7 +8,7 @@
 
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::vehicle_model::VehicleParams;
-use crate::engine::{Engine, Snapshot, Unlimited};
+use crate::engine::{Engine, FallbackCounts, Snapshot, Unlimited};
 use crate::scenarios::PaperCase;
 use crate::stats::TimeSummary;
 use crate::traffic::{SimVehicle, SplitMix64};
@@ -32,6 +32,35 @@ pub struct BenchResult {
     pub players_mean: f64,
     /// Decisions that were not the mode's own solution, over all ticks.
     pub fallbacks: u64,
+    /// The same decisions by the fallback step that produced them (MODEL.md §6.5).
+    pub fallbacks_by_kind: FallbackTotals,
+}
+
+/// Decisions per fallback step over a whole run (`FallbackCounts` summed over ticks).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FallbackTotals {
+    pub p_zero: u64,
+    pub noncooperative: u64,
+    pub safe_stop: u64,
+}
+
+impl FallbackTotals {
+    fn add(&mut self, c: &FallbackCounts) {
+        self.p_zero += u64::from(c.p_zero);
+        self.noncooperative += u64::from(c.noncooperative);
+        self.safe_stop += u64::from(c.safe_stop);
+    }
+
+    fn merge(&mut self, other: &FallbackTotals) {
+        self.p_zero += other.p_zero;
+        self.noncooperative += other.noncooperative;
+        self.safe_stop += other.safe_stop;
+    }
+
+    /// Every decision that was not the mode's own solution.
+    pub fn total(&self) -> u64 {
+        self.p_zero + self.noncooperative + self.safe_stop
+    }
 }
 
 /// Per-tick observations, folded into a [`BenchResult`].
@@ -42,7 +71,7 @@ struct Samples {
     best_responses: u64,
     qp_solves: u64,
     players: u64,
-    fallbacks: u64,
+    fallbacks: FallbackTotals,
 }
 
 impl Samples {
@@ -59,7 +88,8 @@ impl Samples {
             best_responses_mean: self.best_responses as f64 / t,
             qp_solves_mean: self.qp_solves as f64 / t,
             players_mean: self.players as f64 / t,
-            fallbacks: self.fallbacks,
+            fallbacks: self.fallbacks.total(),
+            fallbacks_by_kind: self.fallbacks,
         }
     }
 }
@@ -93,8 +123,7 @@ fn run_loop(
         samples.best_responses += u64::from(r.stats.best_responses);
         samples.qp_solves += u64::from(r.stats.qp_solves);
         samples.players += u64::from(r.players);
-        samples.fallbacks +=
-            u64::from(r.fallbacks.p_zero + r.fallbacks.noncooperative + r.fallbacks.safe_stop);
+        samples.fallbacks.add(&r.fallbacks);
         for (v, d) in vehicles.iter_mut().zip(&out.decisions) {
             debug_assert_eq!(v.id, d.vehicle_id);
             v.apply(d);
@@ -234,7 +263,7 @@ pub fn run_case(
         all.best_responses += s.best_responses;
         all.qp_solves += s.qp_solves;
         all.players += s.players;
-        all.fallbacks += s.fallbacks;
+        all.fallbacks.merge(&s.fallbacks);
     }
     Ok(all.finish(
         n,

@@ -157,6 +157,10 @@ struct CompareArgs {
     /// Every run over a lossy, late, noisy link.
     #[arg(long)]
     lossy: bool,
+    /// Pair every other mode with this one seed by seed (default: noncooperative if compared,
+    /// else the first mode).
+    #[arg(long)]
+    reference: Option<GameMode>,
     #[command(flatten)]
     steady: SteadyArgs,
     /// Worker threads (default: the machine's cores).
@@ -541,6 +545,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         seeds,
         duration_s,
         lossy,
+        reference,
         steady,
         threads,
         config,
@@ -553,6 +558,9 @@ fn run_compare(args: CompareArgs) -> Result<()> {
     if modes.is_empty() {
         bail!("--modes must name at least one mode");
     }
+    if let Some(r) = reference.filter(|r| !modes.contains(r)) {
+        bail!("--reference {} is not among the compared modes", r.as_str());
+    }
     let spec = intersection_manager::sim::compare::CompareSpec {
         scenario: "random".to_string(),
         modes,
@@ -562,6 +570,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         lossy,
         threads: threads_or_cores(threads),
         base: steady.options(GameMode::Fuzzy, Some(duration_s))?,
+        reference,
     };
     let bar = runs_bar("compare");
     let progress = runs_progress(&bar);
@@ -1024,7 +1033,7 @@ fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:>10} {:>8} {:>5} {:>6} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8} {:>9}",
+        "{:>10} {:>8} {:>5} {:>6} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8} {:>9} {:>17}",
         "scenario",
         "vehicles",
         "gate",
@@ -1036,11 +1045,12 @@ fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {
         "sweeps",
         "BR/tick",
         "players",
-        "fallbacks"
+        "fallbacks",
+        "p_zero/nc/safe"
     );
     for r in results {
         println!(
-            "{:>10} {:>8} {:>5} {:>6} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7.2} {:>8.1} {:>8.1} {:>9}",
+            "{:>10} {:>8} {:>5} {:>6} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7.2} {:>8.1} {:>8.1} {:>9} {:>17}",
             r.scenario,
             r.vehicles,
             if r.gate { "on" } else { "off" },
@@ -1052,7 +1062,13 @@ fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {
             r.iterations_mean,
             r.best_responses_mean,
             r.players_mean,
-            r.fallbacks
+            r.fallbacks,
+            format!(
+                "{}/{}/{}",
+                r.fallbacks_by_kind.p_zero,
+                r.fallbacks_by_kind.noncooperative,
+                r.fallbacks_by_kind.safe_stop
+            )
         );
     }
     Ok(())

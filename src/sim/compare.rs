@@ -4,6 +4,12 @@
 //! and so do the drawn adversaries (`adversary::drawn`). Rows give the mean over seeds with its
 //! standard error where the seeds' spread matters (throughput, mean delay) and pooled figures
 //! where a run-by-run mean would hide the tail (delay p95, conflicts per 1000 vehicles, min PET).
+//!
+//! Because every mode meets the same traffic seed by seed, a difference between two modes is
+//! judged best on the pairs: `paired` holds, for each mode against a reference mode, the mean of
+//! the per-seed differences and its standard error. The seeds' own spread (a busy seed is slow
+//! in every mode) drops out of that error, so it is usually several times smaller than the
+//! rows' standard errors combined.
 
 use super::campaign::run_job;
 use super::measures::level_of_service;
@@ -29,6 +35,22 @@ pub struct CompareSpec {
     pub threads: usize,
     /// Warm-up, adversary rate and link of every run (its mode is replaced by each of `modes`).
     pub base: SimOptions,
+    /// The mode the others are paired against (`CompareSummary::paired`); none: noncooperative
+    /// if it is compared, else the first of `modes`.
+    pub reference: Option<GameMode>,
+}
+
+impl CompareSpec {
+    /// The mode the others are paired against.
+    pub fn reference_mode(&self) -> Option<GameMode> {
+        self.reference.or_else(|| {
+            if self.modes.contains(&GameMode::Noncooperative) {
+                Some(GameMode::Noncooperative)
+            } else {
+                self.modes.first().copied()
+            }
+        })
+    }
 }
 
 /// Mean delay with its standard error over seeds, and the pooled 95th percentile.
@@ -82,10 +104,35 @@ pub struct CompareRow {
     pub sim_speed_x: f64,
 }
 
-/// The comparison: one row per (mode, demand), modes in the order asked.
+/// One mode against the reference mode at one demand, seed by seed on identical traffic.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PairedRow {
+    pub mode: GameMode,
+    pub reference: GameMode,
+    pub demand_vph: f64,
+    /// Seeds on which both runs have a mean delay (vehicles that arrived after the warm-up and
+    /// left).
+    pub seeds: usize,
+    /// Mean over those seeds of (the mode's mean delay − the reference's), s; negative: the mode
+    /// waits less. None without such a seed.
+    pub delay_diff_s: Option<f64>,
+    /// Standard error of that mean; none with fewer than two seeds.
+    pub delay_diff_se_s: Option<f64>,
+    /// The difference as a share of the reference's mean delay over the same seeds (%).
+    pub delay_diff_pct: Option<f64>,
+    /// Mean over every seed of (the mode's throughput − the reference's), veh/h, and its
+    /// standard error.
+    pub throughput_diff_vph: f64,
+    pub throughput_diff_se_vph: Option<f64>,
+}
+
+/// The comparison: one row per (mode, demand), modes in the order asked, and each mode paired
+/// with the reference mode at each demand (none when only one mode is compared).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CompareSummary {
     pub results: Vec<CompareRow>,
+    pub reference: Option<GameMode>,
+    pub paired: Vec<PairedRow>,
 }
 
 impl CompareSummary {
@@ -98,6 +145,7 @@ impl CompareSummary {
 }
 
 /// What one run contributes to its row.
+#[derive(Default)]
 struct Digest {
     throughput_vph: f64,
     delay_mean_s: Option<f64>,
@@ -190,19 +238,73 @@ pub fn compare(
         }))
     };
     let digests = run_jobs(&jobs, spec.threads, work, progress)?;
+    let runs_of = |mode: GameMode, d: f64| -> Vec<(u64, &Digest)> {
+        jobs.iter()
+            .zip(&digests)
+            .filter(|((m, dd, _), _)| *m == mode && *dd == d)
+            .filter_map(|((_, _, seed), g)| g.as_ref().map(|g| (*seed, g)))
+            .collect()
+    };
     let mut results = Vec::new();
     for &mode in &spec.modes {
         for &d in &spec.demands_vph {
-            let runs: Vec<&Digest> = jobs
-                .iter()
-                .zip(&digests)
-                .filter(|((m, dd, _), _)| *m == mode && *dd == d)
-                .filter_map(|(_, g)| g.as_ref())
-                .collect();
+            let runs: Vec<&Digest> = runs_of(mode, d).into_iter().map(|(_, g)| g).collect();
             results.push(row(spec, mode, d, &runs));
         }
     }
-    Ok(CompareSummary { results })
+    let reference = spec.reference_mode();
+    let mut paired = Vec::new();
+    if let Some(reference) = reference {
+        for &d in &spec.demands_vph {
+            let base = runs_of(reference, d);
+            for &mode in spec.modes.iter().filter(|&&m| m != reference) {
+                paired.push(paired_row(mode, reference, d, &runs_of(mode, d), &base));
+            }
+        }
+    }
+    Ok(CompareSummary {
+        results,
+        reference,
+        paired,
+    })
+}
+
+/// `mode`'s runs against the reference's on the same seeds.
+fn paired_row(
+    mode: GameMode,
+    reference: GameMode,
+    demand_vph: f64,
+    runs: &[(u64, &Digest)],
+    base: &[(u64, &Digest)],
+) -> PairedRow {
+    let pairs: Vec<(&Digest, &Digest)> = runs
+        .iter()
+        .filter_map(|(seed, g)| base.iter().find(|(s, _)| s == seed).map(|(_, b)| (*g, *b)))
+        .collect();
+    let delays: Vec<(f64, f64)> = pairs
+        .iter()
+        .filter_map(|(g, b)| Some((g.delay_mean_s?, b.delay_mean_s?)))
+        .collect();
+    let diffs: Vec<f64> = delays.iter().map(|(g, b)| g - b).collect();
+    let (delay_diff_s, delay_diff_se_s) = mean_and_standard_error(&diffs);
+    let base_mean = delays.iter().map(|(_, b)| b).sum::<f64>() / delays.len().max(1) as f64;
+    let throughput: Vec<f64> = pairs
+        .iter()
+        .map(|(g, b)| g.throughput_vph - b.throughput_vph)
+        .collect();
+    let (throughput_diff_vph, throughput_diff_se_vph) = mean_and_standard_error(&throughput);
+    PairedRow {
+        mode,
+        reference,
+        demand_vph,
+        seeds: delays.len(),
+        delay_diff_s: (!delays.is_empty()).then_some(delay_diff_s),
+        delay_diff_se_s,
+        delay_diff_pct: (!delays.is_empty() && base_mean > 0.0)
+            .then(|| 100.0 * delay_diff_s / base_mean),
+        throughput_diff_vph,
+        throughput_diff_se_vph,
+    }
 }
 
 /// One row from its runs.
@@ -388,4 +490,96 @@ fn plot_against_demand(
         .draw()
         .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn digest(throughput_vph: f64, delay_mean_s: Option<f64>) -> Digest {
+        Digest {
+            throughput_vph,
+            delay_mean_s,
+            ..Digest::default()
+        }
+    }
+
+    #[test]
+    fn a_pair_is_matched_by_seed_and_its_error_comes_from_the_differences() {
+        // The reference's seeds in another order than the mode's, one seed with no delay in the
+        // mode (nobody left), and one seed the reference lacks.
+        let base = [
+            (2, digest(3000.0, Some(30.0))),
+            (0, digest(1000.0, Some(10.0))),
+            (1, digest(2000.0, Some(20.0))),
+            (3, digest(4000.0, Some(40.0))),
+        ];
+        let runs = [
+            (0, digest(1100.0, Some(9.0))),
+            (1, digest(2100.0, Some(18.0))),
+            (2, digest(3300.0, Some(27.0))),
+            (3, digest(4000.0, None)),
+            (4, digest(9999.0, Some(1.0))),
+        ];
+        let base: Vec<(u64, &Digest)> = base.iter().map(|(s, g)| (*s, g)).collect();
+        let runs: Vec<(u64, &Digest)> = runs.iter().map(|(s, g)| (*s, g)).collect();
+        let p = paired_row(
+            GameMode::Grand,
+            GameMode::Noncooperative,
+            300.0,
+            &runs,
+            &base,
+        );
+        // Delay: seeds 0, 1, 2 (seed 3 has no delay in the mode, seed 4 no reference):
+        // differences −1, −2, −3 against a reference mean of 20 s.
+        assert_eq!(p.seeds, 3);
+        assert!((p.delay_diff_s.unwrap() + 2.0).abs() < 1e-12, "{p:?}");
+        let se = p.delay_diff_se_s.unwrap();
+        assert!((se - (1.0f64 / 3.0).sqrt()).abs() < 1e-12, "{se}");
+        assert!((p.delay_diff_pct.unwrap() + 10.0).abs() < 1e-9);
+        // Throughput: every seed both have (0–3): +100, +100, +300, 0.
+        assert!((p.throughput_diff_vph - 125.0).abs() < 1e-9);
+        assert!(p.throughput_diff_se_vph.unwrap() > 0.0);
+        // The rows' own errors would be about 5.8 s each: the pairing removes the seeds' spread.
+        let (_, row_se) = mean_and_standard_error(&[10.0, 20.0, 30.0]);
+        assert!(se < row_se.unwrap() / 5.0);
+        // No seed with a delay on both sides: no difference, rather than a zero.
+        let none = paired_row(
+            GameMode::Grand,
+            GameMode::Noncooperative,
+            300.0,
+            &runs[3..4],
+            &base,
+        );
+        assert_eq!(
+            (none.seeds, none.delay_diff_s, none.delay_diff_pct),
+            (0, None, None)
+        );
+    }
+
+    #[test]
+    fn the_reference_is_noncooperative_when_compared_else_the_first_mode() {
+        let spec = |modes: Vec<GameMode>, reference| CompareSpec {
+            scenario: "random".into(),
+            modes,
+            demands_vph: vec![150.0],
+            seeds: 1,
+            duration_s: 10.0,
+            lossy: false,
+            threads: 1,
+            base: SimOptions::default(),
+            reference,
+        };
+        use GameMode::*;
+        assert_eq!(
+            spec(vec![Fuzzy, Noncooperative, Grand], None).reference_mode(),
+            Some(Noncooperative)
+        );
+        assert_eq!(spec(vec![Grand, Fcfs], None).reference_mode(), Some(Grand));
+        assert_eq!(
+            spec(vec![Grand, Fcfs], Some(Fcfs)).reference_mode(),
+            Some(Fcfs)
+        );
+        assert_eq!(spec(vec![], None).reference_mode(), None);
+    }
 }

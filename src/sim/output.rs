@@ -492,6 +492,32 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
             r.sim_speed_x
         );
     }
+    if let Some(reference) = s.reference.filter(|_| !s.paired.is_empty()) {
+        let _ = writeln!(
+            o,
+            "\npaired with {} on the same seeds (mean of the per-seed differences ± its standard error)",
+            reference.as_str()
+        );
+        let _ = writeln!(
+            o,
+            "{:<15} {:>7} {:>5} {:>16} {:>8} {:>16}",
+            "mode", "demand", "seeds", "delay diff s", "%", "throughput diff"
+        );
+        for p in &s.paired {
+            let _ = writeln!(
+                o,
+                "{:<15} {:>7.0} {:>5} {:>16} {:>8} {:>16}",
+                p.mode.as_str(),
+                p.demand_vph,
+                p.seeds,
+                p.delay_diff_s
+                    .map_or("-".to_string(), |d| pm(d, p.delay_diff_se_s, 2)),
+                p.delay_diff_pct
+                    .map_or("-".to_string(), |v| format!("{v:+.1}")),
+                pm(p.throughput_diff_vph, p.throughput_diff_se_vph, 0)
+            );
+        }
+    }
     o
 }
 

@@ -152,6 +152,23 @@ fn bench_of_a_paper_case_and_bad_flags() {
 }
 
 #[test]
+fn compare_refuses_a_reference_it_does_not_compare() {
+    let (code, _, err) = rsu(&[
+        "compare",
+        "--modes",
+        "grand,fuzzy",
+        "--reference",
+        "signal",
+        "--seeds",
+        "1",
+        "--duration-s",
+        "10",
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--reference signal"), "{err}");
+}
+
+#[test]
 fn compare_json_has_every_field_for_every_mode() {
     let dir = std::env::temp_dir().join(format!("rsu-it-compare-{}", std::process::id()));
     let (code, out, err) = rsu(&[
@@ -216,6 +233,24 @@ fn compare_json_has_every_field_for_every_mode() {
         assert!(r["sim_speed_x"].as_f64().unwrap() > 0.0);
     }
     assert_eq!(checked, 5 * (fields.len() + 3));
+    // Every other mode paired with noncooperative on the one seed.
+    assert_eq!(v["reference"], "noncooperative");
+    let paired = v["paired"].as_array().unwrap();
+    let paired_modes: Vec<&str> = paired.iter().map(|p| p["mode"].as_str().unwrap()).collect();
+    assert_eq!(paired_modes, ["fuzzy", "grand", "fcfs", "signal"]);
+    for p in paired {
+        assert_eq!(p["reference"], "noncooperative");
+        assert!(p["delay_diff_se_s"].is_null(), "one seed has no error");
+        // In 20 s after the warm-up the light may let nobody through who arrived after it.
+        match p["seeds"].as_u64().unwrap() {
+            1 => assert!(p["delay_diff_s"].as_f64().unwrap().is_finite()),
+            0 => assert!(p["delay_diff_s"].is_null()),
+            n => panic!("{n} seeds paired from one"),
+        }
+        assert!(p["throughput_diff_vph"].as_f64().unwrap().is_finite());
+    }
+    let paired_game_modes = paired[..2].iter().filter(|p| p["seeds"] == 1).count();
+    assert_eq!(paired_game_modes, 2, "the game modes let vehicles through");
     let saved: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("compare.json")).unwrap()).unwrap();
     assert_eq!(saved, v);

@@ -32,7 +32,7 @@ pub(crate) mod step;
 pub(crate) mod supervisor;
 pub mod vehicle_model;
 
-pub use decision::{Decision, Fallback, Isolated, TickOutput, TickReport};
+pub use decision::{Decision, Fallback, FallbackCounts, Isolated, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
 pub use signal::{Aspect, SignalPlan};
