@@ -8,8 +8,8 @@
 //! Because every mode meets the same traffic seed by seed, a difference between two modes is
 //! judged best on the pairs: `paired` holds, for each mode against a reference mode, the mean of
 //! the per-seed differences and its standard error. The seeds' own spread (a busy seed is slow
-//! in every mode) drops out of that error, so it is usually several times smaller than the
-//! rows' standard errors combined.
+//! in every mode) drops out of that error: in random traffic it is about half of the two rows'
+//! standard errors combined (docs/RESULTS.md, "Mode against mode, seed by seed").
 
 use super::campaign::run_job;
 use super::measures::level_of_service;
@@ -145,7 +145,7 @@ impl CompareSummary {
 }
 
 /// What one run contributes to its row.
-#[derive(Default)]
+#[cfg_attr(test, derive(Default))]
 struct Digest {
     throughput_vph: f64,
     delay_mean_s: Option<f64>,
