@@ -1007,3 +1007,33 @@ fn a_stale_vehicle_is_steered_for_where_it_has_got_to() {
     }
     assert_eq!(checked, 4);
 }
+
+/// `game.less_safe_relative_tolerance`: on the bench's dense queues (64 players, fuzzy) the
+/// coalition's solution leaves some player a few mm/s less safe than the noncooperative one on a
+/// violation of 1–2 m/s, and with the default (0) every player of those ticks falls back to the
+/// noncooperative solution. A 1 % share lets part of them stay cooperative.
+#[test]
+fn a_relative_less_safe_tolerance_keeps_dense_ticks_cooperative() {
+    use intersection_manager::bench::run_dense;
+    let run = |share: f64| {
+        let mut c = Config::default();
+        c.game.less_safe_relative_tolerance = share;
+        run_dense(&c, 64, 10, 1, &mut |_, _| {}).unwrap()
+    };
+    let strict = run(0.0);
+    let relative = run(0.01);
+    assert_eq!(strict.ticks, 10);
+    assert_eq!(relative.ticks, 10);
+    // The rule acts in this set-up: whole ticks sent to the noncooperative solution.
+    assert!(
+        strict.fallbacks_by_kind.noncooperative >= 64,
+        "{:?}",
+        strict.fallbacks_by_kind
+    );
+    assert!(
+        relative.fallbacks_by_kind.noncooperative < strict.fallbacks_by_kind.noncooperative,
+        "{:?} against {:?}",
+        relative.fallbacks_by_kind,
+        strict.fallbacks_by_kind
+    );
+}

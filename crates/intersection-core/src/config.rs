@@ -301,6 +301,10 @@ pub struct GameConfig {
     pub qp_backend: QpBackend,
     pub shared_costs: SharedCosts,
     pub feasibility_tolerance: f64,
+    /// The share of a player's noncooperative safety violation that a coalition's solution may
+    /// add before it counts as less safe for that player (on top of `feasibility_tolerance`;
+    /// docs/MODEL.md §6.5).
+    pub less_safe_relative_tolerance: f64,
     pub verification_tolerance: f64,
 }
 
@@ -480,6 +484,12 @@ impl Config {
             "game.feasibility_tolerance",
             g.feasibility_tolerance,
             1e-9,
+            1.0,
+        )?;
+        check_f(
+            "game.less_safe_relative_tolerance",
+            g.less_safe_relative_tolerance,
+            0.0,
             1.0,
         )?;
         check_f(

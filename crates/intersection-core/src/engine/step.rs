@@ -836,6 +836,7 @@ fn failing(
         return (t.players.clone(), "the coalition is not superadditive");
     }
     let tol = t.config.game.feasibility_tolerance;
+    let share = t.config.game.less_safe_relative_tolerance;
     let mut f: Vec<usize> = ver
         .individual_failures
         .iter()
@@ -845,7 +846,10 @@ fn failing(
         .players
         .iter()
         .copied()
-        .filter(|&i| sol.violations[i].safety() > nc.violations[i].safety() + tol)
+        .filter(|&i| {
+            let alone = nc.violations[i].safety();
+            sol.violations[i].safety() > alone + tol + share * alone
+        })
         .collect();
     let why = if f.is_empty() && !less_safe.is_empty() {
         "the coalition's solution is less safe for this vehicle"
