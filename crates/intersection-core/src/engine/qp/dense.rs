@@ -32,6 +32,8 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
     let mut working = [0usize; MAX_VARS];
     let mut w_len = 0usize;
     let mut in_w = [false; MAX_ROWS];
+    start_working_set(qp, &z, scale, &mut working, &mut w_len, &mut in_w);
+    let mut m = [[0.0; KKT + 1]; KKT];
     for it in 0..MAX_ITERATIONS {
         // Gradient at z.
         let mut grad = [0.0; MAX_VARS];
@@ -40,7 +42,8 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
         }
         // KKT system [G Aᵀ; A 0] [p; λ] = [−grad; 0].
         let k = n + w_len;
-        let mut m = [[0.0; KKT + 1]; KKT];
+        // Only the k × (k + 1) corner is read, and every entry of it is written here, so the
+        // matrix is zeroed once per solve, not once per iteration.
         for i in 0..n {
             m[i][..n].copy_from_slice(&qp.g[i][..n]);
             for (wi, &row) in working[..w_len].iter().enumerate() {
@@ -48,6 +51,9 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
                 m[n + wi][i] = qp.a[row][i];
             }
             m[i][k] = -grad[i];
+        }
+        for wi in 0..w_len {
+            m[n + wi][n..=k].fill(0.0);
         }
         let Some(x) = solve_linear(&mut m, k) else {
             return QpSolution {
@@ -128,11 +134,43 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
     }
 }
 
+/// Starts the working set with the bounds on single variables that hold with equality at `z`,
+/// at most one per variable (so the rows are independent). Each of them would otherwise cost
+/// an iteration of zero length: with a slack at zero and its penalty in the gradient, the
+/// first step runs straight into that slack's bound. A working set of active, independent rows
+/// is a valid start for the method (Nocedal & Wright §16.5); the optimum does not depend on it.
+fn start_working_set(
+    qp: &Qp,
+    z: &[f64; MAX_VARS],
+    scale: f64,
+    working: &mut [usize; MAX_VARS],
+    w_len: &mut usize,
+    in_w: &mut [bool; MAX_ROWS],
+) {
+    let n = qp.n;
+    let mut bounded = [false; MAX_VARS];
+    for row in 0..qp.m {
+        let a = &qp.a[row][..n];
+        let mut nonzero = a.iter().enumerate().filter(|(_, v)| **v != 0.0);
+        let (Some((var, _)), None) = (nonzero.next(), nonzero.next()) else {
+            continue;
+        };
+        let residual = a[var] * z[var] - qp.b[row];
+        if bounded[var] || residual.abs() > 1e-12 * scale {
+            continue;
+        }
+        bounded[var] = true;
+        working[*w_len] = row;
+        *w_len += 1;
+        in_w[row] = true;
+    }
+}
+
 /// Gaussian elimination with partial pivoting on the augmented `k × (k+1)` matrix `m`.
 fn solve_linear(m: &mut [[f64; KKT + 1]; KKT], k: usize) -> Option<[f64; KKT]> {
-    let scale = (0..k)
-        .flat_map(|i| (0..k).map(move |j| (i, j)))
-        .fold(0.0f64, |a, (i, j)| a.max(m[i][j].abs()));
+    let scale = m[..k].iter().fold(0.0f64, |a, row| {
+        row[..k].iter().fold(a, |a, v| a.max(v.abs()))
+    });
     let tiny = 1e-13 * scale.max(1e-300);
     for col in 0..k {
         let piv = (col..k)
@@ -141,7 +179,10 @@ fn solve_linear(m: &mut [[f64; KKT + 1]; KKT], k: usize) -> Option<[f64; KKT]> {
         if m[piv][col].abs() <= tiny {
             return None;
         }
-        m.swap(col, piv);
+        if piv != col {
+            let (upper, lower) = m.split_at_mut(piv);
+            upper[col][col..=k].swap_with_slice(&mut lower[0][col..=k]);
+        }
         for r in col + 1..k {
             let f = m[r][col] / m[col][col];
             if f != 0.0 {
