@@ -176,13 +176,14 @@ impl<'c> Plan<'c> {
     /// that went before them last tick (`Context::keep_firm_order`).
     fn free(&self, cx: &Context) -> Vec<usize> {
         let waiting = |l: usize| self.to_place[l];
+        let firm = cx.firm_gate(&self.rest);
         let free: Vec<usize> = self
             .rest
             .iter()
             .copied()
             .filter(|&i| cx.agents[i].leader.is_none_or(|l| !waiting(l.agent)))
             .filter(|&i| cx.follows(i).is_none_or(|k| !waiting(k)))
-            .filter(|&i| !self.rest.iter().any(|&f| cx.firmly_before(f, i)))
+            .filter(|&i| !firm.blocks(cx, i))
             .collect();
         // A leader is always still to place before its follower, so one is free; the
         // fallback only keeps the planner total.

@@ -358,15 +358,12 @@ impl<'a> Context<'a> {
         self.firm[i]
     }
 
-    /// Whether firm vehicle `f` went before `i` last tick, so `i` may not be placed before it.
-    pub(super) fn firmly_before(&self, f: usize, i: usize) -> bool {
-        f != i
-            && self.firm[f]
-            && match (self.previous_rank[f], self.previous_rank[i]) {
-                (Some(rf), Some(ri)) => rf < ri,
-                (Some(_), None) => true,
-                _ => false,
-            }
+    /// Which of `rest` a firm vehicle in `rest` went before last tick, so that they may not be
+    /// placed before it: `gate.blocks(cx, i)` is whether some firm `f ≠ i` of `rest` had a
+    /// rank last tick and `i` had a later one or none. One pass over `rest`, not one per
+    /// vehicle asked about.
+    pub(super) fn firm_gate(&self, rest: &[usize]) -> FirmGate {
+        FirmGate::new(&self.firm, &self.previous_rank, rest)
     }
 
     /// Plans the committed vehicles that may still give way inside the zone at the
@@ -684,7 +681,8 @@ const EXIT_MARGIN_S: f64 = 0.2;
 pub(super) fn time_slots(cx: &Context, order: &[usize], r: Rates) -> Vec<Timing> {
     let mut pass = Pass::new(cx, r);
     for &j in order {
-        let timing = pass.time_next(j);
+        let mut timing = pass.time_next(j);
+        timing.waits_for = pass.waits_for(j, &timing);
         pass.place(j, timing);
     }
     pass.timings
@@ -719,7 +717,9 @@ impl<'c> Pass<'c> {
     }
 
     /// The timing vehicle `j` gets if it is placed next: the earliest free slot for one that
-    /// is still approaching, its occupancy from where it is for one already committed.
+    /// is still approaching, its occupancy from where it is for one already committed. Its
+    /// `waits_for` is left empty: only the final pass ([`time_slots`]) needs it, and the order
+    /// planner times many more candidates than it places ([`Pass::waits_for`]).
     pub(super) fn time_next(&self, j: usize) -> Timing {
         let cx = self.cx;
         if cx.approaching(j) {
@@ -727,17 +727,40 @@ impl<'c> Pass<'c> {
         } else {
             let a = &cx.agents[j];
             let floor = cx.config.safety.cz_min_speed_mps;
-            let slots = occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0);
-            // It cannot wait at a line, but it waits all the same for an earlier vehicle
-            // whose occupancy its own (at its speed) would touch: the supervisor makes it
-            // yield inside the zone until that one has cleared.
-            let waits_for = self.waited_for(j, &slots, cx.config.safety.gap_min_s + BINDING_S);
             Timing {
                 arrival: None,
-                slots,
-                waits_for,
+                slots: occupancy(cx, j, 0.0, a.state.speed_mps.max(floor), 0.0),
+                waits_for: Vec::new(),
             }
         }
+    }
+
+    /// The placed vehicles that `timing`, the one [`Pass::time_next`] gave `j`, is bound by.
+    /// A committed vehicle cannot wait at a line, but it waits all the same for an earlier
+    /// vehicle whose occupancy its own (at its speed) would touch: the supervisor makes it
+    /// yield inside the zone until that one has cleared. An approaching one waits for those
+    /// whose occupancy its slot was pushed behind, and for its lane leader when it arrives
+    /// right behind it.
+    pub(super) fn waits_for(&self, j: usize, timing: &Timing) -> Vec<usize> {
+        let cx = self.cx;
+        let gap = cx.config.safety.gap_min_s;
+        let mut waits_for = self.waited_for(j, &timing.slots, gap + BINDING_S);
+        if let (Some((target, _)), Some((l, t))) = (timing.arrival, self.behind_leader(j)) {
+            if target <= t + BINDING_S {
+                waits_for.push(l);
+            }
+        }
+        waits_for
+    }
+
+    /// The lane leader of approaching `j`, if placed with an arrival, and the earliest time
+    /// `j` may arrive behind it: the leader's arrival plus the time the follower needs behind
+    /// it.
+    fn behind_leader(&self, j: usize) -> Option<(usize, f64)> {
+        let (cx, r) = (self.cx, self.r);
+        let l = cx.agents[j].leader?;
+        let (t_l, v_l) = self.timings[self.placed[l.agent]?].arrival?;
+        Some((l.agent, t_l + headway_s(cx, j, v_l, r)))
     }
 
     /// The timings placed so far, in order.
@@ -767,34 +790,23 @@ impl<'c> Pass<'c> {
         let d = cx.to_entry_m(j);
         let v = a.state.speed_mps;
         let mut target = approach(d, v, r.v_max_mps, r).arrive_s;
-        // The lane leader's arrival plus the time the follower needs behind it.
-        let behind_leader = a.leader.and_then(|l| {
-            let (t_l, v_l) = self.timings[self.placed[l.agent]?].arrival?;
-            Some((l.agent, t_l + headway_s(cx, j, v_l, r)))
-        });
-        if let Some((_, t)) = behind_leader {
+        if let Some((_, t)) = self.behind_leader(j) {
             target = target.max(t);
         }
-        let mut slots = Vec::new();
+        let mut slots = Vec::with_capacity(cx.areas[j].len());
         for _ in 0..6 {
             let v_arr = cx.arrival_speed(j, target, r);
-            slots = occupancy(cx, j, target, v_arr, r.accel_mps2);
+            occupancy_into(cx, j, target, v_arr, r.accel_mps2, &mut slots);
             let need = target + self.conflict_wait_s(j, &slots, gap);
             if need <= target + 1e-3 {
                 break;
             }
             target = need;
         }
-        let mut waits_for = self.waited_for(j, &slots, gap + BINDING_S);
-        if let Some((l, t)) = behind_leader {
-            if target <= t + BINDING_S {
-                waits_for.push(l);
-            }
-        }
         Timing {
             arrival: Some((target, cx.arrival_speed(j, target, r))),
             slots,
-            waits_for,
+            waits_for: Vec::new(),
         }
     }
 
@@ -834,6 +846,58 @@ impl<'c> Pass<'c> {
     }
 }
 
+/// The firm vehicles among some still to place, summarised for [`Context::firm_gate`]'s
+/// question asked of each of them: the two smallest of their previous ranks (with the vehicle holding
+/// the smallest), and whether any of them had a rank.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct FirmGate {
+    first: Option<(usize, usize)>,
+    second: Option<usize>,
+}
+
+impl FirmGate {
+    fn new(firm: &[bool], rank: &[Option<usize>], rest: &[usize]) -> Self {
+        let mut gate = FirmGate {
+            first: None,
+            second: None,
+        };
+        for &f in rest.iter().filter(|&&f| firm[f]) {
+            let Some(r) = rank[f] else { continue };
+            match gate.first {
+                Some((_, r1)) if r1 <= r => {
+                    gate.second = Some(gate.second.map_or(r, |r2| r2.min(r)));
+                }
+                Some((_, r1)) => {
+                    gate.second = Some(r1);
+                    gate.first = Some((f, r));
+                }
+                None => gate.first = Some((f, r)),
+            }
+        }
+        gate
+    }
+
+    /// Whether a firm vehicle other than `i` went before `i` (of rank `rank_i` last tick).
+    fn blocks_ranked(&self, i: usize, rank_i: Option<usize>) -> bool {
+        // The smallest rank among the firm vehicles other than i.
+        let other = match self.first {
+            Some((f, r)) if f != i => Some(r),
+            Some(_) => self.second,
+            None => None,
+        };
+        match (other, rank_i) {
+            (Some(rf), Some(ri)) => rf < ri,
+            (Some(_), None) => true,
+            (None, _) => false,
+        }
+    }
+
+    /// [`FirmGate::blocks_ranked`] with `i`'s rank from the context it was made from.
+    pub(super) fn blocks(&self, cx: &Context, i: usize) -> bool {
+        self.blocks_ranked(i, cx.previous_rank[i])
+    }
+}
+
 /// A vehicle enters this close after what binds it (s): it is waiting for that one.
 const BINDING_S: f64 = 0.1;
 
@@ -862,17 +926,23 @@ fn headway_s(cx: &Context, j: usize, v_l: f64, r: Rates) -> f64 {
 /// The conflict areas a vehicle has not left, with the times it occupies them when it is at
 /// the zone entry (or where it is, once inside) at `t0` with speed `v0`, accelerating at `a`.
 fn occupancy(cx: &Context, j: usize, t0: f64, v0: f64, a: f64) -> Vec<Slot> {
+    let mut slots = Vec::with_capacity(cx.areas[j].len());
+    occupancy_into(cx, j, t0, v0, a, &mut slots);
+    slots
+}
+
+/// [`occupancy`] into `slots` (cleared first), so a loop that re-times one vehicle reuses its
+/// buffer.
+fn occupancy_into(cx: &Context, j: usize, t0: f64, v0: f64, a: f64, slots: &mut Vec<Slot>) {
     let from = cx.agents[j].s_m.max(cx.entry_m(j));
     let v_max = cx.config.limits.speed_max_mps;
     let t = |s: f64| t0 + time_to_travel((s - from).max(0.0), v0, a, v_max, 0.0);
-    cx.areas[j]
-        .iter()
-        .map(|&(point, start, end)| Slot {
-            point,
-            in_s: t(start),
-            out_s: t(end),
-        })
-        .collect()
+    slots.clear();
+    slots.extend(cx.areas[j].iter().map(|&(point, start, end)| Slot {
+        point,
+        in_s: t(start),
+        out_s: t(end),
+    }));
 }
 
 #[cfg(test)]
@@ -884,6 +954,43 @@ mod tests {
         brake_mps2: 2.0,
         v_max_mps: 8.0,
     };
+
+    #[test]
+    fn the_firm_gate_answers_as_the_rule_for_each_vehicle() {
+        // Every assignment of firmness and of a rank (or none) to four vehicles, with every
+        // subset of them still to place: the gate against the rule, vehicle by
+        // vehicle.
+        let ranks = [None, Some(0), Some(1), Some(2)];
+        let mut checked = 0;
+        for code in 0..(2usize * 4).pow(4) {
+            let firm: Vec<bool> = (0..4).map(|i| (code >> (3 * i)) & 1 == 1).collect();
+            let rank: Vec<Option<usize>> =
+                (0..4).map(|i| ranks[(code >> (3 * i + 1)) & 3]).collect();
+            let rule = |f: usize, i: usize| {
+                f != i
+                    && firm[f]
+                    && match (rank[f], rank[i]) {
+                        (Some(rf), Some(ri)) => rf < ri,
+                        (Some(_), None) => true,
+                        _ => false,
+                    }
+            };
+            for subset in 0..16usize {
+                let rest: Vec<usize> = (0..4).filter(|i| (subset >> i) & 1 == 1).collect();
+                let gate = FirmGate::new(&firm, &rank, &rest);
+                for &i in &rest {
+                    let expected = rest.iter().any(|&f| rule(f, i));
+                    assert_eq!(
+                        gate.blocks_ranked(i, rank[i]),
+                        expected,
+                        "{firm:?} {rank:?} {rest:?} {i}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 4096 * 32);
+    }
 
     #[test]
     fn the_fastest_profile_by_hand() {
