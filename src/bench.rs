@@ -29,6 +29,8 @@ pub struct BenchResult {
     pub iterations_mean: f64,
     pub best_responses_mean: f64,
     pub qp_solves_mean: f64,
+    /// The dense QP method's active-set iterations per subproblem it solved.
+    pub qp_iterations_per_solve: f64,
     pub players_mean: f64,
     /// Decisions that were not the mode's own solution, over all ticks.
     pub fallbacks: u64,
@@ -70,6 +72,7 @@ struct Samples {
     sweeps: u64,
     best_responses: u64,
     qp_solves: u64,
+    qp_iterations: u64,
     players: u64,
     fallbacks: FallbackTotals,
 }
@@ -87,6 +90,7 @@ impl Samples {
             iterations_mean: self.sweeps as f64 / t,
             best_responses_mean: self.best_responses as f64 / t,
             qp_solves_mean: self.qp_solves as f64 / t,
+            qp_iterations_per_solve: self.qp_iterations as f64 / self.qp_solves.max(1) as f64,
             players_mean: self.players as f64 / t,
             fallbacks: self.fallbacks.total(),
             fallbacks_by_kind: self.fallbacks,
@@ -122,6 +126,7 @@ fn run_loop(
         samples.sweeps += u64::from(r.stats.sweeps);
         samples.best_responses += u64::from(r.stats.best_responses);
         samples.qp_solves += u64::from(r.stats.qp_solves);
+        samples.qp_iterations += u64::from(r.stats.qp_iterations);
         samples.players += u64::from(r.players);
         samples.fallbacks.add(&r.fallbacks);
         for (v, d) in vehicles.iter_mut().zip(&out.decisions) {
@@ -262,6 +267,7 @@ pub fn run_case(
         all.sweeps += s.sweeps;
         all.best_responses += s.best_responses;
         all.qp_solves += s.qp_solves;
+        all.qp_iterations += s.qp_iterations;
         all.players += s.players;
         all.fallbacks.merge(&s.fallbacks);
     }

@@ -91,6 +91,10 @@ impl Metrics {
             describe_counter!("rsu_solver_best_responses_total", "best responses");
             describe_counter!("rsu_solver_qp_solves_total", "QP subproblems solved");
             describe_counter!(
+                "rsu_solver_qp_iterations_total",
+                "active-set iterations of the dense QP method"
+            );
+            describe_counter!(
                 "rsu_overrides_total",
                 "safety supervisor overrides by rule (yield, yield_in_zone, gap, ttc, following, emergency)"
             );

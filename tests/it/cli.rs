@@ -129,6 +129,12 @@ fn bench_json_has_the_contract_fields() {
         assert!(r[0]["solve_ms"][k].as_f64().unwrap() > 0.0);
     }
     assert!(r[0]["iterations_mean"].as_f64().unwrap() >= 1.0);
+    // Every subproblem the dense method solves takes at least one iteration, and it hands
+    // one on to Clarabel at 100.
+    for res in r {
+        let per_solve = res["qp_iterations_per_solve"].as_f64().unwrap();
+        assert!((1.0..=100.0).contains(&per_solve), "{res}");
+    }
 }
 
 #[test]

@@ -59,6 +59,9 @@ impl Violation {
 pub struct BestResponseStats {
     pub sqp_iterations: u32,
     pub qp_solves: u32,
+    /// Active-set iterations over those solves (the dense method's; Clarabel's are not
+    /// counted).
+    pub qp_iterations: u32,
     pub qp_failures: u32,
     /// QPs the dense method handed to Clarabel.
     pub qp_reference_solves: u32,
@@ -236,6 +239,9 @@ fn sqp(
         ];
         let sol = qp::solve(&p, &start, g.qp_backend);
         stats.qp_solves += 1;
+        if !sol.used_reference {
+            stats.qp_iterations += sol.iterations;
+        }
         stats.qp_reference_solves += u32::from(sol.used_reference);
         if sol.status == QpStatus::Failed {
             stats.qp_failures += 1;

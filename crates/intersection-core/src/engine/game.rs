@@ -72,6 +72,8 @@ pub struct SolveStats {
     pub best_responses: u32,
     pub sqp_iterations: u32,
     pub qp_solves: u32,
+    /// The dense method's active-set iterations over those solves.
+    pub qp_iterations: u32,
     pub qp_failures: u32,
     /// QPs the dense method handed to Clarabel.
     pub qp_reference_solves: u32,
@@ -85,6 +87,7 @@ impl SolveStats {
         self.best_responses += o.best_responses;
         self.sqp_iterations += o.sqp_iterations;
         self.qp_solves += o.qp_solves;
+        self.qp_iterations += o.qp_iterations;
         self.qp_failures += o.qp_failures;
         self.qp_reference_solves += o.qp_reference_solves;
         self.evaluations += o.evaluations;
@@ -169,6 +172,7 @@ fn sweep_once(
         stats.best_responses += 1;
         stats.sqp_iterations += s.sqp_iterations;
         stats.qp_solves += s.qp_solves;
+        stats.qp_iterations += s.qp_iterations;
         stats.qp_failures += s.qp_failures;
         stats.qp_reference_solves += s.qp_reference_solves;
         stats.evaluations += u64::from(s.evaluations);
