@@ -847,8 +847,8 @@ impl<'c> Pass<'c> {
 }
 
 /// The firm vehicles among some still to place, summarised for [`Context::firm_gate`]'s
-/// question asked of each of them: the two smallest of their previous ranks (with the vehicle holding
-/// the smallest), and whether any of them had a rank.
+/// question asked of each of them: the two smallest of their previous ranks, with the vehicle
+/// that holds the smallest (none if no firm vehicle had a rank).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct FirmGate {
     first: Option<(usize, usize)>,
@@ -958,8 +958,7 @@ mod tests {
     #[test]
     fn the_firm_gate_answers_as_the_rule_for_each_vehicle() {
         // Every assignment of firmness and of a rank (or none) to four vehicles, with every
-        // subset of them still to place: the gate against the rule, vehicle by
-        // vehicle.
+        // subset of them still to place: the gate against the rule, vehicle by vehicle.
         let ranks = [None, Some(0), Some(1), Some(2)];
         let mut checked = 0;
         for code in 0..(2usize * 4).pow(4) {
