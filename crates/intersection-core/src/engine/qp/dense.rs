@@ -29,10 +29,7 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
     if qp.max_violation(&z) > 1e-9 * scale {
         return fail;
     }
-    let mut working = [0usize; MAX_VARS];
-    let mut w_len = 0usize;
-    let mut in_w = [false; MAX_ROWS];
-    start_working_set(qp, &z, scale, &mut working, &mut w_len, &mut in_w);
+    let (mut working, mut w_len, mut in_w) = start_working_set(qp, &z, scale);
     let mut m = [[0.0; KKT + 1]; KKT];
     for it in 0..MAX_ITERATIONS {
         // Gradient at z.
@@ -139,14 +136,15 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
 /// an iteration of zero length: with a slack at zero and its penalty in the gradient, the
 /// first step runs straight into that slack's bound. A working set of active, independent rows
 /// is a valid start for the method (Nocedal & Wright §16.5); the optimum does not depend on it.
+/// Returns the working rows, how many there are, and which rows are in.
 fn start_working_set(
     qp: &Qp,
     z: &[f64; MAX_VARS],
     scale: f64,
-    working: &mut [usize; MAX_VARS],
-    w_len: &mut usize,
-    in_w: &mut [bool; MAX_ROWS],
-) {
+) -> ([usize; MAX_VARS], usize, [bool; MAX_ROWS]) {
+    let mut working = [0usize; MAX_VARS];
+    let mut w_len = 0usize;
+    let mut in_w = [false; MAX_ROWS];
     let n = qp.n;
     let mut bounded = [false; MAX_VARS];
     for row in 0..qp.m {
@@ -160,10 +158,11 @@ fn start_working_set(
             continue;
         }
         bounded[var] = true;
-        working[*w_len] = row;
-        *w_len += 1;
+        working[w_len] = row;
+        w_len += 1;
         in_w[row] = true;
     }
+    (working, w_len, in_w)
 }
 
 /// Gaussian elimination with partial pivoting on the augmented `k × (k+1)` matrix `m`.
