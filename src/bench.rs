@@ -31,6 +31,8 @@ pub struct BenchResult {
     pub qp_solves_mean: f64,
     /// The dense QP method's active-set iterations per subproblem it solved.
     pub qp_iterations_per_solve: f64,
+    /// Subproblems the dense method could not settle, which Clarabel then solved, over all ticks.
+    pub qp_reference_solves: u64,
     pub players_mean: f64,
     /// Decisions that were not the mode's own solution, over all ticks.
     pub fallbacks: u64,
@@ -73,6 +75,7 @@ struct Samples {
     best_responses: u64,
     qp_solves: u64,
     qp_iterations: u64,
+    qp_reference_solves: u64,
     players: u64,
     fallbacks: FallbackTotals,
 }
@@ -91,6 +94,7 @@ impl Samples {
             best_responses_mean: self.best_responses as f64 / t,
             qp_solves_mean: self.qp_solves as f64 / t,
             qp_iterations_per_solve: self.qp_iterations as f64 / self.qp_solves.max(1) as f64,
+            qp_reference_solves: self.qp_reference_solves,
             players_mean: self.players as f64 / t,
             fallbacks: self.fallbacks.total(),
             fallbacks_by_kind: self.fallbacks,
@@ -127,6 +131,7 @@ fn run_loop(
         samples.best_responses += u64::from(r.stats.best_responses);
         samples.qp_solves += u64::from(r.stats.qp_solves);
         samples.qp_iterations += u64::from(r.stats.qp_iterations);
+        samples.qp_reference_solves += u64::from(r.stats.qp_reference_solves);
         samples.players += u64::from(r.players);
         samples.fallbacks.add(&r.fallbacks);
         for (v, d) in vehicles.iter_mut().zip(&out.decisions) {
@@ -268,6 +273,7 @@ pub fn run_case(
         all.best_responses += s.best_responses;
         all.qp_solves += s.qp_solves;
         all.qp_iterations += s.qp_iterations;
+        all.qp_reference_solves += s.qp_reference_solves;
         all.players += s.players;
         all.fallbacks.merge(&s.fallbacks);
     }

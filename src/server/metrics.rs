@@ -95,6 +95,10 @@ impl Metrics {
                 "active-set iterations of the dense QP method"
             );
             describe_counter!(
+                "rsu_solver_qp_reference_solves_total",
+                "QP subproblems the dense method could not settle, solved by Clarabel instead"
+            );
+            describe_counter!(
                 "rsu_overrides_total",
                 "safety supervisor overrides by rule (yield, yield_in_zone, gap, ttc, following, emergency)"
             );

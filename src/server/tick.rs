@@ -336,6 +336,8 @@ fn record(
         counter!("rsu_solver_best_responses_total").increment(u64::from(r.stats.best_responses));
         counter!("rsu_solver_qp_solves_total").increment(u64::from(r.stats.qp_solves));
         counter!("rsu_solver_qp_iterations_total").increment(u64::from(r.stats.qp_iterations));
+        counter!("rsu_solver_qp_reference_solves_total")
+            .increment(u64::from(r.stats.qp_reference_solves));
         counter!("rsu_fallbacks_total", "kind" => "p_zero")
             .increment(u64::from(r.fallbacks.p_zero));
         counter!("rsu_fallbacks_total", "kind" => "noncooperative")

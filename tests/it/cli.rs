@@ -134,6 +134,9 @@ fn bench_json_has_the_contract_fields() {
     for res in r {
         let per_solve = res["qp_iterations_per_solve"].as_f64().unwrap();
         assert!((1.0..=100.0).contains(&per_solve), "{res}");
+        let handed_on = res["qp_reference_solves"].as_u64().unwrap() as f64;
+        let solved = res["qp_solves_mean"].as_f64().unwrap() * 5.0;
+        assert!(handed_on <= solved + 0.5, "{res}");
     }
 }
 

@@ -161,6 +161,7 @@ async fn mode_change_applies_from_the_next_tick_and_status_reports_it() {
         "rsu_decisions_sent_total{transport=\"http\"}",
         "rsu_solver_sweeps_total",
         "rsu_solver_qp_iterations_total",
+        "rsu_solver_qp_reference_solves_total",
         "rsu_fallbacks_total",
         "rsu_vehicles{class=\"RV\"}",
     ] {
