@@ -375,241 +375,346 @@ impl Config {
 
     /// Checks every range; the first key out of range is the error.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let i = &self.intersection;
-        check_u("intersection.lanes_per_arm", i.lanes_per_arm, 1, 6)?;
-        check_f("intersection.lane_width_m", i.lane_width_m, 2.0, 6.0)?;
+        self.intersection.validate()?;
+        self.vehicle.validate()?;
+        self.limits.validate()?;
+        self.risk.validate()?;
+        self.cost.validate()?;
+        self.game.validate()?;
+        self.safety.validate(&self.limits)?;
+        self.schedule.validate()?;
+        self.signal.validate()?;
+        self.tick.validate()?;
+        self.server.validate(&self.tick)?;
+        self.recorder.validate()?;
+        Ok(())
+    }
+}
+
+impl IntersectionConfig {
+    /// Checks the layout: lanes, widths, radii and the movements each lane allows.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_u("intersection.lanes_per_arm", self.lanes_per_arm, 1, 6)?;
+        check_f("intersection.lane_width_m", self.lane_width_m, 2.0, 6.0)?;
         check_f(
             "intersection.decision_zone_radius_m",
-            i.decision_zone_radius_m,
+            self.decision_zone_radius_m,
             10.0,
             500.0,
         )?;
         check_f(
             "intersection.turn_radius_margin_m",
-            i.turn_radius_margin_m,
+            self.turn_radius_margin_m,
             0.0,
             20.0,
         )?;
         check_f(
             "intersection.conflict_area_margin_m",
-            i.conflict_area_margin_m,
+            self.conflict_area_margin_m,
             0.0,
             10.0,
         )?;
-        if i.movements.len() != i.lanes_per_arm as usize {
+        if self.movements.len() != self.lanes_per_arm as usize {
             return Err(ConfigError::OutOfRange {
                 key: "intersection.movements",
-                value: format!("{} lists", i.movements.len()),
-                expected: format!("one list of movements per lane ({} lanes)", i.lanes_per_arm),
+                value: format!("{} lists", self.movements.len()),
+                expected: format!(
+                    "one list of movements per lane ({} lanes)",
+                    self.lanes_per_arm
+                ),
             });
         }
-        if i.movements.iter().all(|m| m.is_empty()) {
+        if self.movements.iter().all(|m| m.is_empty()) {
             return Err(ConfigError::OutOfRange {
                 key: "intersection.movements",
                 value: "no movement".into(),
                 expected: "at least one movement on some lane".into(),
             });
         }
-        let v = &self.vehicle;
-        check_f("vehicle.front_axle_m", v.front_axle_m, 0.3, 5.0)?;
-        check_f("vehicle.rear_axle_m", v.rear_axle_m, 0.3, 5.0)?;
-        check_f("vehicle.length_m", v.length_m, 1.0, 20.0)?;
-        check_f("vehicle.width_m", v.width_m, 0.5, 3.5)?;
-        check_f("vehicle.tyre_road_mu", v.tyre_road_mu, 0.05, 1.5)?;
-        let l = &self.limits;
-        check_f("limits.ttc_min_s", l.ttc_min_s, 0.1, 10.0)?;
+        Ok(())
+    }
+}
+
+impl VehicleConfig {
+    /// Checks the body and the tyres.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_f("vehicle.front_axle_m", self.front_axle_m, 0.3, 5.0)?;
+        check_f("vehicle.rear_axle_m", self.rear_axle_m, 0.3, 5.0)?;
+        check_f("vehicle.length_m", self.length_m, 1.0, 20.0)?;
+        check_f("vehicle.width_m", self.width_m, 0.5, 3.5)?;
+        check_f("vehicle.tyre_road_mu", self.tyre_road_mu, 0.05, 1.5)?;
+        Ok(())
+    }
+}
+
+impl LimitsConfig {
+    /// Checks the constraints every decision keeps.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_f("limits.ttc_min_s", self.ttc_min_s, 0.1, 10.0)?;
         check_f(
             "limits.lateral_error_max_m",
-            l.lateral_error_max_m,
+            self.lateral_error_max_m,
             0.01,
             2.0,
         )?;
         check_f(
             "limits.heading_error_max_deg",
-            l.heading_error_max_deg,
+            self.heading_error_max_deg,
             0.1,
             30.0,
         )?;
-        check_f("limits.speed_max_mps", l.speed_max_mps, 1.0, 40.0)?;
-        check_f("limits.jerk_max_mps3", l.jerk_max_mps3, 0.1, 50.0)?;
-        check_f("limits.accel_max_mps2", l.accel_max_mps2, 0.5, 15.0)?;
-        check_f("limits.steer_max_deg", l.steer_max_deg, 1.0, 45.0)?;
-        let r = &self.risk;
-        check_f("risk.height_coefficient", r.height_coefficient, 1e-6, 10.0)?;
-        check_f("risk.prediction_time_s", r.prediction_time_s, 0.5, 10.0)?;
-        check_f("risk.widening_slope", r.widening_slope, 0.0, 1.0)?;
+        check_f("limits.speed_max_mps", self.speed_max_mps, 1.0, 40.0)?;
+        check_f("limits.jerk_max_mps3", self.jerk_max_mps3, 0.1, 50.0)?;
+        check_f("limits.accel_max_mps2", self.accel_max_mps2, 0.5, 15.0)?;
+        check_f("limits.steer_max_deg", self.steer_max_deg, 1.0, 45.0)?;
+        Ok(())
+    }
+}
+
+impl RiskConfig {
+    /// Checks the risk field and its gate.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_f(
+            "risk.height_coefficient",
+            self.height_coefficient,
+            1e-6,
+            10.0,
+        )?;
+        check_f("risk.prediction_time_s", self.prediction_time_s, 0.5, 10.0)?;
+        check_f("risk.widening_slope", self.widening_slope, 0.0, 1.0)?;
         check_f(
             "risk.widening_steer_gain_per_rad",
-            r.widening_steer_gain_per_rad,
+            self.widening_steer_gain_per_rad,
             0.0,
             20.0,
         )?;
-        check_f("risk.gamma_safe", r.gamma_safe, 0.0, 1e3)?;
-        check_f("risk.weight_on", r.weight_on, 0.0, 1e4)?;
-        check_f("risk.sample_period_s", r.sample_period_s, 0.01, 2.0)?;
-        let c = &self.cost;
-        check_f("cost.horizon_s", c.horizon_s, 0.1, 5.0)?;
+        check_f("risk.gamma_safe", self.gamma_safe, 0.0, 1e3)?;
+        check_f("risk.weight_on", self.weight_on, 0.0, 1e4)?;
+        check_f("risk.sample_period_s", self.sample_period_s, 0.01, 2.0)?;
+        Ok(())
+    }
+}
+
+impl CostConfig {
+    /// Checks the cost terms and their scales.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_f("cost.horizon_s", self.horizon_s, 0.1, 5.0)?;
         check_f(
             "cost.lane_keeping_horizon_s",
-            c.lane_keeping_horizon_s,
+            self.lane_keeping_horizon_s,
             0.05,
-            c.horizon_s,
+            self.horizon_s,
         )?;
-        check_f("cost.lateral_xi_s2", c.lateral_xi_s2, 1e-6, 10.0)?;
+        check_f("cost.lateral_xi_s2", self.lateral_xi_s2, 1e-6, 10.0)?;
         check_f(
             "cost.lane_keeping_lateral_weight",
-            c.lane_keeping_lateral_weight,
+            self.lane_keeping_lateral_weight,
             0.0,
             1e4,
         )?;
         check_f(
             "cost.lane_keeping_heading_weight",
-            c.lane_keeping_heading_weight,
+            self.lane_keeping_heading_weight,
             0.0,
             1e5,
         )?;
-        check_f("cost.longitudinal_scale", c.longitudinal_scale, 0.0, 1e4)?;
-        check_f("cost.lateral_scale", c.lateral_scale, 0.0, 1e4)?;
-        check_f("cost.lane_keeping_scale", c.lane_keeping_scale, 0.0, 1e4)?;
-        check_f("cost.efficiency_scale", c.efficiency_scale, 0.0, 1e4)?;
-        check_f("cost.effort_weight", c.effort_weight, 0.0, 1e4)?;
-        check_f("cost.speed_floor_mps", c.speed_floor_mps, 1e-3, 2.0)?;
-        let g = &self.game;
-        check_u("game.max_players", g.max_players, 1, 256)?;
-        check_u("game.max_sweeps", g.max_sweeps, 1, 1000)?;
-        check_f("game.tolerance", g.tolerance, 1e-9, 1.0)?;
-        check_u("game.max_sqp_iterations", g.max_sqp_iterations, 1, 100)?;
-        check_f("game.slack_penalty", g.slack_penalty, 1.0, 1e8)?;
+        check_f("cost.longitudinal_scale", self.longitudinal_scale, 0.0, 1e4)?;
+        check_f("cost.lateral_scale", self.lateral_scale, 0.0, 1e4)?;
+        check_f("cost.lane_keeping_scale", self.lane_keeping_scale, 0.0, 1e4)?;
+        check_f("cost.efficiency_scale", self.efficiency_scale, 0.0, 1e4)?;
+        check_f("cost.effort_weight", self.effort_weight, 0.0, 1e4)?;
+        check_f("cost.speed_floor_mps", self.speed_floor_mps, 1e-3, 2.0)?;
+        Ok(())
+    }
+}
+
+impl GameConfig {
+    /// Checks the game and its solver budget.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_u("game.max_players", self.max_players, 1, 256)?;
+        check_u("game.max_sweeps", self.max_sweeps, 1, 1000)?;
+        check_f("game.tolerance", self.tolerance, 1e-9, 1.0)?;
+        check_u("game.max_sqp_iterations", self.max_sqp_iterations, 1, 100)?;
+        check_f("game.slack_penalty", self.slack_penalty, 1.0, 1e8)?;
         check_f(
             "game.feasibility_tolerance",
-            g.feasibility_tolerance,
+            self.feasibility_tolerance,
             1e-9,
             1.0,
         )?;
         check_f(
             "game.less_safe_relative_tolerance",
-            g.less_safe_relative_tolerance,
+            self.less_safe_relative_tolerance,
             0.0,
             1.0,
         )?;
         check_f(
             "game.verification_tolerance",
-            g.verification_tolerance,
+            self.verification_tolerance,
             0.0,
             1.0,
         )?;
-        let s = &self.safety;
-        check_f("safety.brake_mps2", s.brake_mps2, 0.5, 15.0)?;
-        check_f("safety.stop_margin_m", s.stop_margin_m, 0.0, 20.0)?;
-        check_f("safety.response_time_s", s.response_time_s, 0.0, 5.0)?;
-        check_f("safety.gap_min_s", s.gap_min_s, 0.0, 10.0)?;
-        check_u("safety.max_overtaken", s.max_overtaken, 0, 100)?;
+        Ok(())
+    }
+}
+
+impl SafetyConfig {
+    /// Checks the supervisor; its hardest braking must stay within `limits`.
+    fn validate(&self, limits: &LimitsConfig) -> Result<(), ConfigError> {
+        check_f("safety.brake_mps2", self.brake_mps2, 0.5, 15.0)?;
+        check_f("safety.stop_margin_m", self.stop_margin_m, 0.0, 20.0)?;
+        check_f("safety.response_time_s", self.response_time_s, 0.0, 5.0)?;
+        check_f("safety.gap_min_s", self.gap_min_s, 0.0, 10.0)?;
+        check_u("safety.max_overtaken", self.max_overtaken, 0, 100)?;
         check_f(
             "safety.aggressiveness_priority_s",
-            s.aggressiveness_priority_s,
+            self.aggressiveness_priority_s,
             0.0,
             10.0,
         )?;
         check_f(
             "safety.reorder_hysteresis_s",
-            s.reorder_hysteresis_s,
+            self.reorder_hysteresis_s,
             0.0,
             10.0,
         )?;
-        check_f("safety.cz_min_speed_mps", s.cz_min_speed_mps, 0.1, 10.0)?;
-        check_f("safety.ttc_min_s", s.ttc_min_s, 0.0, 5.0)?;
+        check_f("safety.cz_min_speed_mps", self.cz_min_speed_mps, 0.1, 10.0)?;
+        check_f("safety.ttc_min_s", self.ttc_min_s, 0.0, 5.0)?;
         check_f(
             "safety.in_zone_stop_margin_m",
-            s.in_zone_stop_margin_m,
+            self.in_zone_stop_margin_m,
             0.0,
             20.0,
         )?;
-        check_f("safety.rss_accel_max_mps2", s.rss_accel_max_mps2, 0.0, 15.0)?;
-        check_f("safety.rss_brake_min_mps2", s.rss_brake_min_mps2, 0.5, 15.0)?;
-        check_f("safety.rss_brake_max_mps2", s.rss_brake_max_mps2, 0.5, 15.0)?;
+        check_f(
+            "safety.rss_accel_max_mps2",
+            self.rss_accel_max_mps2,
+            0.0,
+            15.0,
+        )?;
+        check_f(
+            "safety.rss_brake_min_mps2",
+            self.rss_brake_min_mps2,
+            0.5,
+            15.0,
+        )?;
+        check_f(
+            "safety.rss_brake_max_mps2",
+            self.rss_brake_max_mps2,
+            0.5,
+            15.0,
+        )?;
         check_f(
             "safety.noncompliance_tolerance_mps2",
-            s.noncompliance_tolerance_mps2,
+            self.noncompliance_tolerance_mps2,
             0.01,
             20.0,
         )?;
-        check_u("safety.noncompliance_ticks", s.noncompliance_ticks, 1, 1000)?;
-        if s.rss_brake_max_mps2 < s.rss_brake_min_mps2 || s.rss_brake_max_mps2 < s.brake_mps2 {
+        check_u(
+            "safety.noncompliance_ticks",
+            self.noncompliance_ticks,
+            1,
+            1000,
+        )?;
+        if self.rss_brake_max_mps2 < self.rss_brake_min_mps2
+            || self.rss_brake_max_mps2 < self.brake_mps2
+        {
             return Err(ConfigError::OutOfRange {
                 key: "safety.rss_brake_max_mps2",
-                value: s.rss_brake_max_mps2.to_string(),
+                value: self.rss_brake_max_mps2.to_string(),
                 expected: "at least safety.rss_brake_min_mps2 and safety.brake_mps2".into(),
             });
         }
         // The supervisor's hardest braking is a command like any other: it must stay within
         // the commanded-acceleration limit every decision promises (ARCHITECTURE.md).
-        if s.rss_brake_max_mps2 > self.limits.accel_max_mps2 {
+        if self.rss_brake_max_mps2 > limits.accel_max_mps2 {
             return Err(ConfigError::OutOfRange {
                 key: "safety.rss_brake_max_mps2",
-                value: s.rss_brake_max_mps2.to_string(),
+                value: self.rss_brake_max_mps2.to_string(),
                 expected: "at most limits.accel_max_mps2".into(),
             });
         }
-        check_f(
-            "safety.standstill_gap_m",
-            self.safety.standstill_gap_m,
-            0.0,
-            10.0,
-        )?;
-        let p = &self.schedule;
+        check_f("safety.standstill_gap_m", self.standstill_gap_m, 0.0, 10.0)?;
+        Ok(())
+    }
+}
+
+impl ScheduleConfig {
+    /// Checks the order planner's comfort limits.
+    fn validate(&self) -> Result<(), ConfigError> {
         check_f(
             "schedule.comfort_accel_mps2",
-            p.comfort_accel_mps2,
+            self.comfort_accel_mps2,
             0.2,
             8.0,
         )?;
         check_f(
             "schedule.comfort_brake_mps2",
-            p.comfort_brake_mps2,
+            self.comfort_brake_mps2,
             0.2,
             8.0,
         )?;
-        let g = &self.signal;
+        Ok(())
+    }
+}
+
+impl SignalConfig {
+    /// Checks the fixed-time signal baseline.
+    fn validate(&self) -> Result<(), ConfigError> {
         check_f(
             "signal.design_demand_vph",
-            g.design_demand_vph,
+            self.design_demand_vph,
             0.0,
             10_000.0,
         )?;
         check_f(
             "signal.saturation_flow_vph",
-            g.saturation_flow_vph,
+            self.saturation_flow_vph,
             100.0,
             10_000.0,
         )?;
-        check_f("signal.startup_lost_s", g.startup_lost_s, 0.0, 10.0)?;
-        check_f("signal.yellow_s", g.yellow_s, 1.0, 10.0)?;
-        check_f("signal.yellow_used_s", g.yellow_used_s, 0.0, g.yellow_s)?;
-        check_f("signal.all_red_s", g.all_red_s, 0.0, 10.0)?;
-        check_f("signal.min_green_s", g.min_green_s, 1.0, 60.0)?;
-        check_f("signal.min_cycle_s", g.min_cycle_s, 10.0, 300.0)?;
-        check_f("signal.max_cycle_s", g.max_cycle_s, g.min_cycle_s, 300.0)?;
-        let t = &self.tick;
-        check_u("tick.max_vehicles", t.max_vehicles, 1, 100_000)?;
-        check_u("tick.period_ms", t.period_ms, 10, 2000)?;
-        check_u("tick.stale_after_ms", t.stale_after_ms, 10, 60_000)?;
-        check_u("tick.drop_after_ms", t.drop_after_ms, 10, 600_000)?;
-        check_u("tick.ghost_keep_ms", t.ghost_keep_ms, 0, 86_400_000)?;
+        check_f("signal.startup_lost_s", self.startup_lost_s, 0.0, 10.0)?;
+        check_f("signal.yellow_s", self.yellow_s, 1.0, 10.0)?;
+        check_f(
+            "signal.yellow_used_s",
+            self.yellow_used_s,
+            0.0,
+            self.yellow_s,
+        )?;
+        check_f("signal.all_red_s", self.all_red_s, 0.0, 10.0)?;
+        check_f("signal.min_green_s", self.min_green_s, 1.0, 60.0)?;
+        check_f("signal.min_cycle_s", self.min_cycle_s, 10.0, 300.0)?;
+        check_f(
+            "signal.max_cycle_s",
+            self.max_cycle_s,
+            self.min_cycle_s,
+            300.0,
+        )?;
+        Ok(())
+    }
+}
+
+impl TickConfig {
+    /// Checks the tick and the vehicle table's timeouts.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_u("tick.max_vehicles", self.max_vehicles, 1, 100_000)?;
+        check_u("tick.period_ms", self.period_ms, 10, 2000)?;
+        check_u("tick.stale_after_ms", self.stale_after_ms, 10, 60_000)?;
+        check_u("tick.drop_after_ms", self.drop_after_ms, 10, 600_000)?;
+        check_u("tick.ghost_keep_ms", self.ghost_keep_ms, 0, 86_400_000)?;
         check_u(
             "tick.decision_validity_ticks",
-            t.decision_validity_ticks,
+            self.decision_validity_ticks,
             1,
             100,
         )?;
-        if t.drop_after_ms < t.stale_after_ms {
+        if self.drop_after_ms < self.stale_after_ms {
             return Err(ConfigError::OutOfRange {
                 key: "tick.drop_after_ms",
-                value: t.drop_after_ms.to_string(),
-                expected: format!("at least tick.stale_after_ms ({})", t.stale_after_ms),
+                value: self.drop_after_ms.to_string(),
+                expected: format!("at least tick.stale_after_ms ({})", self.stale_after_ms),
             });
         }
-        self.server.validate(&self.tick)?;
-        self.recorder.validate()?;
         Ok(())
     }
 }
