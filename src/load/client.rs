@@ -39,6 +39,9 @@ pub fn unix_ms() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64() * 1000.0)
 }
 
+/// TLS for `wss://` URLs, with the name the server's certificate must carry.
+pub type ClientTls = (tokio_rustls::TlsConnector, ServerName<'static>);
+
 /// What every client of a run shares.
 pub struct Ctx {
     pub world: Mutex<World>,
@@ -49,7 +52,7 @@ pub struct Ctx {
     /// `host:port` of the WebSocket's TCP connection.
     pub ws_host: String,
     /// TLS for `wss://` (and the name the certificate must carry).
-    pub tls: Option<(tokio_rustls::TlsConnector, ServerName<'static>)>,
+    pub tls: Option<ClientTls>,
     /// Mints each vehicle's JWT; `None`: [`Ctx::token`] (or nothing) for every vehicle.
     pub jwt: Option<Minter>,
     pub token: Option<String>,

@@ -29,7 +29,7 @@ use crate::config::Config;
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::Intersection;
 use crate::traffic::{ExpiryRule, SplitMix64};
-use client::Ctx;
+use client::{ClientTls, Ctx};
 use fleet::World;
 use stats::{Stats, Summary, SummaryHead, WorldCounts};
 use std::path::PathBuf;
@@ -231,6 +231,68 @@ pub async fn run_secure(
     crate::server::app::install_crypto_provider();
     let target = opts.check()?;
     let x = Intersection::from_config(config)?;
+    let (http, tls) = http_client(opts, security, &target)?;
+    let jwt = match &security.jwt_key {
+        None => None,
+        Some(path) => Some(client::Minter::from_file(
+            path,
+            client::unix_ms() as u64 / 1000 + opts.duration_s.ceil() as u64 + JWT_MARGIN_S,
+        )?),
+    };
+    let check_token = match &jwt {
+        Some(m) => Some(m.token("load-check")?),
+        None => opts.token.clone(),
+    };
+    check_server(&http, &target.http_base, &x, check_token.as_deref()).await?;
+
+    // Ids unique across runs against the same server (it remembers a vehicle's last seq for
+    // tick.drop_after_ms): a tag from the clock, then the arrival's number.
+    let tag = (client::unix_ms() as u64 / 100) % 0x10_0000;
+    let world = world(config, x, opts, format!("L{tag:05x}-"));
+    let period = Duration::from_secs_f64(1.0 / opts.report_hz);
+    let long_poll_ms = u64::from(config.server.long_poll_timeout_ms);
+    let ctx = Arc::new(Ctx {
+        world: Mutex::new(world),
+        stats: Stats::default(),
+        stop: CancellationToken::new(),
+        http_base: target.http_base,
+        ws_url: target.ws_url,
+        ws_host: target.host,
+        tls,
+        jwt,
+        token: opts.token.clone(),
+        http,
+        report_period: period,
+        request_timeout: Duration::from_millis(long_poll_ms + 1000),
+    });
+
+    let start = tokio::time::Instant::now();
+    let world_task = spawn_world(ctx.clone(), start);
+    let tasks = spawn_clients(&ctx, opts, period);
+    report_until(&ctx, opts, start, progress).await;
+    let elapsed_s = start.elapsed().as_secs_f64();
+    stop(&ctx, world_task, tasks).await;
+    let counts = world_counts(&ctx.world());
+    Ok(ctx.stats.summary(
+        SummaryHead {
+            protocol: opts.protocol.as_str(),
+            vehicles: opts.vehicles,
+            duration_s: elapsed_s,
+            report_hz: opts.report_hz,
+            demand_vph: opts.demand_vph,
+            seed: opts.seed,
+        },
+        counts,
+    ))
+}
+
+/// The fleet's HTTP client and, for a TLS target, the WebSocket's connector; a TLS target
+/// without `--ca` is an error.
+fn http_client(
+    opts: &LoadOptions,
+    security: &Security,
+    target: &Target,
+) -> Result<(reqwest::Client, Option<ClientTls>), LoadError> {
     let mut http = reqwest::Client::builder().pool_max_idle_per_host(opts.vehicles.min(1024));
     let tls = match (&security.ca, target.tls) {
         (Some(ca), true) => {
@@ -257,66 +319,47 @@ pub async fn run_secure(
     let http = http
         .build()
         .map_err(|e| LoadError::Options(format!("HTTP client: {e}")))?;
-    let jwt = match &security.jwt_key {
-        None => None,
-        Some(path) => Some(client::Minter::from_file(
-            path,
-            client::unix_ms() as u64 / 1000 + opts.duration_s.ceil() as u64 + JWT_MARGIN_S,
-        )?),
-    };
-    let check_token = match &jwt {
-        Some(m) => Some(m.token("load-check")?),
-        None => opts.token.clone(),
-    };
-    check_server(&http, &target.http_base, &x, check_token.as_deref()).await?;
+    Ok((http, tls))
+}
 
-    let mut rng = SplitMix64::new(opts.seed ^ 0x10AD_10AD);
-    // Ids unique across runs against the same server (it remembers a vehicle's last seq for
-    // tick.drop_after_ms): a tag from the clock, then the arrival's number.
-    let tag = (client::unix_ms() as u64 / 100) % 0x10_0000;
-    let world = world(config, x, opts, format!("L{tag:05x}-"));
-    let period = Duration::from_secs_f64(1.0 / opts.report_hz);
-    let long_poll_ms = u64::from(config.server.long_poll_timeout_ms);
-    let ctx = Arc::new(Ctx {
-        world: Mutex::new(world),
-        stats: Stats::default(),
-        stop: CancellationToken::new(),
-        http_base: target.http_base,
-        ws_url: target.ws_url,
-        ws_host: target.host,
-        tls,
-        jwt,
-        token: opts.token.clone(),
-        http,
-        report_period: period,
-        request_timeout: Duration::from_millis(long_poll_ms + 1000),
-    });
-
-    let start = tokio::time::Instant::now();
-    let world_task = {
-        let ctx = ctx.clone();
-        tokio::spawn(async move {
-            let mut t = tokio::time::interval(WORLD_STEP);
-            t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-            loop {
-                tokio::select! {
-                    _ = ctx.stop.cancelled() => break,
-                    _ = t.tick() => {
-                        let t_s = start.elapsed().as_secs_f64();
-                        ctx.world().step(t_s, client::unix_ms() / 1000.0);
-                    }
+/// Steps the simulated world every [`WORLD_STEP`] of wall time until the run stops; steps it
+/// once at once, so the first clients find vehicles waiting.
+fn spawn_world(ctx: Arc<Ctx>, start: tokio::time::Instant) -> tokio::task::JoinHandle<()> {
+    ctx.world().step(0.0, client::unix_ms() / 1000.0);
+    tokio::spawn(async move {
+        let mut t = tokio::time::interval(WORLD_STEP);
+        t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tokio::select! {
+                _ = ctx.stop.cancelled() => break,
+                _ = t.tick() => {
+                    let t_s = start.elapsed().as_secs_f64();
+                    ctx.world().step(t_s, client::unix_ms() / 1000.0);
                 }
             }
-        })
-    };
-    // Step once so the first clients find vehicles waiting.
-    ctx.world().step(0.0, client::unix_ms() / 1000.0);
+        }
+    })
+}
+
+/// One client per slot, each starting at a seeded phase of the report period.
+fn spawn_clients(ctx: &Arc<Ctx>, opts: &LoadOptions, period: Duration) -> tokio::task::JoinSet<()> {
+    let mut rng = SplitMix64::new(opts.seed ^ 0x10AD_10AD);
     let ws = opts.protocol == Protocol::Ws;
     let mut tasks = tokio::task::JoinSet::new();
     for slot in 0..opts.vehicles {
         let phase = period.mul_f64(rng.uniform(0.0, 1.0));
         tasks.spawn(client::run_slot(ctx.clone(), slot, ws, phase));
     }
+    tasks
+}
+
+/// Calls `progress` once a second until the run's duration is over.
+async fn report_until(
+    ctx: &Ctx,
+    opts: &LoadOptions,
+    start: tokio::time::Instant,
+    progress: &(dyn Fn(&Progress) + Sync),
+) {
     let deadline = start + Duration::from_secs_f64(opts.duration_s);
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     loop {
@@ -339,7 +382,14 @@ pub async fn run_secure(
             }
         }
     }
-    let elapsed_s = start.elapsed().as_secs_f64();
+}
+
+/// Stops the world and the clients; a client still running after [`STOP_GRACE`] is aborted.
+async fn stop(
+    ctx: &Ctx,
+    world_task: tokio::task::JoinHandle<()>,
+    mut tasks: tokio::task::JoinSet<()>,
+) {
     ctx.stop.cancel();
     let _ = world_task.await;
     if tokio::time::timeout(STOP_GRACE, async {
@@ -351,28 +401,18 @@ pub async fn run_secure(
         tracing::warn!("clients still running after the stop grace; aborting them");
         tasks.abort_all();
     }
-    let counts = {
-        let w = ctx.world();
-        WorldCounts {
-            collisions: w.collisions,
-            completed: w.completed,
-            entered: w.entered,
-            expiry_rule_applied: w.expiry_rule_applied,
-            arrivals_unserved: w.arrivals_unserved(),
-            left_unadmitted: w.left_unadmitted(),
-        }
-    };
-    Ok(ctx.stats.summary(
-        SummaryHead {
-            protocol: opts.protocol.as_str(),
-            vehicles: opts.vehicles,
-            duration_s: elapsed_s,
-            report_hz: opts.report_hz,
-            demand_vph: opts.demand_vph,
-            seed: opts.seed,
-        },
-        counts,
-    ))
+}
+
+/// What the simulated world counted over the run.
+fn world_counts(w: &World) -> WorldCounts {
+    WorldCounts {
+        collisions: w.collisions,
+        completed: w.completed,
+        entered: w.entered,
+        expiry_rule_applied: w.expiry_rule_applied,
+        arrivals_unserved: w.arrivals_unserved(),
+        left_unadmitted: w.left_unadmitted(),
+    }
 }
 
 /// The simulated world of a run: `opts.vehicles` slots, arrivals seeded by `opts.seed` (with
