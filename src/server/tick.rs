@@ -139,33 +139,14 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             at = interval.tick() => at,
         };
         if let Some(prev) = last_at {
-            let missed = ((at - prev).as_nanos() / period.as_nanos()).saturating_sub(1) as u64;
-            if missed > 0 {
-                shared.metrics.count("rsu_ticks_skipped_total", missed);
-                shared.update_status(|s| s.skipped += missed);
-            }
+            count_skipped(&shared, at - prev, period);
         }
         last_at = Some(at);
         tick += 1;
         let started = Instant::now();
         let (snapshot, refs) = shared.take_snapshot(tick, now_ms());
-        let (reply_tx, reply_rx) = oneshot::channel();
         let mode_request = shared.take_mode_request();
-        let job = Job {
-            snapshot,
-            mode: mode_request,
-            budget,
-            reply: reply_tx,
-        };
-        // The previous job has always been answered, so the channel has room.
-        if jobs_tx.try_send(job).is_err() {
-            error!("the engine thread is gone; stopping the tick loop");
-            shared.shutdown.cancel();
-            break;
-        }
-        // Not raced against shutdown: the tick in progress is finished and published.
-        let Ok(done) = reply_rx.await else {
-            error!("the engine thread ended during a tick; stopping the tick loop");
+        let Some(done) = solve_on_engine(&jobs_tx, snapshot, mode_request, budget).await else {
             shared.shutdown.cancel();
             break;
         };
@@ -181,13 +162,7 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         let msgs = match &output {
             Ok(out) => shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs),
             Err(e) => {
-                warn!(tick, error = %e, "tick without decisions");
-                shared.metrics.count("rsu_tick_errors_total", 1);
-                shared.update_status(|s| {
-                    s.errors += 1;
-                    s.failing_ticks += 1;
-                    s.last_tick_done = Some(Instant::now());
-                });
+                count_failed_tick(&shared, tick, e);
                 Vec::new()
             }
         };
@@ -228,19 +203,74 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
     // The shared handle goes first: the writer ends when the last handle is dropped.
     shared.set_recorder(None);
     if let Some(r) = recorder {
-        // Writes what is queued (bounded by recorder.queue_records) before the daemon ends.
-        match tokio::task::spawn_blocking(move || r.finish()).await {
-            Ok(Ok(s)) => tracing::info!(
-                records = s.records,
-                bytes = s.bytes,
-                dropped = s.dropped,
-                "recorder closed"
-            ),
-            Ok(Err(e)) => error!(error = %e, "recorder"),
-            Err(e) => error!(error = %e, "recorder thread"),
-        }
+        close_recorder(r).await;
     }
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+}
+
+/// Counts the ticks the interval skipped between two ticks `since` apart.
+fn count_skipped(shared: &Shared, since: Duration, period: Duration) {
+    let missed = (since.as_nanos() / period.as_nanos()).saturating_sub(1) as u64;
+    if missed > 0 {
+        shared.metrics.count("rsu_ticks_skipped_total", missed);
+        shared.update_status(|s| s.skipped += missed);
+    }
+}
+
+/// Hands one tick to the engine's thread and waits for its answer; None (logged) when the
+/// thread is gone, which stops the tick loop.
+async fn solve_on_engine(
+    jobs: &mpsc::SyncSender<Job>,
+    snapshot: Snapshot,
+    mode: Option<GameMode>,
+    budget: Duration,
+) -> Option<Done> {
+    let (reply, answer) = oneshot::channel();
+    let job = Job {
+        snapshot,
+        mode,
+        budget,
+        reply,
+    };
+    // The previous job has always been answered, so the channel has room.
+    if jobs.try_send(job).is_err() {
+        error!("the engine thread is gone; stopping the tick loop");
+        return None;
+    }
+    // Not raced against shutdown: the tick in progress is finished and published.
+    match answer.await {
+        Ok(done) => Some(done),
+        Err(_) => {
+            error!("the engine thread ended during a tick; stopping the tick loop");
+            None
+        }
+    }
+}
+
+/// A tick whose step failed: no decisions, counted and logged.
+fn count_failed_tick(shared: &Shared, tick: u64, e: &str) {
+    warn!(tick, error = %e, "tick without decisions");
+    shared.metrics.count("rsu_tick_errors_total", 1);
+    shared.update_status(|s| {
+        s.errors += 1;
+        s.failing_ticks += 1;
+        s.last_tick_done = Some(Instant::now());
+    });
+}
+
+/// Writes what the recorder has queued (bounded by recorder.queue_records) before the
+/// daemon ends.
+async fn close_recorder(r: Recorder) {
+    match tokio::task::spawn_blocking(move || r.finish()).await {
+        Ok(Ok(s)) => tracing::info!(
+            records = s.records,
+            bytes = s.bytes,
+            dropped = s.dropped,
+            "recorder closed"
+        ),
+        Ok(Err(e)) => error!(error = %e, "recorder"),
+        Err(e) => error!(error = %e, "recorder thread"),
+    }
 }
 
 /// Sends the tick's frame to the monitor sockets (serialised once, only if someone listens):
