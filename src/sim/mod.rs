@@ -993,43 +993,14 @@ fn finish(
     } else {
         done.clone()
     };
-    let system_v_rms = if rms_base.is_empty() {
-        0.0
-    } else {
-        (rms_base.iter().map(|s| s.v_rms_mps.powi(2)).sum::<f64>() / rms_base.len() as f64).sqrt()
-    };
-    let compliant = || tracks.iter().filter(|t| t.compliant);
-    let long_stops = compliant()
-        .filter(|t| t.longest_stop_s > LONG_STOP_S)
-        .count() as u32;
-    let blocked_by_adversaries = compliant()
-        .filter(|t| t.longest_blocked_stop_s > LONG_STOP_S)
-        .count() as u32;
-    let longest_wait_s = compliant().map(|t| t.longest_stop_s).fold(0.0, f64::max);
-    let hard_brakes = compliant()
-        .filter(|t| t.brake_max_mps2() > bounds.b_safe_mps2 + HARD_BRAKE_TOLERANCE_MPS2)
-        .count() as u32;
-    let off_path = compliant()
-        .filter(|t| t.offpath_max_m() > bounds.off_path_m)
-        .count() as u32;
-    let max_offpath_m = compliant().map(|t| t.offpath_max_m()).fold(0.0, f64::max);
+    let system_v_rms = rms_of(&rms_base);
+    let c = CompliantCounts::of(tracks, &bounds);
     let related = || {
         pairs
             .values()
             .filter(|p| !p.relations.is_empty() && p.min_distance_m.is_finite())
     };
-    let pair_summaries = related()
-        .map(|p| PairSummary {
-            a: tracks[p.a].id.clone(),
-            b: tracks[p.b].id.clone(),
-            kind: p.kind(),
-            min_distance_m: p.min_distance_m,
-            min_ttc_s: p.min_ttc_s,
-            start_ttc_s: p.start_ttc_s,
-            min_dttc_s: p.min_dttc_s,
-            pet_s: p.pet_s(&tracks[p.a], &tracks[p.b]),
-        })
-        .collect();
+    let pair_summaries = related().map(|p| pair_summary(p, tracks)).collect();
     let conflicts = related().filter(|p| p.is_conflict()).count() as u32;
     let present = tracks
         .iter()
@@ -1063,18 +1034,18 @@ fn finish(
             .count() as u32,
         collision_list: tally.collisions,
         gridlocks: tally.gridlock.episodes,
-        long_stops,
-        longest_wait_s,
-        blocked_by_adversaries,
+        long_stops: c.long_stops,
+        longest_wait_s: c.longest_wait_s,
+        blocked_by_adversaries: c.blocked_by_adversaries,
         completed: done.len() as u32,
         emergency_stops: tally.emergencies,
         comfort_exceedances: tally.comfort,
         emergency_stops_per_vehicle: per_vehicle(tally.emergencies),
         comfort_exceedances_per_vehicle: per_vehicle(tally.comfort),
-        hard_brakes,
-        hard_brakes_per_vehicle: per_vehicle(hard_brakes),
-        off_path,
-        max_offpath_m,
+        hard_brakes: c.hard_brakes,
+        hard_brakes_per_vehicle: per_vehicle(c.hard_brakes),
+        off_path: c.off_path,
+        max_offpath_m: c.max_offpath_m,
         system_v_rms_mps: system_v_rms,
         throughput_vph: steady.throughput_vph,
         delay_s: steady.delay_s,
@@ -1102,6 +1073,55 @@ fn finish(
         wall_s: 0.0,
         sim_speed_x: 0.0,
         trajectory: Vec::new(),
+    }
+}
+
+/// The root of the mean square of the vehicles' v_rms (0 without a vehicle).
+fn rms_of(vehicles: &[&VehicleSummary]) -> f64 {
+    if vehicles.is_empty() {
+        return 0.0;
+    }
+    (vehicles.iter().map(|s| s.v_rms_mps.powi(2)).sum::<f64>() / vehicles.len() as f64).sqrt()
+}
+
+/// What the result counts over the compliant vehicles.
+struct CompliantCounts {
+    long_stops: u32,
+    blocked_by_adversaries: u32,
+    longest_wait_s: f64,
+    hard_brakes: u32,
+    off_path: u32,
+    max_offpath_m: f64,
+}
+
+impl CompliantCounts {
+    fn of(tracks: &[VehicleTrack], bounds: &Bounds) -> Self {
+        let compliant = || tracks.iter().filter(|t| t.compliant);
+        let count = |f: &dyn Fn(&VehicleTrack) -> bool| compliant().filter(|t| f(t)).count() as u32;
+        CompliantCounts {
+            long_stops: count(&|t| t.longest_stop_s > LONG_STOP_S),
+            blocked_by_adversaries: count(&|t| t.longest_blocked_stop_s > LONG_STOP_S),
+            longest_wait_s: compliant().map(|t| t.longest_stop_s).fold(0.0, f64::max),
+            hard_brakes: count(&|t| {
+                t.brake_max_mps2() > bounds.b_safe_mps2 + HARD_BRAKE_TOLERANCE_MPS2
+            }),
+            off_path: count(&|t| t.offpath_max_m() > bounds.off_path_m),
+            max_offpath_m: compliant().map(|t| t.offpath_max_m()).fold(0.0, f64::max),
+        }
+    }
+}
+
+/// One related pair's entry in the result.
+fn pair_summary(p: &PairTrack, tracks: &[VehicleTrack]) -> PairSummary {
+    PairSummary {
+        a: tracks[p.a].id.clone(),
+        b: tracks[p.b].id.clone(),
+        kind: p.kind(),
+        min_distance_m: p.min_distance_m,
+        min_ttc_s: p.min_ttc_s,
+        start_ttc_s: p.start_ttc_s,
+        min_dttc_s: p.min_dttc_s,
+        pet_s: p.pet_s(&tracks[p.a], &tracks[p.b]),
     }
 }
 
