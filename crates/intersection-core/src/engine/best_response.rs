@@ -420,17 +420,39 @@ fn line_search(
     None
 }
 
-/// Makes a symmetric 2×2 matrix [h0 h1; h1 h2] positive definite by shifting its spectrum.
+/// Makes a symmetric 2×2 matrix [h0 h1; h1 h2] positive definite: each eigenvalue below the
+/// floor (10⁻⁶ + 10⁻⁶·max|λ|) is raised to it, and the eigenvectors are kept. Shifting the
+/// whole spectrum instead would hand a negative curvature in one direction (a cost kink in
+/// acceleration, up to −10⁹) to the other one as well and freeze the steering (MODEL.md §6).
 fn regularise(h: &mut [f64; 3]) {
     let tr = h[0] + h[2];
     let det_term = ((h[0] - h[2]).powi(2) + 4.0 * h[1] * h[1]).sqrt();
     let lmin = 0.5 * (tr - det_term);
     let lmax = 0.5 * (tr + det_term);
-    let floor = 1e-6 + 1e-6 * lmax.abs();
-    if lmin < floor {
-        let shift = floor - lmin;
-        h[0] += shift;
-        h[2] += shift;
+    let floor = 1e-6 + 1e-6 * lmin.abs().max(lmax.abs());
+    if lmin >= floor {
+        return;
+    }
+    let [c, s] = major_axis(h, lmax);
+    let (big, small) = (lmax.max(floor), floor);
+    // H = big·v·vᵀ + small·w·wᵀ with v = (c, s) and w = (−s, c).
+    h[0] = big * c * c + small * s * s;
+    h[1] = (big - small) * c * s;
+    h[2] = big * s * s + small * c * c;
+}
+
+/// The unit eigenvector (c, s) of [h0 h1; h1 h2] for its larger eigenvalue `lmax`.
+fn major_axis(h: &[f64; 3], lmax: f64) -> [f64; 2] {
+    // Of the two forms of the eigenvector, the one with the larger norm is the better
+    // conditioned; both vanish only for a multiple of the identity, where any axis will do.
+    let (a, b) = ([h[1], lmax - h[0]], [lmax - h[2], h[1]]);
+    let norm = |v: [f64; 2]| v[0].hypot(v[1]);
+    let v = if norm(a) >= norm(b) { a } else { b };
+    let n = norm(v);
+    if n > 0.0 {
+        [v[0] / n, v[1] / n]
+    } else {
+        [1.0, 0.0]
     }
 }
 
@@ -449,4 +471,92 @@ pub fn current_violation(
         u,
         [c.ttc.unwrap_or(0.0), c.lateral_m, c.heading_err_rad],
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::regularise;
+
+    fn eigenvalues(h: &[f64; 3]) -> [f64; 2] {
+        let tr = h[0] + h[2];
+        let d = ((h[0] - h[2]).powi(2) + 4.0 * h[1] * h[1]).sqrt();
+        [0.5 * (tr - d), 0.5 * (tr + d)]
+    }
+
+    /// Applies `h` to `v`.
+    fn apply(h: &[f64; 3], v: [f64; 2]) -> [f64; 2] {
+        [h[0] * v[0] + h[1] * v[1], h[1] * v[0] + h[2] * v[1]]
+    }
+
+    #[test]
+    fn a_positive_definite_matrix_is_left_as_it_is() {
+        let mut checked = 0;
+        for h in [[2.0, 0.5, 3.0], [1e9, 0.0, 2e3], [4.0, -1.0, 4.0]] {
+            let mut r = h;
+            regularise(&mut r);
+            assert_eq!(r, h);
+            checked += 1;
+        }
+        assert_eq!(checked, 3);
+    }
+
+    /// The failure the spectrum shift had: a kink's curvature of −10⁹ in acceleration gave the
+    /// steering direction a curvature of 10⁹. Clipping keeps the steering's own curvature
+    /// (here above the floor, which caps the condition number at 10⁶).
+    #[test]
+    fn a_negative_curvature_in_one_direction_leaves_the_other_alone() {
+        let mut h = [-1.1e9, 0.0, 2500.0];
+        regularise(&mut h);
+        let floor = 1e-6 + 1e-6 * 1.1e9;
+        assert!((h[0] - floor).abs() < 1e-9 * floor, "acceleration {}", h[0]);
+        assert_eq!(h[1], 0.0);
+        assert!((h[2] - 2500.0).abs() < 1e-9, "steering {}", h[2]);
+    }
+
+    /// Rotated matrices: the eigenvectors are kept, the larger eigenvalue is kept when above the
+    /// floor, and both end at or above the floor.
+    #[test]
+    fn clipping_keeps_the_eigenvectors_and_the_large_eigenvalue() {
+        let mut checked = 0;
+        for (lo, hi) in [
+            (-1.1e9, 250.0),
+            (-1.1e9, 2500.0),
+            (-3.0, 7.0),
+            (0.0, 1.0),
+            (-5.0, -2.0),
+            (-1.0, 1e-7),
+        ] {
+            for k in 0..12 {
+                let t = f64::from(k) * std::f64::consts::PI / 12.0;
+                let (c, s) = (t.cos(), t.sin());
+                // Q·diag(hi, lo)·Qᵀ with Q's first column (c, s).
+                let h0 = [
+                    hi * c * c + lo * s * s,
+                    (hi - lo) * c * s,
+                    hi * s * s + lo * c * c,
+                ];
+                let mut h = h0;
+                regularise(&mut h);
+                let floor = 1e-6 + 1e-6 * lo.abs().max(hi.abs());
+                let [l1, l2] = eigenvalues(&h);
+                let scale = 1.0 + lo.abs().max(hi.abs());
+                assert!(
+                    l1 >= floor * (1.0 - 1e-6) - 1e-9 * scale,
+                    "{h0:?} → {h:?}: λ {l1}"
+                );
+                let want_hi = hi.max(floor);
+                assert!(
+                    (l2 - want_hi).abs() <= 1e-9 * scale,
+                    "{h0:?} → {h:?}: λ {l2}"
+                );
+                if hi > floor {
+                    let v = apply(&h, [c, s]);
+                    assert!((v[0] - hi * c).abs() <= 1e-9 * scale, "{h0:?} → {h:?}");
+                    assert!((v[1] - hi * s).abs() <= 1e-9 * scale, "{h0:?} → {h:?}");
+                }
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 72);
+    }
 }
