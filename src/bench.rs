@@ -29,7 +29,8 @@ pub struct BenchResult {
     pub iterations_mean: f64,
     pub best_responses_mean: f64,
     pub qp_solves_mean: f64,
-    /// The dense QP method's active-set iterations per subproblem it solved.
+    /// The dense QP method's active-set iterations per subproblem it solved itself (the ones
+    /// handed on to Clarabel count in neither).
     pub qp_iterations_per_solve: f64,
     /// Subproblems the dense method could not settle, which Clarabel then solved, over all ticks.
     pub qp_reference_solves: u64,
@@ -93,7 +94,8 @@ impl Samples {
             iterations_mean: self.sweeps as f64 / t,
             best_responses_mean: self.best_responses as f64 / t,
             qp_solves_mean: self.qp_solves as f64 / t,
-            qp_iterations_per_solve: self.qp_iterations as f64 / self.qp_solves.max(1) as f64,
+            qp_iterations_per_solve: self.qp_iterations as f64
+                / (self.qp_solves - self.qp_reference_solves).max(1) as f64,
             qp_reference_solves: self.qp_reference_solves,
             players_mean: self.players as f64 / t,
             fallbacks: self.fallbacks.total(),

@@ -135,7 +135,8 @@ fn bench_json_has_the_contract_fields() {
         let per_solve = res["qp_iterations_per_solve"].as_f64().unwrap();
         assert!((1.0..=100.0).contains(&per_solve), "{res}");
         let handed_on = res["qp_reference_solves"].as_u64().unwrap() as f64;
-        let solved = res["qp_solves_mean"].as_f64().unwrap() * 5.0;
+        let ticks = res["ticks"].as_f64().unwrap();
+        let solved = res["qp_solves_mean"].as_f64().unwrap() * ticks;
         assert!(handed_on <= solved + 0.5, "{res}");
     }
 }

@@ -158,6 +158,28 @@ impl LimitsConfig {
         let slip_steer = (beta_max.tan() * wheelbase / vehicle.rear_axle_m).atan();
         self.steer_max_deg.to_radians().min(slip_steer)
     }
+
+    /// Checks the constraints every decision keeps.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_f("limits.ttc_min_s", self.ttc_min_s, 0.1, 10.0)?;
+        check_f(
+            "limits.lateral_error_max_m",
+            self.lateral_error_max_m,
+            0.01,
+            2.0,
+        )?;
+        check_f(
+            "limits.heading_error_max_deg",
+            self.heading_error_max_deg,
+            0.1,
+            30.0,
+        )?;
+        check_f("limits.speed_max_mps", self.speed_max_mps, 1.0, 40.0)?;
+        check_f("limits.jerk_max_mps3", self.jerk_max_mps3, 0.1, 50.0)?;
+        check_f("limits.accel_max_mps2", self.accel_max_mps2, 0.5, 15.0)?;
+        check_f("limits.steer_max_deg", self.steer_max_deg, 1.0, 45.0)?;
+        Ok(())
+    }
 }
 
 /// Risk field and weight gates (docs/MODEL.md §4).
@@ -348,6 +370,29 @@ impl TickConfig {
     pub fn period_s(&self) -> f64 {
         f64::from(self.period_ms) / 1000.0
     }
+
+    /// Checks the tick and the vehicle table's timeouts.
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_u("tick.max_vehicles", self.max_vehicles, 1, 100_000)?;
+        check_u("tick.period_ms", self.period_ms, 10, 2000)?;
+        check_u("tick.stale_after_ms", self.stale_after_ms, 10, 60_000)?;
+        check_u("tick.drop_after_ms", self.drop_after_ms, 10, 600_000)?;
+        check_u("tick.ghost_keep_ms", self.ghost_keep_ms, 0, 86_400_000)?;
+        check_u(
+            "tick.decision_validity_ticks",
+            self.decision_validity_ticks,
+            1,
+            100,
+        )?;
+        if self.drop_after_ms < self.stale_after_ms {
+            return Err(ConfigError::OutOfRange {
+                key: "tick.drop_after_ms",
+                value: self.drop_after_ms.to_string(),
+                expected: format!("at least tick.stale_after_ms ({})", self.stale_after_ms),
+            });
+        }
+        Ok(())
+    }
 }
 
 impl Default for Config {
@@ -443,30 +488,6 @@ impl VehicleConfig {
         check_f("vehicle.length_m", self.length_m, 1.0, 20.0)?;
         check_f("vehicle.width_m", self.width_m, 0.5, 3.5)?;
         check_f("vehicle.tyre_road_mu", self.tyre_road_mu, 0.05, 1.5)?;
-        Ok(())
-    }
-}
-
-impl LimitsConfig {
-    /// Checks the constraints every decision keeps.
-    fn validate(&self) -> Result<(), ConfigError> {
-        check_f("limits.ttc_min_s", self.ttc_min_s, 0.1, 10.0)?;
-        check_f(
-            "limits.lateral_error_max_m",
-            self.lateral_error_max_m,
-            0.01,
-            2.0,
-        )?;
-        check_f(
-            "limits.heading_error_max_deg",
-            self.heading_error_max_deg,
-            0.1,
-            30.0,
-        )?;
-        check_f("limits.speed_max_mps", self.speed_max_mps, 1.0, 40.0)?;
-        check_f("limits.jerk_max_mps3", self.jerk_max_mps3, 0.1, 50.0)?;
-        check_f("limits.accel_max_mps2", self.accel_max_mps2, 0.5, 15.0)?;
-        check_f("limits.steer_max_deg", self.steer_max_deg, 1.0, 45.0)?;
         Ok(())
     }
 }
@@ -690,31 +711,6 @@ impl SignalConfig {
             self.min_cycle_s,
             300.0,
         )?;
-        Ok(())
-    }
-}
-
-impl TickConfig {
-    /// Checks the tick and the vehicle table's timeouts.
-    fn validate(&self) -> Result<(), ConfigError> {
-        check_u("tick.max_vehicles", self.max_vehicles, 1, 100_000)?;
-        check_u("tick.period_ms", self.period_ms, 10, 2000)?;
-        check_u("tick.stale_after_ms", self.stale_after_ms, 10, 60_000)?;
-        check_u("tick.drop_after_ms", self.drop_after_ms, 10, 600_000)?;
-        check_u("tick.ghost_keep_ms", self.ghost_keep_ms, 0, 86_400_000)?;
-        check_u(
-            "tick.decision_validity_ticks",
-            self.decision_validity_ticks,
-            1,
-            100,
-        )?;
-        if self.drop_after_ms < self.stale_after_ms {
-            return Err(ConfigError::OutOfRange {
-                key: "tick.drop_after_ms",
-                value: self.drop_after_ms.to_string(),
-                expected: format!("at least tick.stale_after_ms ({})", self.stale_after_ms),
-            });
-        }
         Ok(())
     }
 }

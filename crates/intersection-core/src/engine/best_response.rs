@@ -421,9 +421,12 @@ fn line_search(
 }
 
 /// Makes a symmetric 2×2 matrix [h0 h1; h1 h2] positive definite: each eigenvalue below the
-/// floor (10⁻⁶ + 10⁻⁶·max|λ|) is raised to it, and the eigenvectors are kept. Shifting the
-/// whole spectrum instead would hand a negative curvature in one direction (a cost kink in
-/// acceleration, up to −10⁹) to the other one as well and freeze the steering (MODEL.md §6).
+/// floor (10⁻⁶ + 10⁻⁶·max|λ|) is raised to it, and the eigenvectors are kept, so the condition
+/// number is at most 10⁶. Shifting the whole spectrum instead handed a negative curvature in
+/// one direction (a cost kink in acceleration, up to −10⁹) to the other one as well (MODEL.md
+/// §6.4). The floor still grows with |λ|: beside a kink of −10⁹ a steering curvature below
+/// 10³ is raised to 10³ (see the tests; a floor from the positive eigenvalue alone would
+/// avoid that, and is left to be measured).
 fn regularise(h: &mut [f64; 3]) {
     let tr = h[0] + h[2];
     let det_term = ((h[0] - h[2]).powi(2) + 4.0 * h[1] * h[1]).sqrt();
@@ -501,8 +504,8 @@ mod tests {
     }
 
     /// The failure the spectrum shift had: a kink's curvature of −10⁹ in acceleration gave the
-    /// steering direction a curvature of 10⁹. Clipping keeps the steering's own curvature
-    /// (here above the floor, which caps the condition number at 10⁶).
+    /// steering direction a curvature of 10⁹. Clipping keeps the steering's own curvature when
+    /// it is above the floor (10⁻⁶ of the kink's |λ|).
     #[test]
     fn a_negative_curvature_in_one_direction_leaves_the_other_alone() {
         let mut h = [-1.1e9, 0.0, 2500.0];
@@ -511,6 +514,19 @@ mod tests {
         assert!((h[0] - floor).abs() < 1e-9 * floor, "acceleration {}", h[0]);
         assert_eq!(h[1], 0.0);
         assert!((h[2] - 2500.0).abs() < 1e-9, "steering {}", h[2]);
+    }
+
+    /// The limit of the rule as it stands: a steering curvature below the floor (here 1.4
+    /// beside a kink of −1.1·10⁹, the shape of the Hessians found in session 17) is raised to
+    /// the floor, 1,100, where the spectrum shift gave it 1.1·10⁹.
+    #[test]
+    fn a_steering_curvature_below_the_floor_is_raised_to_it() {
+        let mut h = [-1.1e9, 0.0, 1.4];
+        regularise(&mut h);
+        let floor = 1e-6 + 1e-6 * 1.1e9;
+        assert!((h[0] - floor).abs() < 1e-9 * floor, "acceleration {}", h[0]);
+        assert!((h[2] - floor).abs() < 1e-9 * floor, "steering {}", h[2]);
+        assert_eq!(h[1], 0.0);
     }
 
     /// Rotated matrices: the eigenvectors are kept, the larger eigenvalue is kept when above the
@@ -549,6 +565,7 @@ mod tests {
                     (l2 - want_hi).abs() <= 1e-9 * scale,
                     "{h0:?} → {h:?}: λ {l2}"
                 );
+                assert!(l2 <= 1e6 * l1 * (1.0 + 1e-6), "{h0:?} → {h:?}: condition");
                 if hi > floor {
                     let v = apply(&h, [c, s]);
                     assert!((v[0] - hi * c).abs() <= 1e-9 * scale, "{h0:?} → {h:?}");
