@@ -82,6 +82,18 @@ struct Samples {
 }
 
 impl Samples {
+    /// Adds another run's observations to these.
+    fn merge(&mut self, s: Samples) {
+        self.ms.extend(s.ms);
+        self.sweeps += s.sweeps;
+        self.best_responses += s.best_responses;
+        self.qp_solves += s.qp_solves;
+        self.qp_iterations += s.qp_iterations;
+        self.qp_reference_solves += s.qp_reference_solves;
+        self.players += s.players;
+        self.fallbacks.merge(&s.fallbacks);
+    }
+
     fn finish(self, vehicles: usize, scenario: String, mode: GameMode, gate: bool) -> BenchResult {
         let t = self.ms.len().max(1) as f64;
         BenchResult {
@@ -270,14 +282,7 @@ pub fn run_case(
             true,
             &mut inner,
         )?;
-        all.ms.extend(s.ms);
-        all.sweeps += s.sweeps;
-        all.best_responses += s.best_responses;
-        all.qp_solves += s.qp_solves;
-        all.qp_iterations += s.qp_iterations;
-        all.qp_reference_solves += s.qp_reference_solves;
-        all.players += s.players;
-        all.fallbacks.merge(&s.fallbacks);
+        all.merge(s);
     }
     Ok(all.finish(
         n,
