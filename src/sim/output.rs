@@ -16,48 +16,64 @@ pub fn table(r: &SimResult) -> String {
         "scenario {}  mode {}  seed {}  {:.1} s  {} ticks",
         r.scenario, r.mode, r.seed, r.duration_s, r.ticks
     );
-    let many = r.vehicles.len() > 30;
+    let many = r.vehicles.len() > MANY_VEHICLES;
     if !many {
-        let _ = writeln!(
-            o,
-            "\n{:<8} {:<22} {:>5} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7}",
-            "vehicle",
-            "route",
-            "kappa",
-            "v max",
-            "v rms",
-            "|a| max",
-            "a rms",
-            "jerk max",
-            "jerk rms",
-            "travel",
-            "delay"
-        );
-        let _ = writeln!(
-            o,
-            "{:<8} {:<22} {:>5} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7}",
-            "", "", "", "m/s", "m/s", "m/s²", "m/s²", "m/s³", "m/s³", "s", "s"
-        );
-        for v in &r.vehicles {
-            let _ = writeln!(
-                o,
-                "{:<8} {:<22} {:>5.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2}{}",
-                v.id,
-                v.route,
-                v.kappa,
-                v.v_max_mps,
-                v.v_rms_mps,
-                v.a_max_mps2,
-                v.a_rms_mps2,
-                v.jerk_max_mps3,
-                v.jerk_rms_mps3,
-                v.travel_time_s,
-                v.delay_s,
-                if v.compliant { "" } else { "  (adversary)" }
-            );
-        }
+        vehicle_rows(&mut o, r);
     }
     let _ = writeln!(o, "\nsystem velocity RMS {:.2} m/s", r.system_v_rms_mps);
+    pair_rows(&mut o, r, many);
+    summary_lines(&mut o, r);
+    o
+}
+
+/// Above this many vehicles the table leaves out the per-vehicle rows and shows only the
+/// pairs with the lowest TTC.
+const MANY_VEHICLES: usize = 30;
+
+/// One row per vehicle: its route, κ and the paper's speed, acceleration and jerk measures.
+fn vehicle_rows(o: &mut String, r: &SimResult) {
+    let _ = writeln!(
+        o,
+        "\n{:<8} {:<22} {:>5} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7}",
+        "vehicle",
+        "route",
+        "kappa",
+        "v max",
+        "v rms",
+        "|a| max",
+        "a rms",
+        "jerk max",
+        "jerk rms",
+        "travel",
+        "delay"
+    );
+    let _ = writeln!(
+        o,
+        "{:<8} {:<22} {:>5} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7}",
+        "", "", "", "m/s", "m/s", "m/s²", "m/s²", "m/s³", "m/s³", "s", "s"
+    );
+    for v in &r.vehicles {
+        let _ = writeln!(
+            o,
+            "{:<8} {:<22} {:>5.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>8.2} {:>7.2} {:>7.2}{}",
+            v.id,
+            v.route,
+            v.kappa,
+            v.v_max_mps,
+            v.v_rms_mps,
+            v.a_max_mps2,
+            v.a_rms_mps2,
+            v.jerk_max_mps3,
+            v.jerk_rms_mps3,
+            v.travel_time_s,
+            v.delay_s,
+            if v.compliant { "" } else { "  (adversary)" }
+        );
+    }
+}
+
+/// The pairs, lowest TTC first (the ten lowest when there are many vehicles).
+fn pair_rows(o: &mut String, r: &SimResult, many: bool) {
     let mut pairs: Vec<_> = r.pairs.iter().collect();
     pairs.sort_by(|a, b| {
         a.min_ttc_s
@@ -95,6 +111,10 @@ pub fn table(r: &SimResult) -> String {
             );
         }
     }
+}
+
+/// The run's safety, traffic and solver counts.
+fn summary_lines(o: &mut String, r: &SimResult) {
     let _ = writeln!(
         o,
         "\ncollisions {} (with adversaries {})  gridlocks {}  long stops {} (longest wait {:.1} s; blocked by adversaries {})",
@@ -152,7 +172,6 @@ pub fn table(r: &SimResult) -> String {
         r.overrides,
         r.giving_way
     );
-    o
 }
 
 /// Writes `trajectories.csv` and the three plots into `dir`.
