@@ -116,120 +116,172 @@ pub fn min_turn_radius_m(config: &Config) -> f64 {
 /// Builds every route the configuration allows.
 pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
     let ic = &config.intersection;
-    let lanes = ic.lanes_per_arm;
-    let w = ic.lane_width_m;
-    let half = f64::from(lanes) * w;
+    let half = f64::from(ic.lanes_per_arm) * ic.lane_width_m;
     let zone = ic.decision_zone_radius_m;
     if zone <= half * std::f64::consts::SQRT_2 + config.vehicle.length_m {
         return Err(ConfigError::Geometry(format!(
             "decision zone radius {zone} m does not reach beyond the conflict zone's corners"
         )));
     }
-    let r_min = min_turn_radius_m(config);
     let mut routes = Vec::new();
     for arm in 1..=4u8 {
-        for lane in 0..lanes {
+        for lane in 0..ic.lanes_per_arm {
             for &movement in &ic.movements[lane as usize] {
-                let exit = exit_arm(arm, movement);
-                let h_in = incoming_heading(arm);
-                let h_out = outgoing_heading(exit);
-                let offset = (f64::from(lane) + 0.5) * w;
-                let o_in = right_normal(h_in).scale(offset);
-                let o_out = right_normal(h_out).scale(offset);
-                let d_in = Vec2::from_heading(h_in);
-                let d_out = Vec2::from_heading(h_out);
-                // Lines p = o + t·d cross the zone circle at t = ±sqrt(zone² − offset²).
-                let t_edge = (zone * zone - offset * offset).sqrt();
-                let start = o_in.minus(d_in.scale(t_edge));
-                let name = format!("M{arm}-{}-{}", lane_name(lane, lanes), movement.as_str());
-                let (segments, turn_radius_m) = if movement == Movement::Straight {
-                    (
-                        vec![Segment::Line {
-                            start,
-                            heading_rad: h_in,
-                            length_m: 2.0 * t_edge,
-                        }],
-                        None,
-                    )
-                } else {
-                    // Corner Q where the incoming and outgoing centrelines meet.
-                    let t_q = o_out.minus(o_in).cross(d_out) / d_in.cross(d_out);
-                    let q = o_in.plus(d_in.scale(t_q));
-                    // Natural radius: tangent points on the conflict-zone edge. For a right
-                    // angle the tangent length equals the radius.
-                    let t_cz = -(half); // incoming line enters the CZ square at t = −half
-                    let natural = t_q - t_cz;
-                    let radius = if natural >= r_min {
-                        natural
-                    } else {
-                        r_min + ic.turn_radius_margin_m
-                    };
-                    let t_in = q.minus(d_in.scale(radius));
-                    let t_out = q.plus(d_out.scale(radius));
-                    let len_in = t_in.minus(start).dot(d_in);
-                    let len_out = t_edge - t_out.minus(o_out).dot(d_out);
-                    if len_in <= 0.0 || len_out <= 0.0 {
-                        return Err(ConfigError::Geometry(format!(
-                            "route {name}: a turn of radius {radius:.2} m does not fit inside \
-                             the decision zone"
-                        )));
-                    }
-                    let left = movement == Movement::Left;
-                    let normal = if left {
-                        d_in.left()
-                    } else {
-                        d_in.left().scale(-1.0)
-                    };
-                    let centre = t_in.plus(normal.scale(radius));
-                    let start_angle = t_in.minus(centre).angle();
-                    let sweep = if left { PI / 2.0 } else { -PI / 2.0 };
-                    (
-                        vec![
-                            Segment::Line {
-                                start,
-                                heading_rad: h_in,
-                                length_m: len_in,
-                            },
-                            Segment::Arc {
-                                centre,
-                                radius_m: radius,
-                                start_angle_rad: start_angle,
-                                sweep_rad: sweep,
-                            },
-                            Segment::Line {
-                                start: t_out,
-                                heading_rad: h_out,
-                                length_m: len_out,
-                            },
-                        ],
-                        Some(radius),
-                    )
-                };
-                if let Some(r) = turn_radius_m {
-                    if r < r_min - 1e-9 {
-                        return Err(ConfigError::Geometry(format!(
-                            "route {name}: radius {r:.2} m is below the smallest radius \
-                             {r_min:.2} m the steering and side-slip limits allow"
-                        )));
-                    }
-                }
-                let path = Path::new(segments);
-                let (cz_entry_s_m, cz_exit_s_m) = cz_interval(&path, config, half);
-                routes.push(Route {
-                    id: name,
-                    entry_arm: arm,
-                    exit_arm: exit,
-                    lane,
-                    movement,
-                    path,
-                    turn_radius_m,
-                    cz_entry_s_m,
-                    cz_exit_s_m,
-                });
+                routes.push(build_route(config, arm, lane, movement)?);
             }
         }
     }
     Ok(routes)
+}
+
+/// The route from `lane` of `arm` making `movement`: a line from the decision-zone edge, for a
+/// turn an arc and a second line, to the decision-zone edge on the exit arm.
+fn build_route(
+    config: &Config,
+    arm: u8,
+    lane: u32,
+    movement: Movement,
+) -> Result<Route, ConfigError> {
+    let ic = &config.intersection;
+    let half = f64::from(ic.lanes_per_arm) * ic.lane_width_m;
+    let exit = exit_arm(arm, movement);
+    let name = format!(
+        "M{arm}-{}-{}",
+        lane_name(lane, ic.lanes_per_arm),
+        movement.as_str()
+    );
+    let lines = Centrelines::new(config, arm, exit, lane);
+    let (segments, turn_radius_m) = if movement == Movement::Straight {
+        let straight = Segment::Line {
+            start: lines.start,
+            heading_rad: lines.h_in,
+            length_m: 2.0 * lines.t_edge,
+        };
+        (vec![straight], None)
+    } else {
+        let radius = turn_radius(config, &lines, half);
+        let segments =
+            turn_segments(&lines, radius, movement == Movement::Left).ok_or_else(|| {
+                ConfigError::Geometry(format!(
+                    "route {name}: a turn of radius {radius:.2} m does not fit inside \
+                     the decision zone"
+                ))
+            })?;
+        (segments, Some(radius))
+    };
+    let r_min = min_turn_radius_m(config);
+    if let Some(r) = turn_radius_m.filter(|&r| r < r_min - 1e-9) {
+        return Err(ConfigError::Geometry(format!(
+            "route {name}: radius {r:.2} m is below the smallest radius \
+             {r_min:.2} m the steering and side-slip limits allow"
+        )));
+    }
+    let path = Path::new(segments);
+    let (cz_entry_s_m, cz_exit_s_m) = cz_interval(&path, config, half);
+    Ok(Route {
+        id: name,
+        entry_arm: arm,
+        exit_arm: exit,
+        lane,
+        movement,
+        path,
+        turn_radius_m,
+        cz_entry_s_m,
+        cz_exit_s_m,
+    })
+}
+
+/// A route's incoming and outgoing lane centrelines, p = o + t·d, and where they cross the
+/// decision-zone circle.
+struct Centrelines {
+    h_in: f64,
+    h_out: f64,
+    o_in: Vec2,
+    o_out: Vec2,
+    d_in: Vec2,
+    d_out: Vec2,
+    /// The lines cross the zone circle at t = ±`t_edge`.
+    t_edge: f64,
+    /// Where the route enters the decision zone.
+    start: Vec2,
+}
+
+impl Centrelines {
+    fn new(config: &Config, arm: u8, exit: u8, lane: u32) -> Self {
+        let ic = &config.intersection;
+        let zone = ic.decision_zone_radius_m;
+        let h_in = incoming_heading(arm);
+        let h_out = outgoing_heading(exit);
+        let offset = (f64::from(lane) + 0.5) * ic.lane_width_m;
+        let o_in = right_normal(h_in).scale(offset);
+        let d_in = Vec2::from_heading(h_in);
+        let t_edge = (zone * zone - offset * offset).sqrt();
+        Centrelines {
+            h_in,
+            h_out,
+            o_in,
+            o_out: right_normal(h_out).scale(offset),
+            d_in,
+            d_out: Vec2::from_heading(h_out),
+            t_edge,
+            start: o_in.minus(d_in.scale(t_edge)),
+        }
+    }
+
+    /// Along the incoming line, the corner Q where the two centrelines meet.
+    fn t_corner(&self) -> f64 {
+        self.o_out.minus(self.o_in).cross(self.d_out) / self.d_in.cross(self.d_out)
+    }
+}
+
+/// A turn's radius: the natural one, whose tangent points lie on the conflict-zone edge (for a
+/// right angle the tangent length equals the radius; the incoming line enters the CZ square at
+/// t = −half), unless the steering limits cannot follow it; then the smallest they can, plus
+/// `intersection.turn_radius_margin_m`.
+fn turn_radius(config: &Config, lines: &Centrelines, half: f64) -> f64 {
+    let natural = lines.t_corner() + half;
+    let r_min = min_turn_radius_m(config);
+    if natural >= r_min {
+        natural
+    } else {
+        r_min + config.intersection.turn_radius_margin_m
+    }
+}
+
+/// Line, quarter arc of `radius` and line; None if the arc does not fit inside the zone.
+fn turn_segments(lines: &Centrelines, radius: f64, left: bool) -> Option<Vec<Segment>> {
+    let q = lines.o_in.plus(lines.d_in.scale(lines.t_corner()));
+    let t_in = q.minus(lines.d_in.scale(radius));
+    let t_out = q.plus(lines.d_out.scale(radius));
+    let len_in = t_in.minus(lines.start).dot(lines.d_in);
+    let len_out = lines.t_edge - t_out.minus(lines.o_out).dot(lines.d_out);
+    if len_in <= 0.0 || len_out <= 0.0 {
+        return None;
+    }
+    let normal = if left {
+        lines.d_in.left()
+    } else {
+        lines.d_in.left().scale(-1.0)
+    };
+    let centre = t_in.plus(normal.scale(radius));
+    Some(vec![
+        Segment::Line {
+            start: lines.start,
+            heading_rad: lines.h_in,
+            length_m: len_in,
+        },
+        Segment::Arc {
+            centre,
+            radius_m: radius,
+            start_angle_rad: t_in.minus(centre).angle(),
+            sweep_rad: if left { PI / 2.0 } else { -PI / 2.0 },
+        },
+        Segment::Line {
+            start: t_out,
+            heading_rad: lines.h_out,
+            length_m: len_out,
+        },
+    ])
 }
 
 /// The arc-length interval in which a nominal vehicle on the path overlaps the CZ square.
