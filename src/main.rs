@@ -434,9 +434,26 @@ fn load_config(path: &Option<PathBuf>) -> Result<Config> {
 }
 
 fn main() {
-    if let Err(e) = run(Cli::parse()) {
+    let cli = Cli::parse();
+    if !matches!(cli.command, Command::Serve { .. }) {
+        quit_when_the_reader_goes();
+    }
+    if let Err(e) = run(cli) {
         eprintln!("rsu: {e:#}");
         std::process::exit(1);
+    }
+}
+
+/// A command whose output is piped into a reader that stops early (`rsu check-config | head`)
+/// ends quietly, as other command-line tools do. Rust ignores SIGPIPE, so `println!` would
+/// panic on the closed pipe instead. Not for `serve`: the daemon's sockets and logs keep
+/// their errors as errors.
+fn quit_when_the_reader_goes() {
+    #[cfg(unix)]
+    // SAFETY: called first in `main`, before any thread is started; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

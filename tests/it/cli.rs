@@ -386,3 +386,39 @@ fn a_campaigns_worst_run_replays_with_sim() {
     let r: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(r["max_offpath_m"], w["value"], "{args:?}");
 }
+
+/// `rsu check-config | head` and the like: a reader that goes away ends the command quietly
+/// (SIGPIPE), not with a panic's backtrace. The pipe is closed before `rsu` writes anything,
+/// so every write fails.
+#[cfg(unix)]
+#[test]
+fn a_closed_output_pipe_ends_a_command_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    let mut checked = 0;
+    for args in [&["scenarios"][..], &["check-config", "--format", "json"]] {
+        let mut args = args.to_vec();
+        let default = concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml");
+        if args[0] == "check-config" {
+            args.insert(1, default);
+        }
+        let mut child = Command::new(env!("CARGO_BIN_EXE_rsu"))
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("rsu runs");
+        drop(child.stdout.take());
+        let out = child.wait_with_output().expect("rsu ends");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert_eq!(
+            out.status.signal(),
+            Some(13),
+            "{args:?}: SIGPIPE, {:?}",
+            out.status
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+}
