@@ -32,6 +32,49 @@ impl Default for Metrics {
     }
 }
 
+/// What a metric is, for its `# TYPE` line.
+#[derive(Clone, Copy)]
+enum Kind {
+    Counter,
+    Gauge,
+    /// A histogram in seconds.
+    Seconds,
+}
+
+/// Every metric the server exports, with its `# HELP` text.
+const DESCRIBED: &[(Kind, &str, &str)] = &[
+    (Kind::Seconds, "rsu_tick_duration_seconds", "wall time of one tick: snapshot, engine step and publishing"),
+    (Kind::Seconds, "rsu_solve_duration_seconds", "wall time of the engine's step alone"),
+    (Kind::Counter, "rsu_ticks_total", "ticks run"),
+    (Kind::Counter, "rsu_tick_overruns_total", "ticks that took longer than the tick period"),
+    (Kind::Counter, "rsu_ticks_skipped_total", "tick instants skipped because the loop was late"),
+    (Kind::Counter, "rsu_tick_errors_total", "ticks whose snapshot the engine refused"),
+    (Kind::Gauge, "rsu_vehicles", "known vehicles by class (RV, PV, OV) at the last tick"),
+    (Kind::Gauge, "rsu_vehicles_stale", "stale or held vehicles at the last tick"),
+    (Kind::Counter, "rsu_reports_accepted_total", "state reports accepted"),
+    (Kind::Counter, "rsu_reports_rejected_total", "state reports refused, by reason code"),
+    (Kind::Counter, "rsu_reports_implausible_total", "accepted reports with a physically implausible jump"),
+    (Kind::Counter, "rsu_decisions_sent_total", "decisions delivered, by transport"),
+    (Kind::Counter, "rsu_decisions_total", "decisions computed"),
+    (Kind::Counter, "rsu_solver_sweeps_total", "Gauss-Seidel sweeps"),
+    (Kind::Counter, "rsu_solver_best_responses_total", "best responses"),
+    (Kind::Counter, "rsu_solver_qp_solves_total", "QP subproblems solved"),
+    (Kind::Counter, "rsu_solver_qp_iterations_total", "active-set iterations of the dense QP method"),
+    (Kind::Counter, "rsu_solver_qp_reference_solves_total", "QP subproblems the dense method could not settle, solved by Clarabel instead"),
+    (Kind::Counter, "rsu_overrides_total", "safety supervisor overrides by rule (yield, yield_in_zone, gap, ttc, following, emergency)"),
+    (Kind::Counter, "rsu_overridden_decisions_total", "decisions the safety supervisor changed"),
+    (Kind::Counter, "rsu_giving_way_in_zone_total", "vehicle-ticks of committed vehicles the priority order puts after one that can still stop (giving way inside the zone)"),
+    (Kind::Counter, "rsu_comfort_exceedances_total", "overrides braking harder than the jerk limit allows"),
+    (Kind::Counter, "rsu_solver_budget_exhausted_total", "ticks whose solve hit the wall-clock budget"),
+    (Kind::Counter, "rsu_fallbacks_total", "decisions from the fallback chain, by kind"),
+    (Kind::Gauge, "rsu_ws_connections", "open WebSockets by channel (vehicle, monitor)"),
+    (Kind::Counter, "rsu_connections_refused_total", "TCP connections closed at once, by reason (per_peer: max_connections_per_peer; full: max_connections with none idle)"),
+    (Kind::Counter, "rsu_connections_closed_total", "connections the server closed, by reason (evicted: idle, to admit a new one at max_connections; idle_timeout; tls_handshake)"),
+    (Kind::Counter, "rsu_ws_closed_total", "WebSockets the server closed for a fault of the peer, by reason (send_timeout, pong_timeout, protocol, utf8)"),
+    (Kind::Counter, "rsu_vehicles_removed_total", "vehicles removed, by reason (expired, bye, deleted)"),
+    (Kind::Counter, "rsu_monitor_frames_skipped_total", "monitor frames a slow monitor socket skipped"),
+];
+
 impl Metrics {
     pub fn new() -> Metrics {
         let recorder = PrometheusBuilder::new()
@@ -42,110 +85,13 @@ impl Metrics {
         let m = Metrics { recorder, handle };
         m.with(|| {
             use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
-            describe_histogram!(
-                "rsu_tick_duration_seconds",
-                Unit::Seconds,
-                "wall time of one tick: snapshot, engine step and publishing"
-            );
-            describe_histogram!(
-                "rsu_solve_duration_seconds",
-                Unit::Seconds,
-                "wall time of the engine's step alone"
-            );
-            describe_counter!("rsu_ticks_total", "ticks run");
-            describe_counter!(
-                "rsu_tick_overruns_total",
-                "ticks that took longer than the tick period"
-            );
-            describe_counter!(
-                "rsu_ticks_skipped_total",
-                "tick instants skipped because the loop was late"
-            );
-            describe_counter!(
-                "rsu_tick_errors_total",
-                "ticks whose snapshot the engine refused"
-            );
-            describe_gauge!(
-                "rsu_vehicles",
-                "known vehicles by class (RV, PV, OV) at the last tick"
-            );
-            describe_gauge!(
-                "rsu_vehicles_stale",
-                "stale or held vehicles at the last tick"
-            );
-            describe_counter!("rsu_reports_accepted_total", "state reports accepted");
-            describe_counter!(
-                "rsu_reports_rejected_total",
-                "state reports refused, by reason code"
-            );
-            describe_counter!(
-                "rsu_reports_implausible_total",
-                "accepted reports with a physically implausible jump"
-            );
-            describe_counter!(
-                "rsu_decisions_sent_total",
-                "decisions delivered, by transport"
-            );
-            describe_counter!("rsu_decisions_total", "decisions computed");
-            describe_counter!("rsu_solver_sweeps_total", "Gauss-Seidel sweeps");
-            describe_counter!("rsu_solver_best_responses_total", "best responses");
-            describe_counter!("rsu_solver_qp_solves_total", "QP subproblems solved");
-            describe_counter!(
-                "rsu_solver_qp_iterations_total",
-                "active-set iterations of the dense QP method"
-            );
-            describe_counter!(
-                "rsu_solver_qp_reference_solves_total",
-                "QP subproblems the dense method could not settle, solved by Clarabel instead"
-            );
-            describe_counter!(
-                "rsu_overrides_total",
-                "safety supervisor overrides by rule (yield, yield_in_zone, gap, ttc, following, emergency)"
-            );
-            describe_counter!(
-                "rsu_overridden_decisions_total",
-                "decisions the safety supervisor changed"
-            );
-            describe_counter!(
-                "rsu_giving_way_in_zone_total",
-                "vehicle-ticks of committed vehicles the priority order puts after one that can still stop (giving way inside the zone)"
-            );
-            describe_counter!(
-                "rsu_comfort_exceedances_total",
-                "overrides braking harder than the jerk limit allows"
-            );
-            describe_counter!(
-                "rsu_solver_budget_exhausted_total",
-                "ticks whose solve hit the wall-clock budget"
-            );
-            describe_counter!(
-                "rsu_fallbacks_total",
-                "decisions from the fallback chain, by kind"
-            );
-            describe_gauge!(
-                "rsu_ws_connections",
-                "open WebSockets by channel (vehicle, monitor)"
-            );
-            describe_counter!(
-                "rsu_connections_refused_total",
-                "TCP connections closed at once, by reason (per_peer: max_connections_per_peer; full: max_connections with none idle)"
-            );
-            describe_counter!(
-                "rsu_connections_closed_total",
-                "connections the server closed, by reason (evicted: idle, to admit a new one at max_connections; idle_timeout; tls_handshake)"
-            );
-            describe_counter!(
-                "rsu_ws_closed_total",
-                "WebSockets the server closed for a fault of the peer, by reason (send_timeout, pong_timeout, protocol, utf8)"
-            );
-            describe_counter!(
-                "rsu_vehicles_removed_total",
-                "vehicles removed, by reason (expired, bye, deleted)"
-            );
-            describe_counter!(
-                "rsu_monitor_frames_skipped_total",
-                "monitor frames a slow monitor socket skipped"
-            );
+            for &(kind, name, help) in DESCRIBED {
+                match kind {
+                    Kind::Counter => describe_counter!(name, help),
+                    Kind::Gauge => describe_gauge!(name, help),
+                    Kind::Seconds => describe_histogram!(name, Unit::Seconds, help),
+                }
+            }
         });
         m
     }
