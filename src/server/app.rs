@@ -334,86 +334,37 @@ pub async fn run(
 ) {
     let cfg = &shared.config.server;
     let admission = Admission::new(cfg);
-    let mut builder = hyper::server::conn::http1::Builder::new();
-    builder
-        .timer(TokioTimer::new())
-        .keep_alive(true)
-        .header_read_timeout(Duration::from_millis(u64::from(cfg.header_read_timeout_ms)))
-        .max_header_size(cfg.max_header_bytes as usize)
-        .max_buf_size((cfg.max_header_bytes as usize).max(8192) + 8192);
-    let builder = Arc::new(builder);
+    let builder = Arc::new(http1_builder(cfg));
     let header_timeout = Duration::from_millis(u64::from(cfg.header_read_timeout_ms));
     let idle_timeout = Duration::from_millis(u64::from(cfg.idle_timeout_ms));
     let conns = TaskTracker::new();
-    loop {
-        let (stream, addr) = tokio::select! {
-            _ = shutdown.cancelled() => break,
-            r = listener.accept() => match r {
-                Ok(c) => c,
-                Err(e) => {
-                    // Out of descriptors and similar: wait a little instead of spinning.
-                    warn!(error = %e, "accept failed");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
-                }
-            },
+    while let Some((stream, addr)) = accept(&listener, &shutdown).await {
+        let Some((slot, kill)) = admit(&admission, &shared, addr.ip()) else {
+            drop(stream);
+            continue;
         };
-        let (slot, kill, evicted) = match admission.admit(addr.ip()) {
-            Ok(a) => a,
-            Err(why) => {
-                let reason = match why {
-                    Refused::PerPeer => "per_peer",
-                    Refused::Full => "full",
-                };
-                shared
-                    .metrics
-                    .count_labelled("rsu_connections_refused_total", "reason", reason);
-                debug!(peer = %addr.ip(), reason, "connection refused");
-                drop(stream);
-                continue;
-            }
-        };
-        if evicted {
-            shared
-                .metrics
-                .count_labelled("rsu_connections_closed_total", "reason", "evicted");
-        }
         let _ = stream.set_nodelay(true);
-        let ctx = ConnCtx {
-            adm: admission.clone(),
-            id: slot.id,
-            peer: addr.ip(),
-        };
         let conn = Connection {
             app: app.clone(),
             builder: builder.clone(),
             shared: shared.clone(),
-            ctx,
+            ctx: ConnCtx {
+                adm: admission.clone(),
+                id: slot.id,
+                peer: addr.ip(),
+            },
             kill,
             shutdown: shutdown.clone(),
             idle_timeout,
         };
-        let tls = tls.clone();
-        conns.spawn(async move {
-            match tls {
-                None => conn.serve(Io { stream, _slot: slot }).await,
-                Some(acceptor) => {
-                    let hs = acceptor.accept(Io { stream, _slot: slot });
-                    tokio::select! {
-                        r = tokio::time::timeout(header_timeout, hs) => match r {
-                            Ok(Ok(tls)) => conn.serve(tls).await,
-                            Ok(Err(e)) => {
-                                debug!(error = %e, "TLS handshake failed");
-                                conn.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "tls_handshake");
-                            }
-                            Err(_) => conn.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "tls_handshake"),
-                        },
-                        _ = conn.kill.cancelled() => {}
-                        _ = conn.shutdown.cancelled() => {}
-                    }
-                }
-            }
-        });
+        let io = Io {
+            stream,
+            _slot: slot,
+        };
+        match tls.clone() {
+            None => conns.spawn(conn.serve(io)),
+            Some(acceptor) => conns.spawn(conn.serve_tls(acceptor, io, header_timeout)),
+        };
     }
     drop(listener);
     conns.close();
@@ -423,6 +374,68 @@ pub async fn run(
             open = admission.open(),
             "connections still open after the shutdown grace; closing"
         );
+    }
+}
+
+/// HTTP/1.1 with keep-alive, within the configured header size and header read time.
+fn http1_builder(cfg: &ServerConfig) -> hyper::server::conn::http1::Builder {
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder
+        .timer(TokioTimer::new())
+        .keep_alive(true)
+        .header_read_timeout(Duration::from_millis(u64::from(cfg.header_read_timeout_ms)))
+        .max_header_size(cfg.max_header_bytes as usize)
+        .max_buf_size((cfg.max_header_bytes as usize).max(8192) + 8192);
+    builder
+}
+
+/// The next TCP connection, or None once `shutdown` is cancelled. A failed accept (out of
+/// descriptors and similar) waits a little instead of spinning.
+async fn accept(
+    listener: &TcpListener,
+    shutdown: &CancellationToken,
+) -> Option<(TcpStream, std::net::SocketAddr)> {
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return None,
+            r = listener.accept() => match r {
+                Ok(c) => return Some(c),
+                Err(e) => {
+                    warn!(error = %e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            },
+        }
+    }
+}
+
+/// A connection's slot in the admission table, counting a refusal
+/// (`rsu_connections_refused_total`) or an eviction it caused (`rsu_connections_closed_total`).
+fn admit(
+    admission: &Arc<Admission>,
+    shared: &AppState,
+    peer: IpAddr,
+) -> Option<(Slot, CancellationToken)> {
+    match admission.admit(peer) {
+        Ok((slot, kill, evicted)) => {
+            if evicted {
+                shared
+                    .metrics
+                    .count_labelled("rsu_connections_closed_total", "reason", "evicted");
+            }
+            Some((slot, kill))
+        }
+        Err(why) => {
+            let reason = match why {
+                Refused::PerPeer => "per_peer",
+                Refused::Full => "full",
+            };
+            shared
+                .metrics
+                .count_labelled("rsu_connections_refused_total", "reason", reason);
+            debug!(%peer, reason, "connection refused");
+            None
+        }
     }
 }
 
@@ -438,6 +451,32 @@ struct Connection {
 }
 
 impl Connection {
+    /// The TLS handshake within the header read time, then [`Connection::serve`]; a failed or
+    /// late handshake is counted (`rsu_connections_closed_total{reason="tls_handshake"}`).
+    async fn serve_tls(self, acceptor: TlsAcceptor, io: Io, header_timeout: Duration) {
+        let handshake = tokio::time::timeout(header_timeout, acceptor.accept(io));
+        tokio::select! {
+            r = handshake => match r {
+                Ok(Ok(tls)) => self.serve(tls).await,
+                Ok(Err(e)) => {
+                    debug!(error = %e, "TLS handshake failed");
+                    self.count_failed_handshake();
+                }
+                Err(_) => self.count_failed_handshake(),
+            },
+            _ = self.kill.cancelled() => {}
+            _ = self.shutdown.cancelled() => {}
+        }
+    }
+
+    fn count_failed_handshake(&self) {
+        self.shared.metrics.count_labelled(
+            "rsu_connections_closed_total",
+            "reason",
+            "tls_handshake",
+        );
+    }
+
     async fn serve<S>(self, io: S)
     where
         S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
