@@ -200,17 +200,9 @@ pub fn solve_game(
         .map(|i| agents[i].fixed.unwrap_or(start[i]))
         .collect();
     let mut preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
-    let mut violations: Vec<Violation> = (0..n)
-        .map(|i| current_violation(model, agents, &preds, i, u[i]))
-        .collect();
+    let mut violations = violations_of(model, agents, &preds, &u);
     let mut stats = SolveStats::default();
-    // Best responses in order of progress towards and through the conflict zone (vehicles
-    // that have left it first, then the nearest to it): a follower then answers its leader's
-    // current decision, so a queue settles in one sweep instead of one per vehicle.
-    let mut optimised: Vec<usize> = (0..n).filter(|&i| agents[i].fixed.is_none()).collect();
-    let x = model.intersection;
-    let to_cz = |i: usize| x.routes[agents[i].route].cz_entry_s_m - agents[i].s_m;
-    optimised.sort_by(|&a, &b| to_cz(a).total_cmp(&to_cz(b)).then(a.cmp(&b)));
+    let optimised = play_order(model, agents);
     if optimised.is_empty() {
         return GameSolution {
             u,
@@ -221,7 +213,6 @@ pub fn solve_game(
             stats,
         };
     }
-    let total_safety = |v: &[Violation]| v.iter().map(Violation::safety).sum::<f64>();
     let mut best: Option<Iterate> = None;
     let mut status = SolveStatus::IterationLimit;
     let mut residual = f64::INFINITY;
@@ -247,24 +238,12 @@ pub fn solve_game(
             status = SolveStatus::BudgetExhausted;
             break;
         }
-        for i in 0..n {
-            violations[i] = current_violation(model, agents, &preds, i, u[i]);
-        }
-        let safety = total_safety(&violations);
-        // The latest iterate is kept unless it is less safe than the best so far by more than
-        // the feasibility tolerance (later iterates are the better converged ones).
-        if best
-            .as_ref()
-            .is_none_or(|b| safety <= b.0 + g.feasibility_tolerance)
-        {
-            best = Some((
-                safety,
-                u.clone(),
-                preds.clone(),
-                violations.clone(),
-                residual,
-            ));
-        }
+        violations = violations_of(model, agents, &preds, &u);
+        keep_unless_less_safe(
+            &mut best,
+            g.feasibility_tolerance,
+            (&u, &preds, &violations, residual),
+        );
         if residual <= g.tolerance {
             status = SolveStatus::Converged;
             break;
@@ -278,11 +257,7 @@ pub fn solve_game(
             residual = br;
         }
     }
-    let finite = u.iter().all(|x| x[0].is_finite() && x[1].is_finite())
-        && preds
-            .iter()
-            .all(|p| p.s_m.is_finite() && p.speed_mps.is_finite());
-    if !finite {
+    if !all_finite(&u, &preds) {
         status = SolveStatus::Failed;
     }
     GameSolution {
@@ -293,4 +268,60 @@ pub fn solve_game(
         residual,
         stats,
     }
+}
+
+/// The players whose decision is optimised, in order of progress towards and through the
+/// conflict zone (vehicles that have left it first, then the nearest to it): a follower then
+/// answers its leader's current decision, so a queue settles in one sweep instead of one per
+/// vehicle.
+fn play_order(model: &CostModel, agents: &[Agent]) -> Vec<usize> {
+    let mut optimised: Vec<usize> = (0..agents.len())
+        .filter(|&i| agents[i].fixed.is_none())
+        .collect();
+    let x = model.intersection;
+    let to_cz = |i: usize| x.routes[agents[i].route].cz_entry_s_m - agents[i].s_m;
+    optimised.sort_by(|&a, &b| to_cz(a).total_cmp(&to_cz(b)).then(a.cmp(&b)));
+    optimised
+}
+
+/// Every agent's constraint violation at the decisions `u` and their predictions.
+fn violations_of(
+    model: &CostModel,
+    agents: &[Agent],
+    preds: &[Pred],
+    u: &[[f64; 2]],
+) -> Vec<Violation> {
+    (0..agents.len())
+        .map(|i| current_violation(model, agents, preds, i, u[i]))
+        .collect()
+}
+
+/// The latest iterate replaces the best so far unless it is less safe (total violation) by
+/// more than the feasibility tolerance: later iterates are the better converged ones.
+fn keep_unless_less_safe(
+    best: &mut Option<Iterate>,
+    feasibility_tolerance: f64,
+    (u, preds, violations, residual): (&[[f64; 2]], &[Pred], &[Violation], f64),
+) {
+    let safety = violations.iter().map(Violation::safety).sum::<f64>();
+    if best
+        .as_ref()
+        .is_none_or(|b| safety <= b.0 + feasibility_tolerance)
+    {
+        *best = Some((
+            safety,
+            u.to_vec(),
+            preds.to_vec(),
+            violations.to_vec(),
+            residual,
+        ));
+    }
+}
+
+/// Whether every decision and prediction is a number (a failed solve otherwise).
+fn all_finite(u: &[[f64; 2]], preds: &[Pred]) -> bool {
+    u.iter().all(|x| x[0].is_finite() && x[1].is_finite())
+        && preds
+            .iter()
+            .all(|p| p.s_m.is_finite() && p.speed_mps.is_finite())
 }
