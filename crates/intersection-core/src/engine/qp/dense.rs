@@ -29,30 +29,10 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
     if qp.max_violation(&z) > 1e-9 * scale {
         return fail;
     }
-    let (mut working, mut w_len, mut in_w) = start_working_set(qp, &z, scale);
+    let mut w = WorkingSet::start(qp, &z, scale);
     let mut m = [[0.0; KKT + 1]; KKT];
     for it in 0..MAX_ITERATIONS {
-        // Gradient at z.
-        let mut grad = [0.0; MAX_VARS];
-        for i in 0..n {
-            grad[i] = qp.c[i] + (0..n).map(|j| qp.g[i][j] * z[j]).sum::<f64>();
-        }
-        // KKT system [G Aᵀ; A 0] [p; λ] = [−grad; 0].
-        let k = n + w_len;
-        // Only the k × (k + 1) corner is read, and every entry of it is written here, so the
-        // matrix is zeroed once per solve, not once per iteration.
-        for i in 0..n {
-            m[i][..n].copy_from_slice(&qp.g[i][..n]);
-            for (wi, &row) in working[..w_len].iter().enumerate() {
-                m[i][n + wi] = qp.a[row][i];
-                m[n + wi][i] = qp.a[row][i];
-            }
-            m[i][k] = -grad[i];
-        }
-        for wi in 0..w_len {
-            m[n + wi][n..=k].fill(0.0);
-        }
-        let Some(x) = solve_linear(&mut m, k) else {
+        let Some(x) = kkt_solve(qp, &z, &w, &mut m) else {
             return QpSolution {
                 iterations: it,
                 ..fail
@@ -63,17 +43,9 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
         let z_norm = 1.0 + z[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
         // With as many independent active rows as variables the step is zero by construction;
         // what the solve returns there is rounding.
-        if w_len == n || p_norm <= 1e-11 * z_norm {
-            // Stationary on the working set: check the multipliers' signs.
-            // Bland's rule against cycling on degenerate vertices: of the rows with a negative
-            // multiplier, drop the one with the smallest index.
-            let mut worst: Option<usize> = None;
-            for wi in 0..w_len {
-                if x[n + wi] < -1e-12 && worst.is_none_or(|w| working[wi] < working[w]) {
-                    worst = Some(wi);
-                }
-            }
-            match worst {
+        if w.len == n || p_norm <= 1e-11 * z_norm {
+            // Stationary on the working set: optimal unless a multiplier is negative.
+            match w.to_release(&x[n..]) {
                 None => {
                     return QpSolution {
                         status: QpStatus::Solved,
@@ -82,44 +54,22 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
                         used_reference: false,
                     }
                 }
-                Some(wi) => {
-                    in_w[working[wi]] = false;
-                    working.copy_within(wi + 1..w_len, wi);
-                    w_len -= 1;
-                }
+                Some(wi) => w.remove(wi),
             }
         } else {
-            let mut alpha = 1.0;
-            let mut blocking = None;
-            for row in 0..qp.m {
-                if in_w[row] {
-                    continue;
-                }
-                let ap: f64 = (0..n).map(|j| qp.a[row][j] * p[j]).sum();
-                if ap > 1e-14 {
-                    let az: f64 = (0..n).map(|j| qp.a[row][j] * z[j]).sum();
-                    let step = ((qp.b[row] - az) / ap).max(0.0);
-                    // Ties go to the smallest index (rows are visited in order).
-                    if step < alpha - 1e-15 {
-                        alpha = step;
-                        blocking = Some(row);
-                    }
-                }
-            }
+            let (alpha, blocking) = step_length(qp, &z, p, &w);
             for j in 0..n {
                 z[j] += alpha * p[j];
             }
             if let Some(row) = blocking {
-                if w_len == n {
+                if w.len == n {
                     // Cannot happen for independent rows; treat as numerical failure.
                     return QpSolution {
                         iterations: it + 1,
                         ..fail
                     };
                 }
-                working[w_len] = row;
-                w_len += 1;
-                in_w[row] = true;
+                w.add(row);
             }
         }
     }
@@ -131,38 +81,124 @@ pub fn solve(qp: &Qp, start: &[f64]) -> QpSolution {
     }
 }
 
-/// Starts the working set with the bounds on single variables that hold with equality at `z`,
-/// at most one per variable (so the rows are independent). Each of them would otherwise cost
-/// an iteration of zero length: with a slack at zero and its penalty in the gradient, the
-/// first step runs straight into that slack's bound. A working set of active, independent rows
-/// is a valid start for the method (Nocedal & Wright §16.5); the optimum does not depend on it.
-/// Returns the working rows, how many there are, and which rows are in.
-fn start_working_set(
+/// The step p and the working rows' multipliers λ at `z`: the KKT system
+/// [G Aᵀ; A 0] [p; λ] = [−∇f(z); 0] over the working set, solved in `m`. None if it is
+/// singular.
+fn kkt_solve(
     qp: &Qp,
     z: &[f64; MAX_VARS],
-    scale: f64,
-) -> ([usize; MAX_VARS], usize, [bool; MAX_ROWS]) {
-    let mut working = [0usize; MAX_VARS];
-    let mut w_len = 0usize;
-    let mut in_w = [false; MAX_ROWS];
+    w: &WorkingSet,
+    m: &mut [[f64; KKT + 1]; KKT],
+) -> Option<[f64; KKT]> {
     let n = qp.n;
-    let mut bounded = [false; MAX_VARS];
+    let mut grad = [0.0; MAX_VARS];
+    for i in 0..n {
+        grad[i] = qp.c[i] + (0..n).map(|j| qp.g[i][j] * z[j]).sum::<f64>();
+    }
+    let k = n + w.len;
+    // Only the k × (k + 1) corner is read, and every entry of it is written here, so the
+    // matrix is zeroed once per solve, not once per iteration.
+    for i in 0..n {
+        m[i][..n].copy_from_slice(&qp.g[i][..n]);
+        for (wi, &row) in w.rows[..w.len].iter().enumerate() {
+            m[i][n + wi] = qp.a[row][i];
+            m[n + wi][i] = qp.a[row][i];
+        }
+        m[i][k] = -grad[i];
+    }
+    for wi in 0..w.len {
+        m[n + wi][n..=k].fill(0.0);
+    }
+    solve_linear(m, k)
+}
+
+/// How far along `p` from `z` the iterate may go (at most 1) before a row outside the working
+/// set blocks it, and that row. Ties go to the smallest index (rows are visited in order).
+fn step_length(qp: &Qp, z: &[f64; MAX_VARS], p: &[f64], w: &WorkingSet) -> (f64, Option<usize>) {
+    let n = qp.n;
+    let mut alpha = 1.0;
+    let mut blocking = None;
     for row in 0..qp.m {
-        let a = &qp.a[row][..n];
-        let mut nonzero = a.iter().enumerate().filter(|(_, v)| **v != 0.0);
-        let (Some((var, _)), None) = (nonzero.next(), nonzero.next()) else {
-            continue;
-        };
-        let residual = a[var] * z[var] - qp.b[row];
-        if bounded[var] || residual.abs() > 1e-12 * scale {
+        if w.contains[row] {
             continue;
         }
-        bounded[var] = true;
-        working[w_len] = row;
-        w_len += 1;
-        in_w[row] = true;
+        let ap: f64 = (0..n).map(|j| qp.a[row][j] * p[j]).sum();
+        if ap > 1e-14 {
+            let az: f64 = (0..n).map(|j| qp.a[row][j] * z[j]).sum();
+            let step = ((qp.b[row] - az) / ap).max(0.0);
+            if step < alpha - 1e-15 {
+                alpha = step;
+                blocking = Some(row);
+            }
+        }
     }
-    (working, w_len, in_w)
+    (alpha, blocking)
+}
+
+/// The rows held with equality: at most one per variable, independent.
+struct WorkingSet {
+    rows: [usize; MAX_VARS],
+    len: usize,
+    /// Per row of the QP, whether it is in `rows`.
+    contains: [bool; MAX_ROWS],
+}
+
+impl WorkingSet {
+    /// Starts with the bounds on single variables that hold with equality at `z`, at most one
+    /// per variable (so the rows are independent). Each of them would otherwise cost an
+    /// iteration of zero length: with a slack at zero and its penalty in the gradient, the
+    /// first step runs straight into that slack's bound. A working set of active, independent
+    /// rows is a valid start for the method (Nocedal & Wright §16.5); the optimum does not
+    /// depend on it.
+    fn start(qp: &Qp, z: &[f64; MAX_VARS], scale: f64) -> Self {
+        let mut w = WorkingSet {
+            rows: [0usize; MAX_VARS],
+            len: 0,
+            contains: [false; MAX_ROWS],
+        };
+        let n = qp.n;
+        let mut bounded = [false; MAX_VARS];
+        for row in 0..qp.m {
+            let a = &qp.a[row][..n];
+            let mut nonzero = a.iter().enumerate().filter(|(_, v)| **v != 0.0);
+            let (Some((var, _)), None) = (nonzero.next(), nonzero.next()) else {
+                continue;
+            };
+            let residual = a[var] * z[var] - qp.b[row];
+            if bounded[var] || residual.abs() > 1e-12 * scale {
+                continue;
+            }
+            bounded[var] = true;
+            w.add(row);
+        }
+        w
+    }
+
+    fn add(&mut self, row: usize) {
+        self.rows[self.len] = row;
+        self.len += 1;
+        self.contains[row] = true;
+    }
+
+    /// Drops the `wi`-th working row.
+    fn remove(&mut self, wi: usize) {
+        self.contains[self.rows[wi]] = false;
+        self.rows.copy_within(wi + 1..self.len, wi);
+        self.len -= 1;
+    }
+
+    /// Of the working rows with a negative multiplier in `lambda`, the one to drop: the
+    /// smallest row index (Bland's rule, against cycling on degenerate vertices). None at
+    /// the optimum.
+    fn to_release(&self, lambda: &[f64]) -> Option<usize> {
+        let mut worst: Option<usize> = None;
+        for wi in 0..self.len {
+            if lambda[wi] < -1e-12 && worst.is_none_or(|w| self.rows[wi] < self.rows[w]) {
+                worst = Some(wi);
+            }
+        }
+        worst
+    }
 }
 
 /// Gaussian elimination with partial pivoting on the augmented `k × (k+1)` matrix `m`.
