@@ -279,7 +279,6 @@ pub fn find_conflicts(
         width_m: config.vehicle.width_m,
         rear_axle_m: config.vehicle.rear_axle_m,
     };
-    let (length, width) = (body.length_m, body.width_m);
     let margin = config.intersection.conflict_area_margin_m;
     let mut points = Vec::new();
     let mut shared = Vec::new();
@@ -298,36 +297,17 @@ pub fn find_conflicts(
                     from_m: from,
                     to_m: to,
                     offset_m: offset,
-                    separate_at_m: separation_after(pa, pb, to, width + margin),
+                    separate_at_m: separation_after(pa, pb, to, body.width_m + margin),
                 });
-                let s_b = from + offset;
                 // A shared lane that does not start at both routes' beginnings is a merge.
-                if a < b && (from > 1e-6 || s_b > 1e-6) {
-                    let area_a = (
-                        approach_start(pa, pb, from, width + margin) - length / 2.0,
-                        from + length / 2.0 + margin,
-                    );
-                    let area_b = (
-                        approach_start(pb, pa, s_b, width + margin) - length / 2.0,
-                        s_b + length / 2.0 + margin,
-                    );
-                    points.push(ConflictPoint {
-                        kind: ConflictKind::Confluence,
-                        route_a: a,
-                        route_b: b,
-                        point: pa.point_at(from),
-                        s_a_m: from,
-                        s_b_m: s_b,
-                        angle_rad: 0.0,
-                        area_a_m: area_a,
-                        area_b_m: area_b,
-                    });
+                if a < b && (from > 1e-6 || from + offset > 1e-6) {
+                    points.push(confluence((a, pa), (b, pb), from, offset, &body, margin));
                 }
             }
             if a < b {
                 let crossings = path_crossings(pa, pb);
                 if crossings.is_empty() && !shares_lane {
-                    if let Some(cp) = passing(
+                    points.extend(passing(
                         a,
                         b,
                         pa,
@@ -336,38 +316,80 @@ pub fn find_conflicts(
                         margin,
                         (routes[a].cz_entry_s_m, routes[a].cz_exit_s_m),
                         (routes[b].cz_entry_s_m, routes[b].cz_exit_s_m),
-                    ) {
-                        points.push(cp);
-                    }
+                    ));
                 }
-                for (s_a, s_b, p, angle) in crossings {
-                    let half = length / 2.0 + width / (2.0 * angle.sin().max(0.3)) + margin;
-                    // The formula assumes straight paths through the point; where a turn curves
-                    // along the other path the footprints overlap over a longer stretch, so the
-                    // area is widened to where nominal footprints actually can touch.
-                    let (oa, ob) = footprint_overlap(pa, s_a, pb, s_b, &body);
-                    points.push(ConflictPoint {
-                        kind: ConflictKind::Cross,
-                        route_a: a,
-                        route_b: b,
-                        point: p,
-                        s_a_m: s_a,
-                        s_b_m: s_b,
-                        angle_rad: angle,
-                        area_a_m: (
-                            (s_a - half).min(oa.0 - margin),
-                            (s_a + half).max(oa.1 + margin),
-                        ),
-                        area_b_m: (
-                            (s_b - half).min(ob.0 - margin),
-                            (s_b + half).max(ob.1 + margin),
-                        ),
-                    });
+                for crossing in crossings {
+                    points.push(cross((a, pa), (b, pb), crossing, &body, margin));
                 }
             }
         }
     }
     (points, shared)
+}
+
+/// The merge where route `b` joins route `a`'s lane at `from` on `a` (`from + offset` on `b`):
+/// each route's area runs from where the two footprints, one body width and the margin apart,
+/// begin to approach, to half a body and the margin past the merge.
+fn confluence(
+    (a, pa): (usize, &Path),
+    (b, pb): (usize, &Path),
+    from: f64,
+    offset: f64,
+    body: &Body,
+    margin: f64,
+) -> ConflictPoint {
+    let (length, width) = (body.length_m, body.width_m);
+    let s_b = from + offset;
+    ConflictPoint {
+        kind: ConflictKind::Confluence,
+        route_a: a,
+        route_b: b,
+        point: pa.point_at(from),
+        s_a_m: from,
+        s_b_m: s_b,
+        angle_rad: 0.0,
+        area_a_m: (
+            approach_start(pa, pb, from, width + margin) - length / 2.0,
+            from + length / 2.0 + margin,
+        ),
+        area_b_m: (
+            approach_start(pb, pa, s_b, width + margin) - length / 2.0,
+            s_b + length / 2.0 + margin,
+        ),
+    }
+}
+
+/// The crossing of routes `a` and `b` at `(s_a, s_b, point, angle)`: each area is half a body
+/// plus the width's extent across the other path at that angle, plus the margin, on either
+/// side. The formula assumes straight paths through the point; where a turn curves along the
+/// other path the footprints overlap over a longer stretch, so the area is widened to where
+/// nominal footprints actually can touch.
+fn cross(
+    (a, pa): (usize, &Path),
+    (b, pb): (usize, &Path),
+    (s_a, s_b, point, angle): (f64, f64, Vec2, f64),
+    body: &Body,
+    margin: f64,
+) -> ConflictPoint {
+    let half = body.length_m / 2.0 + body.width_m / (2.0 * angle.sin().max(0.3)) + margin;
+    let (oa, ob) = footprint_overlap(pa, s_a, pb, s_b, body);
+    ConflictPoint {
+        kind: ConflictKind::Cross,
+        route_a: a,
+        route_b: b,
+        point,
+        s_a_m: s_a,
+        s_b_m: s_b,
+        angle_rad: angle,
+        area_a_m: (
+            (s_a - half).min(oa.0 - margin),
+            (s_a + half).max(oa.1 + margin),
+        ),
+        area_b_m: (
+            (s_b - half).min(ob.0 - margin),
+            (s_b + half).max(ob.1 + margin),
+        ),
+    }
 }
 
 /// A nominal vehicle body: its footprint, and where its centre of gravity sits (for its yaw on
