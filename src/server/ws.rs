@@ -37,6 +37,7 @@ use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Extension;
 use serde_json::Value;
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::broadcast::error::RecvError;
@@ -318,92 +319,149 @@ async fn vehicle_loop(
     shared
         .metrics
         .gauge_add("rsu_ws_connections", "channel", "vehicle", 1.0);
-    let mut peer = Peer::new(socket, &shared);
-    let mut bound: Option<String> = None;
-    let mut rx: Option<DecisionRx> = None;
-    let mut errors = 0u32;
-    let max_errors = shared.config.server.max_consecutive_errors;
-    let ending: Ending = 'run: {
-        if let Err(g) = peer.send(welcome(&shared, "vehicle")).await {
-            count_gone(&shared, g);
-            break 'run None;
-        }
-        loop {
-            tokio::select! {
-                biased;
-                _ = shared.shutdown.cancelled() => break 'run SHUTTING_DOWN,
-                _ = tokio::time::sleep_until(peer.watch_deadline()) => {
-                    if let Some(ending) = keep_alive(&mut peer, &shared).await {
-                        break 'run ending;
-                    }
-                }
-                changed = next_decision(&mut rx) => {
-                    if changed.is_err() {
-                        // The vehicle was removed (operator or expiry).
-                        break 'run Some((CLOSE_VEHICLE_REMOVED, "vehicle removed"));
-                    }
-                    let text = rx
-                        .as_mut()
-                        .and_then(|rx| rx.borrow_and_update().as_deref().map(|d| d.to_json(now_ms())));
-                    if let Some(text) = text {
-                        if let Err(g) = peer.send(Message::Text(Utf8Bytes::from(text))).await {
-                            count_gone(&shared, g);
-                            break 'run None;
-                        }
-                        shared.metrics.count_labelled("rsu_decisions_sent_total", "transport", "ws");
-                    }
-                }
-                msg = peer.recv() => {
-                    let text = match msg {
-                        Some(Ok(Message::Text(t))) => t,
-                        Some(Ok(Message::Binary(_))) => {
-                            let r = Rejection::new(StatusCode::BAD_REQUEST, "unsupported_frame", "send JSON text frames, not binary");
-                            errors += 1;
-                            if let Err(g) = peer.send(error_message(&r, None)).await { count_gone(&shared, g); break 'run None; }
-                            if errors >= max_errors {
-                                break 'run Some((CLOSE_POLICY, "too many invalid messages"));
-                            }
-                            continue;
-                        }
-                        // The library answers the peer's close frame itself.
-                        Some(Ok(Message::Close(_))) | None => break 'run None,
-                        Some(Ok(_)) => continue, // ping/pong: answered by the library
-                        Some(Err(e)) => {
-                            debug!(error = %e, "vehicle socket read error");
-                            break 'run close_for(&shared, e);
-                        }
-                    };
-                    let who = Speaker { credential: &credential, holder: &holder, conn };
-                    match handle_text(&shared, &who, &text, &mut bound, &mut rx) {
-                        Ok(Step::Continue) => errors = 0,
-                        Ok(Step::Bye) => break 'run Some((CLOSE_NORMAL, "bye")),
-                        Err((r, seq)) => {
-                            errors += 1;
-                            if let Err(g) = peer.send(error_message(&r, seq)).await { count_gone(&shared, g); break 'run None; }
-                            if r.status == StatusCode::UNAUTHORIZED {
-                                break 'run Some((CLOSE_POLICY, "token expired"));
-                            }
-                            if errors >= max_errors {
-                                break 'run Some((CLOSE_POLICY, "too many invalid messages"));
-                            }
-                        }
-                    }
-                }
-            }
-        }
+    let mut v = VehicleSocket {
+        peer: Peer::new(socket, &shared),
+        shared: &shared,
+        who: Speaker {
+            credential: &credential,
+            holder: &holder,
+            conn,
+        },
+        bound: None,
+        rx: None,
+        errors: 0,
     };
+    let ending = v.run().await;
     if let Some((code, reason)) = ending {
-        peer.close(code, reason).await;
+        v.peer.close(code, reason).await;
     }
     if let Some(r) = shared.recorder() {
-        r.disconnect(conn, bound.as_deref(), now_ms());
+        r.disconnect(conn, v.bound.as_deref(), now_ms());
     }
-    if let Some(id) = bound {
+    if let Some(id) = v.bound.take() {
         shared.release_socket(&id, conn);
     }
     shared
         .metrics
         .gauge_add("rsu_ws_connections", "channel", "vehicle", -1.0);
+}
+
+/// One vehicle socket while it runs: the vehicle it is bound to, that vehicle's decisions,
+/// and how many invalid messages in a row it has sent. Each event either lets it go on
+/// (`Continue`) or ends it (`Break`, with or without a close frame).
+struct VehicleSocket<'a> {
+    peer: Peer,
+    shared: &'a Arc<Shared>,
+    who: Speaker<'a>,
+    bound: Option<String>,
+    rx: Option<DecisionRx>,
+    errors: u32,
+}
+
+impl VehicleSocket<'_> {
+    /// The welcome, then every event until the socket ends: shutdown, keep-alive, a new
+    /// decision for the bound vehicle, a message from the vehicle.
+    async fn run(&mut self) -> Ending {
+        if let ControlFlow::Break(ending) = self.send(welcome(self.shared, "vehicle")).await {
+            return ending;
+        }
+        loop {
+            let next = tokio::select! {
+                biased;
+                _ = self.shared.shutdown.cancelled() => ControlFlow::Break(SHUTTING_DOWN),
+                _ = tokio::time::sleep_until(self.peer.watch_deadline()) => {
+                    match keep_alive(&mut self.peer, self.shared).await {
+                        Some(ending) => ControlFlow::Break(ending),
+                        None => ControlFlow::Continue(()),
+                    }
+                }
+                changed = next_decision(&mut self.rx) => self.forward_decision(changed).await,
+                msg = self.peer.recv() => self.on_message(msg).await,
+            };
+            if let ControlFlow::Break(ending) = next {
+                return ending;
+            }
+        }
+    }
+
+    /// Sends `msg`; a peer that has gone ends the socket without a close frame.
+    async fn send(&mut self, msg: Message) -> ControlFlow<Ending> {
+        match self.peer.send(msg).await {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(g) => {
+                count_gone(self.shared, g);
+                ControlFlow::Break(None)
+            }
+        }
+    }
+
+    /// The bound vehicle's latest decision, sent on; a removed vehicle (operator or expiry)
+    /// ends the socket.
+    async fn forward_decision(&mut self, changed: Result<(), ()>) -> ControlFlow<Ending> {
+        if changed.is_err() {
+            return ControlFlow::Break(Some((CLOSE_VEHICLE_REMOVED, "vehicle removed")));
+        }
+        let text = self.rx.as_mut().and_then(|rx| {
+            rx.borrow_and_update()
+                .as_deref()
+                .map(|d| d.to_json(now_ms()))
+        });
+        if let Some(text) = text {
+            self.send(Message::Text(Utf8Bytes::from(text))).await?;
+            self.shared
+                .metrics
+                .count_labelled("rsu_decisions_sent_total", "transport", "ws");
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// A frame from the vehicle: a text message is handled, anything else refused or left
+    /// to the library.
+    async fn on_message(
+        &mut self,
+        msg: Option<Result<Message, axum::Error>>,
+    ) -> ControlFlow<Ending> {
+        let text = match msg {
+            Some(Ok(Message::Text(t))) => t,
+            Some(Ok(Message::Binary(_))) => {
+                let r = Rejection::new(
+                    StatusCode::BAD_REQUEST,
+                    "unsupported_frame",
+                    "send JSON text frames, not binary",
+                );
+                return self.refuse(&r, None).await;
+            }
+            // The library answers the peer's close frame itself.
+            Some(Ok(Message::Close(_))) | None => return ControlFlow::Break(None),
+            Some(Ok(_)) => return ControlFlow::Continue(()), // ping/pong: answered by the library
+            Some(Err(e)) => {
+                debug!(error = %e, "vehicle socket read error");
+                return ControlFlow::Break(close_for(self.shared, e));
+            }
+        };
+        match handle_text(self.shared, &self.who, &text, &mut self.bound, &mut self.rx) {
+            Ok(Step::Continue) => {
+                self.errors = 0;
+                ControlFlow::Continue(())
+            }
+            Ok(Step::Bye) => ControlFlow::Break(Some((CLOSE_NORMAL, "bye"))),
+            Err((r, seq)) => self.refuse(&r, seq).await,
+        }
+    }
+
+    /// Answers an invalid message with an `error` message. An expired token ends the socket,
+    /// and so does the `server.max_consecutive_errors`-th invalid message in a row.
+    async fn refuse(&mut self, r: &Rejection, seq: Option<u64>) -> ControlFlow<Ending> {
+        self.errors += 1;
+        self.send(error_message(r, seq)).await?;
+        if r.status == StatusCode::UNAUTHORIZED {
+            return ControlFlow::Break(Some((CLOSE_POLICY, "token expired")));
+        }
+        if self.errors >= self.shared.config.server.max_consecutive_errors {
+            return ControlFlow::Break(Some((CLOSE_POLICY, "too many invalid messages")));
+        }
+        ControlFlow::Continue(())
+    }
 }
 
 enum Step {

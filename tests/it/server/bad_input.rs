@@ -490,3 +490,42 @@ async fn oversized_ws_message_closes_with_1009() {
     assert_eq!(r.status, 200);
     s.stop().await;
 }
+
+/// A binary frame gets an `unsupported_frame` error; a valid message resets the count of
+/// invalid ones; the `server.max_consecutive_errors`-th invalid message in a row gets its
+/// error and then closes the socket with 1008. Another vehicle's socket stays open.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn consecutive_invalid_ws_messages_close_the_socket_with_1008() {
+    let s = TestServer::start("[server]\nmax_consecutive_errors = 3\n").await;
+    let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    let mut other = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    ws.recv().await;
+    other.recv().await;
+    let mut errors = Vec::new();
+    ws.send_binary(b"{\"type\":\"state\"}".to_vec()).await;
+    errors.push(ws.recv_type("error").await);
+    ws.send_text("not json".into()).await;
+    errors.push(ws.recv_type("error").await);
+    // A valid report: the count starts again.
+    let mut state = good("C3", 1);
+    state["type"] = json!("state");
+    ws.send(&state).await;
+    wait_report_seq(&mut ws, 1).await;
+    for _ in 0..3 {
+        ws.send_text("{\"type\":".into()).await;
+        errors.push(ws.recv_type("error").await);
+    }
+    assert_eq!(errors[0]["code"], "unsupported_frame", "{}", errors[0]);
+    assert!(
+        errors[1..].iter().all(|e| e["code"] == "malformed_json"),
+        "{errors:?}"
+    );
+    assert_eq!(errors.len(), 5);
+    assert_eq!(ws.closed().await, Some(1008));
+    // The other vehicle's socket is still served.
+    other
+        .send(&with(good("D4", 1), "type", json!("state")))
+        .await;
+    wait_report_seq(&mut other, 1).await;
+    s.stop().await;
+}

@@ -244,6 +244,13 @@ impl Ws {
             .expect("ws send");
     }
 
+    pub async fn send_binary(&mut self, b: Vec<u8>) {
+        self.stream
+            .send(Message::Binary(b.into()))
+            .await
+            .expect("ws send");
+    }
+
     pub async fn next(&mut self, timeout: Duration) -> Got {
         loop {
             match tokio::time::timeout(timeout, self.stream.next()).await {
