@@ -390,15 +390,20 @@ fn serialise(msg: &Msg, buf: &mut Vec<u8>) -> serde_json::Result<()> {
 fn write_loop(
     rx: mpsc::Receiver<Msg>,
     sink: Sink,
-    mut header: Header,
+    header: Header,
     stats: &Stats,
 ) -> Option<RecorderError> {
-    let mut segment: Option<Segment> = None;
-    let mut next_segment = 0u32;
-    let mut last_tick = 0u64;
+    let mut w = SegmentWriter {
+        sink,
+        header,
+        stats,
+        segment: None,
+        next_segment: 0,
+        last_tick: 0,
+        first_error: None,
+        failing: false,
+    };
     let mut buf = Vec::with_capacity(1 << 16);
-    let mut first_error: Option<RecorderError> = None;
-    let mut failing = false;
     while let Ok(msg) = rx.recv() {
         buf.clear();
         if let Err(e) = serialise(&msg, &mut buf) {
@@ -411,37 +416,37 @@ fn write_loop(
             Msg::Tick(t) => Some(t.tick),
             Msg::Event(_) => None,
         };
-        if let (Some(s), Sink::Dir { segment_bytes, .. }) = (&segment, &sink) {
-            if s.bytes + buf.len() as u64 > *segment_bytes && tick.is_some() {
-                segment = None; // closed (flushed on every tick already)
-            }
+        w.write(&buf, tick);
+    }
+    w.finish()
+}
+
+/// The writer thread's state: the open segment, the next one's number, and the first error
+/// (kept to report when the recorder closes). While `failing`, further errors are counted
+/// but not logged again.
+struct SegmentWriter<'a> {
+    sink: Sink,
+    header: Header,
+    stats: &'a Stats,
+    segment: Option<Segment>,
+    next_segment: u32,
+    last_tick: u64,
+    first_error: Option<RecorderError>,
+    failing: bool,
+}
+
+impl SegmentWriter<'_> {
+    /// Writes one serialised record (`tick` for a tick record, None for an event), flushing
+    /// after every tick; a record that cannot be written is counted as dropped.
+    fn write(&mut self, buf: &[u8], tick: Option<u64>) {
+        self.rotate_if_full(buf.len(), tick);
+        if !self.open_if_closed(tick) {
+            return;
         }
-        if segment.is_none() {
-            header.segment = next_segment;
-            header.first_tick = tick.unwrap_or(last_tick + 1);
-            match open_segment(&sink, &header, stats) {
-                Ok(s) => {
-                    next_segment += 1;
-                    if failing {
-                        info!(path = %s.path.display(), "recorder: writing again");
-                        failing = false;
-                    }
-                    segment = Some(s);
-                }
-                Err(e) => {
-                    if !failing {
-                        error!(error = %e, "recorder: cannot open a segment; records are dropped until one opens");
-                        failing = true;
-                    }
-                    stats.write_errors.fetch_add(1, Ordering::Relaxed);
-                    stats.dropped.fetch_add(1, Ordering::Relaxed);
-                    first_error.get_or_insert(e);
-                    continue;
-                }
-            }
-        }
-        let Some(s) = segment.as_mut() else { continue };
-        let written = s.out.write_all(&buf).and_then(|()| {
+        let Some(s) = self.segment.as_mut() else {
+            return;
+        };
+        let written = s.out.write_all(buf).and_then(|()| {
             if tick.is_some() {
                 s.out.flush()
             } else {
@@ -451,10 +456,12 @@ fn write_loop(
         match written {
             Ok(()) => {
                 s.bytes += buf.len() as u64;
-                stats.records.fetch_add(1, Ordering::Relaxed);
-                stats.bytes.fetch_add(buf.len() as u64, Ordering::Relaxed);
+                self.stats.records.fetch_add(1, Ordering::Relaxed);
+                self.stats
+                    .bytes
+                    .fetch_add(buf.len() as u64, Ordering::Relaxed);
                 if let Some(t) = tick {
-                    last_tick = t;
+                    self.last_tick = t;
                 }
             }
             Err(source) => {
@@ -462,26 +469,73 @@ fn write_loop(
                     path: s.path.clone(),
                     source,
                 };
-                if !failing {
-                    error!(error = %e, "recorder: write failed; starting a new segment");
-                    failing = true;
-                }
-                stats.write_errors.fetch_add(1, Ordering::Relaxed);
-                stats.dropped.fetch_add(1, Ordering::Relaxed);
-                first_error.get_or_insert(e);
-                segment = None;
+                self.segment = None;
+                self.fail(e, "recorder: write failed; starting a new segment");
             }
         }
     }
-    if let Some(mut s) = segment {
-        if let Err(source) = s.out.flush() {
-            first_error.get_or_insert(RecorderError::Write {
-                path: s.path,
-                source,
-            });
+
+    /// A directory sink closes its segment (flushed on every tick already) before a tick
+    /// record that would take it past `segment_bytes`.
+    fn rotate_if_full(&mut self, len: usize, tick: Option<u64>) {
+        if let (Some(s), Sink::Dir { segment_bytes, .. }) = (&self.segment, &self.sink) {
+            if s.bytes + len as u64 > *segment_bytes && tick.is_some() {
+                self.segment = None;
+            }
         }
     }
-    first_error
+
+    /// Opens the next segment if none is open; false (the record dropped) if it cannot.
+    fn open_if_closed(&mut self, tick: Option<u64>) -> bool {
+        if self.segment.is_some() {
+            return true;
+        }
+        self.header.segment = self.next_segment;
+        self.header.first_tick = tick.unwrap_or(self.last_tick + 1);
+        match open_segment(&self.sink, &self.header, self.stats) {
+            Ok(s) => {
+                self.next_segment += 1;
+                if self.failing {
+                    info!(path = %s.path.display(), "recorder: writing again");
+                    self.failing = false;
+                }
+                self.segment = Some(s);
+                true
+            }
+            Err(e) => {
+                self.fail(
+                    e,
+                    "recorder: cannot open a segment; records are dropped until one opens",
+                );
+                false
+            }
+        }
+    }
+
+    /// Counts a failed write (the record dropped), logs the first of a run of them and keeps
+    /// the first error of all.
+    fn fail(&mut self, e: RecorderError, what: &str) {
+        if !self.failing {
+            error!(error = %e, "{what}");
+            self.failing = true;
+        }
+        self.stats.write_errors.fetch_add(1, Ordering::Relaxed);
+        self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        self.first_error.get_or_insert(e);
+    }
+
+    /// Flushes the open segment; the first error of the whole run, if any.
+    fn finish(mut self) -> Option<RecorderError> {
+        if let Some(mut s) = self.segment.take() {
+            if let Err(source) = s.out.flush() {
+                self.first_error.get_or_insert(RecorderError::Write {
+                    path: s.path,
+                    source,
+                });
+            }
+        }
+        self.first_error
+    }
 }
 
 fn open_segment(sink: &Sink, header: &Header, stats: &Stats) -> Result<Segment, RecorderError> {

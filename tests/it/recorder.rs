@@ -366,3 +366,81 @@ async fn sigkill_under_load_loses_at_most_the_last_tick() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["ticks_verified"], recorded.len() as u64);
 }
+
+/// Rotation: a directory recorder closes a segment before the tick that would take it past
+/// `recorder.segment_bytes`, starts the next with a header naming its first tick, and keeps
+/// only the newest `recorder.keep_segments` files. Every tick the kept files hold follows the
+/// one before it, and the counts add up.
+#[test]
+fn a_recording_rotates_its_segments_and_keeps_the_newest() {
+    use intersection_manager::config::GameMode;
+    use intersection_manager::engine::Snapshot;
+    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    let dir = TempDir::new("rotate");
+    let mut config = intersection_manager::config::Config::default();
+    config.recorder.dir = dir.0.display().to_string();
+    config.recorder.segment_bytes = 65_536;
+    config.recorder.keep_segments = 3;
+    config.recorder.queue_records = 100_000;
+    let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
+    let n_ticks = 3_000u64;
+    for tick in 1..=n_ticks {
+        let queued = rec.tick(TickEntry {
+            tick,
+            at_ms: tick * 100,
+            mode_request: None,
+            mode: GameMode::Fuzzy,
+            solve_ms: 0.1,
+            engine_reset: false,
+            snapshot: Snapshot {
+                tick,
+                vehicles: Vec::new(),
+            },
+            result: Err("refused for the test".into()),
+        });
+        assert!(queued, "tick {tick} dropped");
+        if tick % 10 == 0 {
+            rec.connect(tick, tick * 100);
+        }
+    }
+    let stats = rec.finish().expect("no write error");
+    assert_eq!(stats.dropped, 0);
+    assert_eq!(stats.write_errors, 0);
+    assert_eq!(stats.records, n_ticks + n_ticks / 10, "ticks and events");
+    assert!(stats.segments >= 5, "{} segments", stats.segments);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir.0)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 3, "kept segments: {files:?}");
+    let mut last: Option<u64> = None;
+    let mut checked = 0;
+    for f in &files {
+        let size = std::fs::metadata(f).unwrap().len();
+        let mut r = SegmentReader::open(f).unwrap();
+        let first_tick = r.header.first_tick;
+        let mut first = None;
+        while let Some(l) = r.next_line().unwrap() {
+            if let Line::Tick(t) = l {
+                first.get_or_insert(t.tick);
+                if let Some(prev) = last {
+                    assert_eq!(t.tick, prev + 1, "{}", f.display());
+                }
+                last = Some(t.tick);
+                checked += 1;
+            }
+        }
+        assert_eq!(
+            first,
+            Some(first_tick),
+            "{}: header's first tick",
+            f.display()
+        );
+        // At most one tick record and the events after it beyond the limit.
+        assert!(size <= 65_536 + 4_096, "{}: {size} bytes", f.display());
+        assert_eq!(r.truncated_bytes, None);
+    }
+    assert_eq!(last, Some(n_ticks));
+    assert!(checked > 100 && checked < n_ticks, "{checked} ticks kept");
+}
