@@ -425,8 +425,9 @@ fn line_search(
 /// number is at most 10⁶. Shifting the whole spectrum instead handed a negative curvature in
 /// one direction (a cost kink in acceleration, up to −10⁹) to the other one as well (MODEL.md
 /// §6.4). The floor still grows with |λ|: beside a kink of −10⁹ a steering curvature below
-/// 10³ is raised to 10³ (see the tests; a floor from the positive eigenvalue alone would
-/// avoid that, and is left to be measured).
+/// 10³ is raised to 10³ (see the tests). A floor from the positive eigenvalue alone avoids
+/// that, but it changed nothing measurable on the dense bench and was not kept
+/// (docs/PERFORMANCE.md, "An ill-conditioned Hessian").
 fn regularise(h: &mut [f64; 3]) {
     let tr = h[0] + h[2];
     let det_term = ((h[0] - h[2]).powi(2) + 4.0 * h[1] * h[1]).sqrt();
