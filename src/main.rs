@@ -435,7 +435,11 @@ fn load_config(path: &Option<PathBuf>) -> Result<Config> {
 
 fn main() {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Serve { .. }) {
+    let opens_sockets = matches!(
+        cli.command,
+        Command::Serve { .. } | Command::Load(_) | Command::Healthcheck { .. }
+    );
+    if !opens_sockets {
         quit_when_the_reader_goes();
     }
     if let Err(e) = run(cli) {
@@ -446,8 +450,9 @@ fn main() {
 
 /// A command whose output is piped into a reader that stops early (`rsu check-config | head`)
 /// ends quietly, as other command-line tools do. Rust ignores SIGPIPE, so `println!` would
-/// panic on the closed pipe instead. Not for `serve`: the daemon's sockets and logs keep
-/// their errors as errors.
+/// panic on the closed pipe instead. Not for the commands that open sockets (`serve`, `load`,
+/// `healthcheck`): a vectored write (`writev`) to a socket the peer has reset raises SIGPIPE
+/// too, and there it must stay an error the command handles, not the end of the process.
 fn quit_when_the_reader_goes() {
     #[cfg(unix)]
     // SAFETY: called first in `main`, before any thread is started; SIG_DFL is a valid
