@@ -440,10 +440,7 @@ impl SegmentWriter<'_> {
     /// after every tick; a record that cannot be written is counted as dropped.
     fn write(&mut self, buf: &[u8], tick: Option<u64>) {
         self.rotate_if_full(buf.len(), tick);
-        if !self.open_if_closed(tick) {
-            return;
-        }
-        let Some(s) = self.segment.as_mut() else {
+        let Some(s) = self.open_if_closed(tick) else {
             return;
         };
         let written = s.out.write_all(buf).and_then(|()| {
@@ -485,10 +482,11 @@ impl SegmentWriter<'_> {
         }
     }
 
-    /// Opens the next segment if none is open; false (the record dropped) if it cannot.
-    fn open_if_closed(&mut self, tick: Option<u64>) -> bool {
+    /// The open segment, opening the next one if none is; None (the record dropped) if it
+    /// cannot.
+    fn open_if_closed(&mut self, tick: Option<u64>) -> Option<&mut Segment> {
         if self.segment.is_some() {
-            return true;
+            return self.segment.as_mut();
         }
         self.header.segment = self.next_segment;
         self.header.first_tick = tick.unwrap_or(self.last_tick + 1);
@@ -500,14 +498,14 @@ impl SegmentWriter<'_> {
                     self.failing = false;
                 }
                 self.segment = Some(s);
-                true
+                self.segment.as_mut()
             }
             Err(e) => {
                 self.fail(
                     e,
                     "recorder: cannot open a segment; records are dropped until one opens",
                 );
-                false
+                None
             }
         }
     }

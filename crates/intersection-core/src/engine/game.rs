@@ -200,7 +200,8 @@ pub fn solve_game(
         .map(|i| agents[i].fixed.unwrap_or(start[i]))
         .collect();
     let mut preds: Vec<Pred> = (0..n).map(|i| model.predict(&agents[i], u[i])).collect();
-    let mut violations = violations_of(model, agents, &preds, &u);
+    let mut violations = vec![Violation::default(); n];
+    refresh_violations(model, agents, &preds, &u, &mut violations);
     let mut stats = SolveStats::default();
     let optimised = play_order(model, agents);
     if optimised.is_empty() {
@@ -238,7 +239,7 @@ pub fn solve_game(
             status = SolveStatus::BudgetExhausted;
             break;
         }
-        violations = violations_of(model, agents, &preds, &u);
+        refresh_violations(model, agents, &preds, &u, &mut violations);
         keep_unless_less_safe(
             &mut best,
             g.feasibility_tolerance,
@@ -284,16 +285,18 @@ fn play_order(model: &CostModel, agents: &[Agent]) -> Vec<usize> {
     optimised
 }
 
-/// Every agent's constraint violation at the decisions `u` and their predictions.
-fn violations_of(
+/// Every agent's constraint violation at the decisions `u` and their predictions, written
+/// into `out` (once per sweep, so in place).
+fn refresh_violations(
     model: &CostModel,
     agents: &[Agent],
     preds: &[Pred],
     u: &[[f64; 2]],
-) -> Vec<Violation> {
-    (0..agents.len())
-        .map(|i| current_violation(model, agents, preds, i, u[i]))
-        .collect()
+    out: &mut [Violation],
+) {
+    for (i, v) in out.iter_mut().enumerate() {
+        *v = current_violation(model, agents, preds, i, u[i]);
+    }
 }
 
 /// The latest iterate replaces the best so far unless it is less safe (total violation) by

@@ -123,11 +123,12 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
             "decision zone radius {zone} m does not reach beyond the conflict zone's corners"
         )));
     }
+    let r_min = min_turn_radius_m(config);
     let mut routes = Vec::new();
     for arm in 1..=4u8 {
         for lane in 0..ic.lanes_per_arm {
             for &movement in &ic.movements[lane as usize] {
-                routes.push(build_route(config, arm, lane, movement)?);
+                routes.push(build_route(config, (half, r_min), arm, lane, movement)?);
             }
         }
     }
@@ -135,15 +136,16 @@ pub fn build_routes(config: &Config) -> Result<Vec<Route>, ConfigError> {
 }
 
 /// The route from `lane` of `arm` making `movement`: a line from the decision-zone edge, for a
-/// turn an arc and a second line, to the decision-zone edge on the exit arm.
+/// turn an arc and a second line, to the decision-zone edge on the exit arm. `half` is the
+/// conflict zone's half width, `r_min` the smallest radius the steering limits allow.
 fn build_route(
     config: &Config,
+    (half, r_min): (f64, f64),
     arm: u8,
     lane: u32,
     movement: Movement,
 ) -> Result<Route, ConfigError> {
     let ic = &config.intersection;
-    let half = f64::from(ic.lanes_per_arm) * ic.lane_width_m;
     let exit = exit_arm(arm, movement);
     let name = format!(
         "M{arm}-{}-{}",
@@ -159,7 +161,7 @@ fn build_route(
         };
         (vec![straight], None)
     } else {
-        let radius = turn_radius(config, &lines, half);
+        let radius = turn_radius(config, &lines, half, r_min);
         let segments =
             turn_segments(&lines, radius, movement == Movement::Left).ok_or_else(|| {
                 ConfigError::Geometry(format!(
@@ -169,7 +171,6 @@ fn build_route(
             })?;
         (segments, Some(radius))
     };
-    let r_min = min_turn_radius_m(config);
     if let Some(r) = turn_radius_m.filter(|&r| r < r_min - 1e-9) {
         return Err(ConfigError::Geometry(format!(
             "route {name}: radius {r:.2} m is below the smallest radius \
@@ -238,9 +239,8 @@ impl Centrelines {
 /// right angle the tangent length equals the radius; the incoming line enters the CZ square at
 /// t = −half), unless the steering limits cannot follow it; then the smallest they can, plus
 /// `intersection.turn_radius_margin_m`.
-fn turn_radius(config: &Config, lines: &Centrelines, half: f64) -> f64 {
+fn turn_radius(config: &Config, lines: &Centrelines, half: f64, r_min: f64) -> f64 {
     let natural = lines.t_corner() + half;
-    let r_min = min_turn_radius_m(config);
     if natural >= r_min {
         natural
     } else {

@@ -135,7 +135,7 @@ fn step_length(qp: &Qp, z: &[f64; MAX_VARS], p: &[f64], w: &WorkingSet) -> (f64,
     (alpha, blocking)
 }
 
-/// The rows held with equality: at most one per variable, independent.
+/// The rows held with equality, linearly independent, so at most one per variable in number.
 struct WorkingSet {
     rows: [usize; MAX_VARS],
     len: usize,
