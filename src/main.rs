@@ -121,6 +121,9 @@ struct CampaignArgs {
     /// Seeds per demand.
     #[arg(long, default_value_t = 100)]
     seeds: u64,
+    /// The first seed: the runs use seeds N, N+1, … (extend an earlier campaign on new seeds).
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
     #[arg(long, default_value_t = 60.0)]
     duration_s: f64,
     /// Also run every seed over a lossy, late, noisy link.
@@ -151,6 +154,9 @@ struct CompareArgs {
     /// Seeds per mode and demand.
     #[arg(long, default_value_t = 10)]
     seeds: u64,
+    /// The first seed: the runs use seeds N, N+1, … (extend an earlier comparison on new seeds).
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
     /// Simulated time of each run, warm-up included.
     #[arg(long, default_value_t = 900.0)]
     duration_s: f64,
@@ -170,7 +176,7 @@ struct CompareArgs {
     config: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "table")]
     format: Format,
-    /// Write compare.json, delay.svg and throughput.svg here.
+    /// Write compare.json, runs.csv, delay.svg and throughput.svg here.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -524,6 +530,7 @@ fn run_campaign(args: CampaignArgs) -> Result<()> {
         scenario,
         demands_vph,
         seeds,
+        first_seed,
         duration_s,
         lossy,
         mode,
@@ -542,6 +549,7 @@ fn run_campaign(args: CampaignArgs) -> Result<()> {
         scenario,
         demands_vph,
         seeds,
+        first_seed,
         duration_s,
         lossy,
         threads: threads_or_cores(threads),
@@ -565,6 +573,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         modes,
         demands_vph,
         seeds,
+        first_seed,
         duration_s,
         lossy,
         reference,
@@ -588,6 +597,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         modes,
         demands_vph,
         seeds,
+        first_seed,
         duration_s,
         lossy,
         threads: threads_or_cores(threads),

@@ -18,7 +18,9 @@ use std::collections::BTreeSet;
 pub struct CampaignSpec {
     pub scenario: String,
     pub demands_vph: Vec<f64>,
+    /// Seeds per demand: `first_seed`, `first_seed + 1`, … (`rsu campaign --first-seed`).
     pub seeds: u64,
+    pub first_seed: u64,
     pub duration_s: f64,
     /// Run every (demand, seed) once on perfect links and once on lossy ones.
     pub lossy: bool,
@@ -153,7 +155,7 @@ pub fn campaign(
     let x = Intersection::from_config(config)?;
     let mut jobs: Vec<Job> = Vec::new();
     for &d in &spec.demands_vph {
-        for seed in 0..spec.seeds {
+        for seed in spec.first_seed..spec.first_seed.saturating_add(spec.seeds) {
             jobs.push((d, seed, false));
             if spec.lossy {
                 jobs.push((d, seed, true));
@@ -316,6 +318,7 @@ mod tests {
             scenario: "random".into(),
             demands_vph: vec![300.0],
             seeds: 2,
+            first_seed: 0,
             duration_s: 15.0,
             lossy: true,
             threads: 1,
@@ -348,5 +351,14 @@ mod tests {
             .filter_map(|p| p.pet_s)
             .reduce(f64::min);
         assert_eq!(lowest, Some(pet.value));
+        // A campaign of that seed alone (`first_seed`) names the same run.
+        let alone = CampaignSpec {
+            seeds: 1,
+            first_seed: pet.seed,
+            ..spec.clone()
+        };
+        let sum = campaign(&cfg, &alone, &|_, _| {}).unwrap();
+        assert_eq!(sum.runs, 2);
+        assert_eq!(sum.worst.lowest_pet, Some(pet));
     }
 }

@@ -28,7 +28,10 @@ pub struct CompareSpec {
     pub scenario: String,
     pub modes: Vec<GameMode>,
     pub demands_vph: Vec<f64>,
+    /// Seeds per mode and demand: `first_seed`, `first_seed + 1`, … (`rsu compare
+    /// --first-seed`), so a longer comparison can extend a shorter one on new seeds.
     pub seeds: u64,
+    pub first_seed: u64,
     pub duration_s: f64,
     /// Every run over the lossy, late, noisy link (`SimOptions::with_lossy_link`).
     pub lossy: bool,
@@ -126,13 +129,38 @@ pub struct PairedRow {
     pub throughput_diff_se_vph: Option<f64>,
 }
 
-/// The comparison: one row per (mode, demand), modes in the order asked, and each mode paired
-/// with the reference mode at each demand (none when only one mode is compared).
+/// One run of the comparison: what its row averages, seed by seed. Two comparisons of
+/// different builds on the same seeds can be paired from these (docs/OUTPUTS.md).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeedRun {
+    pub mode: GameMode,
+    pub demand_vph: f64,
+    pub seed: u64,
+    pub throughput_vph: f64,
+    /// The run's mean delay of the vehicles that arrived after the warm-up and left; none if
+    /// nobody did.
+    pub delay_mean_s: Option<f64>,
+    /// The same for the aggressive vehicles (κ > `AGGRESSIVE_KAPPA`).
+    pub aggressive_delay_mean_s: Option<f64>,
+    /// Vehicles of the run (every vehicle, warm-up included, as the per-vehicle rates count).
+    pub vehicles: usize,
+    pub emergency_stops: u32,
+    pub hard_brakes: u32,
+    pub collisions: u32,
+    pub gridlocks: u32,
+    pub min_ttc_s: Option<f64>,
+    pub min_pet_s: Option<f64>,
+}
+
+/// The comparison: one row per (mode, demand), modes in the order asked, each mode paired with
+/// the reference mode at each demand (none when only one mode is compared), and every run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CompareSummary {
     pub results: Vec<CompareRow>,
     pub reference: Option<GameMode>,
     pub paired: Vec<PairedRow>,
+    /// Every run that finished, in job order (mode, then demand, then seed).
+    pub runs: Vec<SeedRun>,
 }
 
 impl CompareSummary {
@@ -187,7 +215,8 @@ pub fn compare(
     let mut jobs: Vec<(GameMode, f64, u64)> = Vec::new();
     for &mode in &spec.modes {
         for &d in &spec.demands_vph {
-            jobs.extend((0..spec.seeds).map(|seed| (mode, d, seed)));
+            let seeds = spec.first_seed..spec.first_seed.saturating_add(spec.seeds);
+            jobs.extend(seeds.map(|seed| (mode, d, seed)));
         }
     }
     let work = |&(mode, demand, seed): &(GameMode, f64, u64)| {
@@ -262,11 +291,37 @@ pub fn compare(
             }
         }
     }
+    let runs = jobs
+        .iter()
+        .zip(&digests)
+        .filter_map(|(&job, g)| g.as_ref().map(|g| seed_run(job, g)))
+        .collect();
     Ok(CompareSummary {
         results,
         reference,
         paired,
+        runs,
     })
+}
+
+/// One run's own figures.
+fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedRun {
+    let a = &g.aggressive_delays_s;
+    SeedRun {
+        mode,
+        demand_vph,
+        seed,
+        throughput_vph: g.throughput_vph,
+        delay_mean_s: g.delay_mean_s,
+        aggressive_delay_mean_s: (!a.is_empty()).then(|| a.iter().sum::<f64>() / a.len() as f64),
+        vehicles: g.vehicles,
+        emergency_stops: g.emergencies,
+        hard_brakes: g.hard_brakes,
+        collisions: g.collisions,
+        gridlocks: g.gridlocks,
+        min_ttc_s: g.min_ttc_s,
+        min_pet_s: g.min_pet_s,
+    }
 }
 
 /// `mode`'s runs against the reference's on the same seeds.
@@ -392,15 +447,22 @@ pub enum CompareOutputError {
     Io(#[from] std::io::Error),
     #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("CSV: {0}")]
+    Csv(#[from] csv::Error),
     #[error("plot {file}: {message}")]
     Plot { file: String, message: String },
 }
 
-/// Writes `compare.json`, `delay.svg` (mean delay against demand) and `throughput.svg`
-/// (throughput against demand), one line per mode.
+/// Writes `compare.json`, `runs.csv` (one line per run), `delay.svg` (mean delay against
+/// demand) and `throughput.svg` (throughput against demand), one line per mode.
 pub fn write_outputs(dir: &Path, s: &CompareSummary) -> Result<(), CompareOutputError> {
     std::fs::create_dir_all(dir)?;
     std::fs::write(dir.join("compare.json"), serde_json::to_string_pretty(s)?)?;
+    let mut csv = csv::Writer::from_path(dir.join("runs.csv"))?;
+    for run in &s.runs {
+        csv.serialize(run)?;
+    }
+    csv.flush()?;
     let plot = |file: &str, title: &str, ylabel: &str, f: fn(&CompareRow) -> f64| {
         let path = dir.join(file);
         plot_against_demand(&path, s, title, ylabel, f).map_err(|message| {
@@ -564,6 +626,7 @@ mod tests {
             modes,
             demands_vph: vec![150.0],
             seeds: 1,
+            first_seed: 0,
             duration_s: 10.0,
             lossy: false,
             threads: 1,

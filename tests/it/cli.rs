@@ -178,6 +178,78 @@ fn compare_refuses_a_reference_it_does_not_compare() {
     assert!(err.contains("--reference signal"), "{err}");
 }
 
+/// `rsu compare` with `args` (30 s runs, warm-up 10 s, at 300 veh/h per lane) as JSON.
+fn compare_json(args: &[&str]) -> serde_json::Value {
+    let mut all = vec![
+        "compare",
+        "--demands-vph",
+        "300",
+        "--duration-s",
+        "30",
+        "--warmup-s",
+        "10",
+        "--format",
+        "json",
+    ];
+    all.extend_from_slice(args);
+    let (code, out, err) = rsu(&all);
+    assert_eq!(code, 0, "{err}");
+    serde_json::from_str(&out).expect("stdout is JSON only")
+}
+
+#[test]
+fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
+    let dir = std::env::temp_dir().join(format!("rsu-it-compare-runs-{}", std::process::id()));
+    let two = compare_json(&[
+        "--modes",
+        "noncooperative,grand",
+        "--seeds",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let runs = two["runs"].as_array().unwrap();
+    let keys: Vec<(&str, u64)> = runs
+        .iter()
+        .map(|r| (r["mode"].as_str().unwrap(), r["seed"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(
+        keys,
+        [
+            ("noncooperative", 0),
+            ("noncooperative", 1),
+            ("grand", 0),
+            ("grand", 1)
+        ]
+    );
+    // Each row is the mean of its runs.
+    let mut checked = 0;
+    for row in two["results"].as_array().unwrap() {
+        let mine: Vec<&serde_json::Value> =
+            runs.iter().filter(|r| r["mode"] == row["mode"]).collect();
+        let mean = |f: &dyn Fn(&serde_json::Value) -> f64| {
+            mine.iter().map(|r| f(r)).sum::<f64>() / mine.len() as f64
+        };
+        let throughput = mean(&|r| r["throughput_vph"].as_f64().unwrap());
+        let delay = mean(&|r| r["delay_mean_s"].as_f64().expect("vehicles left"));
+        assert!((throughput - row["throughput_vph"].as_f64().unwrap()).abs() < 1e-9);
+        assert!((delay - row["delay_s"]["mean"].as_f64().unwrap()).abs() < 1e-9);
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    // The CSV has the same runs, one line each, under a header.
+    let csv = std::fs::read_to_string(dir.join("runs.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("mode,demand_vph,seed,throughput_vph,delay_mean_s"));
+    assert_eq!(lines.len(), 1 + runs.len(), "{csv}");
+    assert!(lines[4].starts_with("grand,300.0,1,"), "{}", lines[4]);
+    // --first-seed 1 runs seed 1 alone, the same run as above.
+    let one = compare_json(&["--modes", "grand", "--seeds", "1", "--first-seed", "1"]);
+    let alone = &one["runs"].as_array().unwrap()[..];
+    assert_eq!(alone.len(), 1);
+    assert_eq!(alone[0], runs[3]);
+}
+
 #[test]
 fn compare_json_has_every_field_for_every_mode() {
     let dir = std::env::temp_dir().join(format!("rsu-it-compare-{}", std::process::id()));
