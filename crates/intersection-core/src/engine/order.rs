@@ -22,8 +22,9 @@
 //!   So p ≡ 0 keeps the claim order and p ≡ 1 is the grand coalition's.
 //!
 //! The order is total (a list), lane order is never changed, committed vehicles come first, and
-//! no vehicle has more than `safety.max_overtaken` vehicles that requested after it planned
-//! before it, so nobody starves.
+//! no vehicle is passed more than `safety.max_overtaken` times over its time in the zone (by
+//! vehicles that requested after it on a conflicting route, gone or planned before it), so
+//! nobody starves.
 
 use super::game::Budget;
 use super::schedule::Timing;
@@ -70,8 +71,17 @@ pub fn game_slots(
 ) -> (Proposal, bool) {
     let r = Rates::from_config(cx.config);
     let requests = update_requests(&cx, state);
+    let passed_by = state.passed_by(&cx);
     for round in 0.. {
-        let (order, cut) = choose_order(&cx, r, objective, &requests, participation, budget);
+        let (order, cut) = choose_order(
+            &cx,
+            r,
+            objective,
+            &requests,
+            &passed_by,
+            participation,
+            budget,
+        );
         if !cx.any_gives_way() {
             return (commands(&cx, order), cut);
         }
@@ -94,12 +104,14 @@ pub fn game_slots(
 const FIRM_UP_ROUNDS: usize = 2;
 
 /// The order the mode's objective prefers among the `requests`, bounded in how often one
-/// vehicle is passed; and whether the look-ahead was cut short.
+/// vehicle is passed (`passed_by`: per agent, how often it has been already); and whether the
+/// look-ahead was cut short.
 fn choose_order(
     cx: &Context,
     r: Rates,
     objective: OrderObjective,
     requests: &[usize],
+    passed_by: &[u32],
     participation: &[f64],
     budget: &mut dyn Budget,
 ) -> (Vec<usize>, bool) {
@@ -118,7 +130,7 @@ fn choose_order(
             )
         }
     };
-    bound_passing(cx, &mut order, requests);
+    bound_passing(cx, &mut order, requests, passed_by);
     (order, cut)
 }
 
@@ -358,23 +370,34 @@ fn lane_fifo(cx: &Context, order: &mut Vec<usize>) {
     }
 }
 
-/// Starvation bound: a vehicle with more than `safety.max_overtaken` vehicles ahead of it that
-/// requested after it moves forward until it has that many (never ahead of a committed
-/// vehicle; lane order is restored after).
-fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize]) {
+/// Starvation bound: a vehicle is passed by each vehicle that requested after it, on a route
+/// that conflicts with its own, and goes before it. One passed more than `safety.max_overtaken`
+/// times, counting those already gone (`passed_by`) and those planned before it now, moves
+/// forward until it is not, or until no such vehicle is planned before it (never ahead of a
+/// committed or firm vehicle; lane order is restored after).
+fn bound_passing(cx: &Context, order: &mut Vec<usize>, requests: &[usize], passed_by: &[u32]) {
     let limit = cx.config.safety.max_overtaken as usize;
-    bound_passing_in(order, requests, limit, |i| {
-        cx.approaching(i) && !cx.is_firm(i)
-    });
+    let route = |i: usize| cx.agents[i].route;
+    bound_passing_in(
+        order,
+        requests,
+        limit,
+        |i| passed_by[i] as usize,
+        |a, b| cx.x.routes_conflict(route(a), route(b)),
+        |i| cx.approaching(i) && !cx.is_firm(i),
+    );
     lane_fifo(cx, order);
 }
 
-/// [`bound_passing`] on plain indices: `requests` in request order; only `movable` vehicles are
-/// passed on the way forward.
+/// [`bound_passing`] on plain indices: `requests` in request order; `already(a)` is how often
+/// `a` has been passed by vehicles now gone, `passes(a, b)` whether `b`, requesting after `a`
+/// and going before it, passes it; only `movable` vehicles are passed on the way forward.
 fn bound_passing_in(
     order: &mut [usize],
     requests: &[usize],
     limit: usize,
+    already: impl Fn(usize) -> usize,
+    passes: impl Fn(usize, usize) -> bool,
     movable: impl Fn(usize) -> bool,
 ) {
     let size = order.iter().chain(requests).max().map_or(0, |m| m + 1);
@@ -386,11 +409,11 @@ fn bound_passing_in(
         let Some(mut at) = order.iter().position(|&i| i == a) else {
             continue;
         };
-        let later = |i: usize| requested[i] > rank;
-        let mut passed = order[..at].iter().filter(|&&i| later(i)).count();
-        while passed > limit && at > 0 && movable(order[at - 1]) {
-            if later(order[at - 1]) {
-                passed -= 1;
+        let passer = |i: usize| requested[i] > rank && passes(a, i);
+        let mut ahead = order[..at].iter().filter(|&&i| passer(i)).count();
+        while ahead > 0 && already(a) + ahead > limit && movable(order[at - 1]) {
+            if passer(order[at - 1]) {
+                ahead -= 1;
             }
             order.swap(at - 1, at);
             at -= 1;
@@ -416,7 +439,7 @@ mod tests {
         // Every rotation of the request order, the worst being "the first requester last".
         for k in 0..8 {
             let mut order: Vec<usize> = requests.iter().map(|&i| (i + k) % 8).collect();
-            bound_passing_in(&mut order, &requests, 3, |_| true);
+            bound_passing_in(&mut order, &requests, 3, |_| 0, |_, _| true, |_| true);
             let mut sorted = order.clone();
             sorted.sort_unstable();
             assert_eq!(sorted, requests, "a permutation");
@@ -428,7 +451,43 @@ mod tests {
         assert_eq!(checked, 64);
         // A vehicle that may not be passed (committed) stays ahead.
         let mut order = vec![7, 6, 5, 4, 0];
-        bound_passing_in(&mut order, &[0, 4, 5, 6, 7], 1, |i| i != 7);
+        bound_passing_in(
+            &mut order,
+            &[0, 4, 5, 6, 7],
+            1,
+            |_| 0,
+            |_, _| true,
+            |i| i != 7,
+        );
         assert_eq!(order[0], 7);
+    }
+
+    /// The passes of vehicles already gone count against the limit, and only vehicles on a
+    /// conflicting route pass.
+    #[test]
+    fn passes_already_made_count_and_only_conflicting_vehicles_pass() {
+        let requests: Vec<usize> = (0..6).collect();
+        // 0 planned last; 1, 3, 5 conflict with it, 2 and 4 do not.
+        let conflicts = |a: usize, b: usize| a != 0 || b % 2 == 1;
+        let mut checked = 0;
+        for (already, expected) in [
+            // Three planned before it: within a limit of 3 with nobody gone.
+            (0, vec![1, 2, 3, 4, 5, 0]),
+            // Once passed twice, it may be passed once more: it moves before 3 and 4.
+            (2, vec![1, 2, 0, 3, 4, 5]),
+            // Passed three times already: before every vehicle that conflicts with it.
+            (3, vec![0, 1, 2, 3, 4, 5]),
+            (40, vec![0, 1, 2, 3, 4, 5]),
+        ] {
+            let mut order = vec![1, 2, 3, 4, 5, 0];
+            let gone = |i: usize| if i == 0 { already } else { 0 };
+            bound_passing_in(&mut order, &requests, 3, gone, conflicts, |_| true);
+            assert_eq!(order, expected, "passed {already} times already");
+            let at = order.iter().position(|&i| i == 0).unwrap();
+            let passers = order[..at].iter().filter(|&&i| conflicts(0, i)).count();
+            assert!(already.min(4) + passers <= 3 || passers == 0);
+            checked += 1;
+        }
+        assert_eq!(checked, 4);
     }
 }

@@ -181,10 +181,55 @@ struct Slot {
     out_s: f64,
 }
 
-/// The request order of `fcfs`, the policy's only memory.
+/// The request order, the policies' only memory.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ScheduleState {
-    pub granted: Vec<String>,
+    pub granted: Vec<Request>,
+}
+
+/// One vehicle's place in the request order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Request {
+    pub id: String,
+    /// Its route (an index into `Intersection::routes`).
+    pub route: usize,
+    /// Vehicles that requested after it, on a route that conflicts with its own, and have
+    /// already left the zone before it: how often it has been passed so far (the order
+    /// planner's starvation bound counts them, docs/MODEL.md §8.8 item 5).
+    pub passed_by: u32,
+}
+
+impl ScheduleState {
+    /// Per agent of `cx`, [`Request::passed_by`] (0 for a vehicle that has not requested).
+    pub(super) fn passed_by(&self, cx: &Context) -> Vec<u32> {
+        let index: BTreeMap<&str, usize> =
+            cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+        let mut passed = vec![0; cx.agents.len()];
+        for r in &self.granted {
+            if let Some(&i) = index.get(r.id.as_str()) {
+                passed[i] = r.passed_by;
+            }
+        }
+        passed
+    }
+}
+
+/// Counts, for every request still present, the later requests on a conflicting route that
+/// are gone (their vehicles have left the zone before it), and drops the gone ones.
+fn count_departures(x: &Intersection, granted: &mut Vec<Request>, present: impl Fn(&str) -> bool) {
+    let mut gone: Vec<usize> = Vec::new();
+    for r in granted.iter_mut().rev() {
+        if present(&r.id) {
+            let passers = gone
+                .iter()
+                .filter(|&&g| x.routes_conflict(r.route, g))
+                .count();
+            r.passed_by = r.passed_by.saturating_add(passers as u32);
+        } else {
+            gone.push(r.route);
+        }
+    }
+    granted.retain(|r| present(&r.id));
 }
 
 /// What a policy proposes for a tick: one acceleration per agent and the priority order the
@@ -631,10 +676,11 @@ pub fn ungranted(cx: &Context, order: &[usize]) -> Vec<usize> {
 /// planned before the leader it stands behind would wait for ever.
 pub(super) fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<usize> {
     let index: BTreeMap<&str, usize> = cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+    count_departures(cx.x, &mut state.granted, |id| index.contains_key(id));
     let mut order: Vec<usize> = state
         .granted
         .iter()
-        .filter_map(|id| index.get(id.as_str()).copied())
+        .filter_map(|r| index.get(r.id.as_str()).copied())
         .collect();
     let mut granted: BTreeSet<usize> = order.iter().copied().collect();
     loop {
@@ -655,9 +701,13 @@ pub(super) fn update_requests(cx: &Context, state: &mut ScheduleState) -> Vec<us
                 .then(cx.ids[a].cmp(cx.ids[b]))
         });
         granted.extend(new.iter().copied());
+        state.granted.extend(new.iter().map(|&i| Request {
+            id: cx.ids[i].to_string(),
+            route: cx.agents[i].route,
+            passed_by: 0,
+        }));
         order.extend(new);
     }
-    state.granted = order.iter().map(|&i| cx.ids[i].to_string()).collect();
     order
 }
 
@@ -954,6 +1004,48 @@ mod tests {
         brake_mps2: 2.0,
         v_max_mps: 8.0,
     };
+
+    /// A request gone before an earlier one counts as passing it only where their routes
+    /// conflict; the counts add up over ticks; gone requests are dropped, the rest keep their
+    /// order.
+    #[test]
+    fn departures_count_as_passes_where_the_routes_conflict() {
+        let x = Intersection::from_config(&Config::default()).unwrap();
+        let route = |id: &str| x.route_index(id).unwrap();
+        let (left, straight, right, opposite_left) = (
+            route("M1-inside-left"),
+            route("M3-outside-straight"),
+            route("M1-outside-right"),
+            route("M3-inside-left"),
+        );
+        assert!(x.routes_conflict(left, straight) && x.routes_conflict(left, opposite_left));
+        assert!(!x.routes_conflict(left, right));
+        let request = |id: &str, route: usize| Request {
+            id: id.into(),
+            route,
+            passed_by: 0,
+        };
+        let mut granted = vec![
+            request("a", left),
+            request("b", straight),
+            request("c", right),
+            request("d", straight),
+            request("e", opposite_left),
+            request("f", straight),
+        ];
+        // b, c and d leave before a; e and f are still here.
+        count_departures(&x, &mut granted, |id| ["a", "e", "f"].contains(&id));
+        let kept = |g: &[Request]| -> Vec<(String, u32)> {
+            g.iter().map(|r| (r.id.clone(), r.passed_by)).collect()
+        };
+        let want = |v: &[(&str, u32)]| -> Vec<(String, u32)> {
+            v.iter().map(|(id, n)| (id.to_string(), *n)).collect()
+        };
+        assert_eq!(kept(&granted), want(&[("a", 2), ("e", 0), ("f", 0)]));
+        // Next tick e leaves: a is passed once more; f, requested after e, is not.
+        count_departures(&x, &mut granted, |id| id != "e");
+        assert_eq!(kept(&granted), want(&[("a", 3), ("f", 0)]));
+    }
 
     #[test]
     fn the_firm_gate_answers_as_the_rule_for_each_vehicle() {
