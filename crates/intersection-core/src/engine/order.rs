@@ -485,7 +485,7 @@ mod tests {
             assert_eq!(order, expected, "passed {already} times already");
             let at = order.iter().position(|&i| i == 0).unwrap();
             let passers = order[..at].iter().filter(|&&i| conflicts(0, i)).count();
-            assert!(already.min(4) + passers <= 3 || passers == 0);
+            assert!(already + passers <= 3 || passers == 0, "{order:?}");
             checked += 1;
         }
         assert_eq!(checked, 4);
