@@ -178,12 +178,10 @@ fn compare_refuses_a_reference_it_does_not_compare() {
     assert!(err.contains("--reference signal"), "{err}");
 }
 
-/// `rsu compare` with `args` (30 s runs, warm-up 10 s, at 300 veh/h per lane) as JSON.
+/// `rsu compare` with `args` (30 s runs, warm-up 10 s) as JSON.
 fn compare_json(args: &[&str]) -> serde_json::Value {
     let mut all = vec![
         "compare",
-        "--demands-vph",
-        "300",
         "--duration-s",
         "30",
         "--warmup-s",
@@ -201,6 +199,8 @@ fn compare_json(args: &[&str]) -> serde_json::Value {
 fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
     let dir = std::env::temp_dir().join(format!("rsu-it-compare-runs-{}", std::process::id()));
     let two = compare_json(&[
+        "--demands-vph",
+        "300",
         "--modes",
         "noncooperative,grand",
         "--seeds",
@@ -244,7 +244,16 @@ fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
     assert_eq!(lines.len(), 1 + runs.len(), "{csv}");
     assert!(lines[4].starts_with("grand,300.0,1,"), "{}", lines[4]);
     // --first-seed 1 runs seed 1 alone, the same run as above.
-    let one = compare_json(&["--modes", "grand", "--seeds", "1", "--first-seed", "1"]);
+    let one = compare_json(&[
+        "--demands-vph",
+        "300",
+        "--modes",
+        "grand",
+        "--seeds",
+        "1",
+        "--first-seed",
+        "1",
+    ]);
     let alone = &one["runs"].as_array().unwrap()[..];
     assert_eq!(alone.len(), 1);
     assert_eq!(alone[0], runs[3]);
@@ -253,23 +262,14 @@ fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
 #[test]
 fn compare_json_has_every_field_for_every_mode() {
     let dir = std::env::temp_dir().join(format!("rsu-it-compare-{}", std::process::id()));
-    let (code, out, err) = rsu(&[
-        "compare",
+    let v = compare_json(&[
         "--demands-vph",
         "150",
         "--seeds",
         "1",
-        "--duration-s",
-        "30",
-        "--warmup-s",
-        "10",
-        "--format",
-        "json",
         "--out",
         dir.to_str().unwrap(),
     ]);
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).expect("stdout is JSON only");
     let rows = v["results"].as_array().unwrap();
     let modes: Vec<&str> = rows.iter().map(|r| r["mode"].as_str().unwrap()).collect();
     assert_eq!(
@@ -315,6 +315,8 @@ fn compare_json_has_every_field_for_every_mode() {
         assert!(r["sim_speed_x"].as_f64().unwrap() > 0.0);
     }
     assert_eq!(checked, 5 * (fields.len() + 3));
+    // One run per mode on the one seed.
+    assert_eq!(v["runs"].as_array().unwrap().len(), 5);
     // Every other mode paired with noncooperative on the one seed.
     assert_eq!(v["reference"], "noncooperative");
     let paired = v["paired"].as_array().unwrap();
