@@ -71,7 +71,7 @@ pub fn game_slots(
 ) -> (Proposal, bool) {
     let r = Rates::from_config(cx.config);
     let requests = update_requests(&cx, state);
-    let passed_by = state.passed_by(&cx);
+    let passed_by = state.passed_by(&cx, &requests);
     for round in 0.. {
         let (order, cut) = choose_order(
             &cx,

@@ -200,15 +200,14 @@ pub struct Request {
 }
 
 impl ScheduleState {
-    /// Per agent of `cx`, [`Request::passed_by`] (0 for a vehicle that has not requested).
-    pub(super) fn passed_by(&self, cx: &Context) -> Vec<u32> {
-        let index: BTreeMap<&str, usize> =
-            cx.ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+    /// Per agent of `cx`, [`Request::passed_by`] (0 for a vehicle that has not requested);
+    /// `requests` is what [`update_requests`] returned this tick, which lists the agents of
+    /// `granted` in its order.
+    pub(super) fn passed_by(&self, cx: &Context, requests: &[usize]) -> Vec<u32> {
         let mut passed = vec![0; cx.agents.len()];
-        for r in &self.granted {
-            if let Some(&i) = index.get(r.id.as_str()) {
-                passed[i] = r.passed_by;
-            }
+        for (&i, r) in requests.iter().zip(&self.granted) {
+            debug_assert_eq!(cx.ids[i], r.id, "requests follow the grants");
+            passed[i] = r.passed_by;
         }
         passed
     }
