@@ -29,6 +29,11 @@ pub struct CampaignSpec {
     pub base: SimOptions,
 }
 
+/// The seeds `first`, `first + 1`, … of a run of `n` (`--first-seed`, `--seeds`).
+pub(crate) fn seed_range(first: u64, n: u64) -> std::ops::Range<u64> {
+    first..first.saturating_add(n)
+}
+
 /// The summary of a campaign.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CampaignSummary {
@@ -155,7 +160,7 @@ pub fn campaign(
     let x = Intersection::from_config(config)?;
     let mut jobs: Vec<Job> = Vec::new();
     for &d in &spec.demands_vph {
-        for seed in spec.first_seed..spec.first_seed.saturating_add(spec.seeds) {
+        for seed in seed_range(spec.first_seed, spec.seeds) {
             jobs.push((d, seed, false));
             if spec.lossy {
                 jobs.push((d, seed, true));

@@ -11,7 +11,7 @@
 //! in every mode) drops out of that error: in random traffic it is about half of the two rows'
 //! standard errors combined (docs/RESULTS.md, "Mode against mode, seed by seed").
 
-use super::campaign::run_job;
+use super::campaign::{run_job, seed_range};
 use super::measures::level_of_service;
 use super::pool::run_jobs;
 use super::SimOptions;
@@ -215,8 +215,7 @@ pub fn compare(
     let mut jobs: Vec<(GameMode, f64, u64)> = Vec::new();
     for &mode in &spec.modes {
         for &d in &spec.demands_vph {
-            let seeds = spec.first_seed..spec.first_seed.saturating_add(spec.seeds);
-            jobs.extend(seeds.map(|seed| (mode, d, seed)));
+            jobs.extend(seed_range(spec.first_seed, spec.seeds).map(|seed| (mode, d, seed)));
         }
     }
     let work = |&(mode, demand, seed): &(GameMode, f64, u64)| {
@@ -306,14 +305,13 @@ pub fn compare(
 
 /// One run's own figures.
 fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedRun {
-    let a = &g.aggressive_delays_s;
     SeedRun {
         mode,
         demand_vph,
         seed,
         throughput_vph: g.throughput_vph,
         delay_mean_s: g.delay_mean_s,
-        aggressive_delay_mean_s: (!a.is_empty()).then(|| a.iter().sum::<f64>() / a.len() as f64),
+        aggressive_delay_mean_s: mean(&g.aggressive_delays_s),
         vehicles: g.vehicles,
         emergency_stops: g.emergencies,
         hard_brakes: g.hard_brakes,
@@ -362,6 +360,11 @@ fn paired_row(
     }
 }
 
+/// The mean of `v`; none if it is empty.
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
 /// One row from its runs.
 fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) -> CompareRow {
     let sum = |f: fn(&Digest) -> u32| runs.iter().map(|g| f(g)).sum::<u32>();
@@ -379,8 +382,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         .iter()
         .flat_map(|g| g.aggressive_delays_s.iter().copied())
         .collect();
-    let aggressive_delay_s =
-        (!aggressive.is_empty()).then(|| aggressive.iter().sum::<f64>() / aggressive.len() as f64);
+    let aggressive_delay_s = mean(&aggressive);
     let arrived = sum(|g| g.arrived);
     let waiting = sum(|g| g.waiting_after_warmup);
     // As for one run (`steady_state`): the share of the pooled demand left unserved,

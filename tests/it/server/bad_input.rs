@@ -507,9 +507,7 @@ async fn consecutive_invalid_ws_messages_close_the_socket_with_1008() {
     ws.send_text("not json".into()).await;
     errors.push(ws.recv_type("error").await);
     // A valid report: the count starts again.
-    let mut state = good("C3", 1);
-    state["type"] = json!("state");
-    ws.send(&state).await;
+    ws.send(&with(good("C3", 1), "type", json!("state"))).await;
     wait_report_seq(&mut ws, 1).await;
     for _ in 0..3 {
         ws.send_text("{\"type\":".into()).await;
