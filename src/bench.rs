@@ -8,7 +8,7 @@
 
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::vehicle_model::VehicleParams;
-use crate::engine::{Engine, FallbackCounts, Snapshot, Unlimited};
+use crate::engine::{Engine, FallbackCounts, Intersection, Snapshot, Unlimited};
 use crate::scenarios::PaperCase;
 use crate::stats::TimeSummary;
 use crate::traffic::{SimVehicle, SplitMix64};
@@ -172,75 +172,11 @@ pub fn run_dense(
 ) -> Result<BenchResult, ConfigError> {
     let engine = Engine::new(config.clone())?;
     let x = engine.intersection().clone();
-    let mut rng = SplitMix64::new(seed);
-    // Incoming lanes and the routes that start on each.
-    let mut lanes: Vec<Vec<usize>> = Vec::new();
-    let mut lane_of_route = vec![0usize; x.routes.len()];
-    for (ri, r) in x.routes.iter().enumerate() {
-        let key = (r.entry_arm, r.lane);
-        let idx = match x
-            .routes
-            .iter()
-            .take(ri)
-            .position(|o| (o.entry_arm, o.lane) == key)
-        {
-            Some(first) => lane_of_route[first],
-            None => {
-                lanes.push(Vec::new());
-                lanes.len() - 1
-            }
-        };
-        lanes[idx].push(ri);
-        lane_of_route[ri] = idx;
-    }
     let p = VehicleParams::from_config(&config.vehicle);
-    let per_lane = n.div_ceil(lanes.len()).max(1);
-    let spacing_for = |entry: f64| ((entry - 2.0) / per_lane as f64).clamp(p.length_m + 1.0, 12.0);
-    let mut vehicles = Vec::with_capacity(n);
-    // Speeds that a queue can hold: no vehicle much faster than the one ahead of it.
-    let mut lane_speed = vec![f64::INFINITY; lanes.len()];
-    for k in 0..n {
-        let lane = k % lanes.len();
-        let j = k / lanes.len();
-        let route = lanes[lane][j % lanes[lane].len()];
-        let entry = x.routes[route].cz_entry_s_m;
-        let s = (entry - 2.0 - j as f64 * spacing_for(entry)).max(0.5);
-        let speed = rng.uniform(3.0, 7.0).min(lane_speed[lane] + 0.3);
-        lane_speed[lane] = speed;
-        vehicles.push(SimVehicle::on_route(
-            format!("B{k:03}"),
-            &x,
-            route,
-            s,
-            speed,
-            rng.uniform(-1.0, 1.0),
-            p,
-        ));
-    }
-    let respawn = |engine: &Engine, vs: &mut [SimVehicle]| {
-        let x = engine.intersection();
-        for k in 0..vs.len() {
-            let route = vs[k].route;
-            let s = vs[k].route_s_m(x);
-            if s <= x.routes[route].cz_exit_s_m {
-                continue;
-            }
-            // Back of the queue on the same incoming lane.
-            let lane = lane_of_route[route];
-            let entry = x.routes[route].cz_entry_s_m;
-            let (last_s, last_v) = vs
-                .iter()
-                .enumerate()
-                .filter(|(o, v)| *o != k && lane_of_route[v.route] == lane)
-                .map(|(_, v)| (v.route_s_m(x), v.state.speed_mps))
-                .filter(|&(so, _)| so < entry)
-                .fold((entry, f64::INFINITY), |a, b| if b.0 < a.0 { b } else { a });
-            let s_new = (last_s - spacing_for(entry)).max(0.5);
-            let id = std::mem::take(&mut vs[k].id);
-            let (speed, kappa) = ((4.0 + (k % 4) as f64).min(last_v + 0.3), vs[k].kappa);
-            vs[k] = SimVehicle::on_route(id, x, route, s_new, speed, kappa, p);
-        }
-    };
+    let queues = Queues::of(&x, n, p);
+    let vehicles = queues.start(&x, n, &mut SplitMix64::new(seed));
+    let respawn =
+        |engine: &Engine, vs: &mut [SimVehicle]| queues.respawn(engine.intersection(), vs);
     let samples = run_loop(config, vehicles, ticks, respawn, false, progress)?;
     Ok(samples.finish(
         n,
@@ -248,6 +184,101 @@ pub fn run_dense(
         config.game.mode,
         config.risk.gate_enabled,
     ))
+}
+
+/// The dense benchmark's queues: the incoming lanes, the routes that start on each, and how
+/// far apart a lane's vehicles start.
+struct Queues {
+    lanes: Vec<Vec<usize>>,
+    lane_of_route: Vec<usize>,
+    per_lane: usize,
+    params: VehicleParams,
+}
+
+impl Queues {
+    fn of(x: &Intersection, n: usize, params: VehicleParams) -> Self {
+        let mut lanes: Vec<Vec<usize>> = Vec::new();
+        let mut lane_of_route = vec![0usize; x.routes.len()];
+        for (ri, r) in x.routes.iter().enumerate() {
+            let key = (r.entry_arm, r.lane);
+            let idx = match x
+                .routes
+                .iter()
+                .take(ri)
+                .position(|o| (o.entry_arm, o.lane) == key)
+            {
+                Some(first) => lane_of_route[first],
+                None => {
+                    lanes.push(Vec::new());
+                    lanes.len() - 1
+                }
+            };
+            lanes[idx].push(ri);
+            lane_of_route[ri] = idx;
+        }
+        let per_lane = n.div_ceil(lanes.len()).max(1);
+        Self {
+            lanes,
+            lane_of_route,
+            per_lane,
+            params,
+        }
+    }
+
+    /// The gap between queued vehicles on a route whose zone entry is at `entry` (m).
+    fn spacing(&self, entry: f64) -> f64 {
+        ((entry - 2.0) / self.per_lane as f64).clamp(self.params.length_m + 1.0, 12.0)
+    }
+
+    /// `n` vehicles queued round-robin over the lanes, each not much faster than the one ahead
+    /// of it (speeds a queue can hold).
+    fn start(&self, x: &Intersection, n: usize, rng: &mut SplitMix64) -> Vec<SimVehicle> {
+        let mut vehicles = Vec::with_capacity(n);
+        let mut lane_speed = vec![f64::INFINITY; self.lanes.len()];
+        for k in 0..n {
+            let lane = k % self.lanes.len();
+            let j = k / self.lanes.len();
+            let route = self.lanes[lane][j % self.lanes[lane].len()];
+            let entry = x.routes[route].cz_entry_s_m;
+            let s = (entry - 2.0 - j as f64 * self.spacing(entry)).max(0.5);
+            let speed = rng.uniform(3.0, 7.0).min(lane_speed[lane] + 0.3);
+            lane_speed[lane] = speed;
+            vehicles.push(SimVehicle::on_route(
+                format!("B{k:03}"),
+                x,
+                route,
+                s,
+                speed,
+                rng.uniform(-1.0, 1.0),
+                self.params,
+            ));
+        }
+        vehicles
+    }
+
+    /// Every vehicle past the zone's exit goes back to the end of its lane's queue.
+    fn respawn(&self, x: &Intersection, vs: &mut [SimVehicle]) {
+        for k in 0..vs.len() {
+            let route = vs[k].route;
+            let s = vs[k].route_s_m(x);
+            if s <= x.routes[route].cz_exit_s_m {
+                continue;
+            }
+            let lane = self.lane_of_route[route];
+            let entry = x.routes[route].cz_entry_s_m;
+            let (last_s, last_v) = vs
+                .iter()
+                .enumerate()
+                .filter(|(o, v)| *o != k && self.lane_of_route[v.route] == lane)
+                .map(|(_, v)| (v.route_s_m(x), v.state.speed_mps))
+                .filter(|&(so, _)| so < entry)
+                .fold((entry, f64::INFINITY), |a, b| if b.0 < a.0 { b } else { a });
+            let s_new = (last_s - self.spacing(entry)).max(0.5);
+            let id = std::mem::take(&mut vs[k].id);
+            let (speed, kappa) = ((4.0 + (k % 4) as f64).min(last_v + 0.3), vs[k].kappa);
+            vs[k] = SimVehicle::on_route(id, x, route, s_new, speed, kappa, self.params);
+        }
+    }
 }
 
 /// A paper case, run from its start until no player is left and repeated from a fresh engine

@@ -630,6 +630,18 @@ fn run_compare(args: CompareArgs) -> Result<()> {
 }
 
 /// `rsu sim`.
+/// `rsu sim`'s progress line on a terminal (at most once a simulated second); nothing elsewhere.
+fn sim_progress(tty: bool) -> impl FnMut(f64, f64, usize) {
+    let mut last_print = -10.0;
+    move |t: f64, total: f64, n: usize| {
+        if tty && t - last_print >= 1.0 {
+            last_print = t;
+            eprint!("\rsim: {t:6.1}/{total:.0} s, {n} vehicles in the zone ");
+            let _ = std::io::stderr().flush();
+        }
+    }
+}
+
 fn run_sim(args: SimArgs) -> Result<()> {
     let SimArgs {
         scenario,
@@ -670,14 +682,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
         options
     };
     let tty = std::io::stderr().is_terminal();
-    let mut last_print = -10.0;
-    let mut progress = |t: f64, total: f64, n: usize| {
-        if tty && t - last_print >= 1.0 {
-            last_print = t;
-            eprint!("\rsim: {t:6.1}/{total:.0} s, {n} vehicles in the zone ");
-            let _ = std::io::stderr().flush();
-        }
-    };
+    let mut progress = sim_progress(tty);
     let recorder = match &record {
         Some(path) => Some(
             intersection_manager::recorder::Recorder::to_file(
@@ -969,91 +974,106 @@ async fn wait_for_signal() {
 
 /// `rsu replay`: a summary of the recording, or (--verify) of its verification.
 fn replay(path: &std::path::Path, verify: bool, format: Format) -> Result<()> {
-    use intersection_manager::recorder::replay::{self, Line, SegmentReader};
     if verify {
-        let s = replay::verify(path)?;
+        let s = intersection_manager::recorder::replay::verify(path)?;
         match format {
             Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
-            Format::Table => {
-                println!(
-                    "verified: {} ticks ({} decisions) bit-identical in {} run(s), {} segment(s)",
-                    s.ticks_verified, s.decisions_verified, s.runs, s.segments
-                );
-                println!(
-                    "  of which {} had exhausted the wall-clock budget (replayed with the recorded \
-                     number of best responses), {} were refused snapshots",
-                    s.budget_exhausted_verified, s.refused_verified
-                );
-                if s.truncated_bytes > 0 {
-                    println!(
-                        "  a truncated last line ({} bytes) was ignored",
-                        s.truncated_bytes
-                    );
-                }
-            }
+            Format::Table => print_verified(&s),
         }
-        return Ok(());
-    }
-    #[derive(serde::Serialize, Default)]
-    struct Summary {
-        runs: usize,
-        segments: usize,
-        ticks: u64,
-        first_tick: Option<u64>,
-        last_tick: Option<u64>,
-        vehicle_ticks: u64,
-        refused_ticks: u64,
-        mode_changes: u64,
-        events: u64,
-        truncated_bytes: usize,
-    }
-    let mut s = Summary::default();
-    for run in replay::runs(path)? {
-        s.runs += 1;
-        for f in run {
-            s.segments += 1;
-            let mut r = SegmentReader::open(&f)?;
-            while let Some(line) = r.next_line()? {
-                match line {
-                    Line::Event(_) => s.events += 1,
-                    Line::Tick(t) => {
-                        s.ticks += 1;
-                        s.first_tick.get_or_insert(t.tick);
-                        s.last_tick = Some(t.tick);
-                        s.vehicle_ticks += t.decisions.len() as u64;
-                        s.refused_ticks += u64::from(t.error.is_some());
-                        s.mode_changes += u64::from(t.mode_request.is_some());
-                    }
-                }
-            }
-            s.truncated_bytes += r.truncated_bytes.unwrap_or(0);
+    } else {
+        let s = RecordingSummary::of(path)?;
+        match format {
+            Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
+            Format::Table => println!("{}", s.line()),
         }
-    }
-    match format {
-        Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
-        Format::Table => println!(
-            "{} run(s), {} segment(s), {} ticks ({:?}..{:?}), {} vehicle-ticks, {} refused, \
-             {} mode requests, {} events{}",
-            s.runs,
-            s.segments,
-            s.ticks,
-            s.first_tick,
-            s.last_tick,
-            s.vehicle_ticks,
-            s.refused_ticks,
-            s.mode_changes,
-            s.events,
-            if s.truncated_bytes > 0 {
-                format!(
-                    ", truncated last line of {} bytes ignored",
-                    s.truncated_bytes
-                )
-            } else {
-                String::new()
-            }
-        ),
     }
     Ok(())
+}
+
+fn print_verified(s: &intersection_manager::recorder::replay::VerifySummary) {
+    println!(
+        "verified: {} ticks ({} decisions) bit-identical in {} run(s), {} segment(s)",
+        s.ticks_verified, s.decisions_verified, s.runs, s.segments
+    );
+    println!(
+        "  of which {} had exhausted the wall-clock budget (replayed with the recorded \
+         number of best responses), {} were refused snapshots",
+        s.budget_exhausted_verified, s.refused_verified
+    );
+    if s.truncated_bytes > 0 {
+        println!(
+            "  a truncated last line ({} bytes) was ignored",
+            s.truncated_bytes
+        );
+    }
+}
+
+/// What a recording holds (`rsu replay` without --verify).
+#[derive(serde::Serialize, Default)]
+struct RecordingSummary {
+    runs: usize,
+    segments: usize,
+    ticks: u64,
+    first_tick: Option<u64>,
+    last_tick: Option<u64>,
+    vehicle_ticks: u64,
+    refused_ticks: u64,
+    mode_changes: u64,
+    events: u64,
+    truncated_bytes: usize,
+}
+
+impl RecordingSummary {
+    fn of(path: &std::path::Path) -> Result<Self> {
+        use intersection_manager::recorder::replay::{self, Line, SegmentReader};
+        let mut s = Self::default();
+        for run in replay::runs(path)? {
+            s.runs += 1;
+            for f in run {
+                s.segments += 1;
+                let mut r = SegmentReader::open(&f)?;
+                while let Some(line) = r.next_line()? {
+                    match line {
+                        Line::Event(_) => s.events += 1,
+                        Line::Tick(t) => {
+                            s.ticks += 1;
+                            s.first_tick.get_or_insert(t.tick);
+                            s.last_tick = Some(t.tick);
+                            s.vehicle_ticks += t.decisions.len() as u64;
+                            s.refused_ticks += u64::from(t.error.is_some());
+                            s.mode_changes += u64::from(t.mode_request.is_some());
+                        }
+                    }
+                }
+                s.truncated_bytes += r.truncated_bytes.unwrap_or(0);
+            }
+        }
+        Ok(s)
+    }
+
+    fn line(&self) -> String {
+        let truncated = if self.truncated_bytes > 0 {
+            format!(
+                ", truncated last line of {} bytes ignored",
+                self.truncated_bytes
+            )
+        } else {
+            String::new()
+        };
+        format!(
+            "{} run(s), {} segment(s), {} ticks ({:?}..{:?}), {} vehicle-ticks, {} refused, \
+             {} mode requests, {} events{truncated}",
+            self.runs,
+            self.segments,
+            self.ticks,
+            self.first_tick,
+            self.last_tick,
+            self.vehicle_ticks,
+            self.refused_ticks,
+            self.mode_changes,
+            self.events,
+        )
+    }
 }
 
 fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {

@@ -331,35 +331,84 @@ async fn say_bye(ws: &mut WebSocketStream<Box<dyn Io>>) {
     .await;
 }
 
-async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) -> End {
-    let mut stream = None;
+/// Opens the vehicle's socket, retrying [`MAX_CONNECT_ATTEMPTS`] times with a doubling pause;
+/// the end of the vehicle if it cannot (or the run stops first).
+async fn connect_vehicle_ws(
+    ctx: &Ctx,
+    slot: usize,
+    id: &str,
+) -> Result<WebSocketStream<Box<dyn Io>>, End> {
     for attempt in 0..MAX_CONNECT_ATTEMPTS {
         let Ok(mut req) = ctx.ws_url.as_str().into_client_request() else {
             ctx.stats.error("connect");
-            return End::Failed;
+            return Err(End::Failed);
         };
-        if let Some(t) = ctx.bearer(&s.id) {
+        if let Some(t) = ctx.bearer(id) {
             if let Ok(h) = format!("Bearer {t}").parse() {
                 req.headers_mut().insert("authorization", h);
             }
         }
         let r = tokio::select! {
-            _ = ctx.stop.cancelled() => return End::Done,
+            _ = ctx.stop.cancelled() => return Err(End::Done),
             r = tokio::time::timeout(CONNECT_TIMEOUT, ctx.connect_ws(req)) => r,
         };
         match r {
-            Ok(Ok(ws)) => {
-                stream = Some(ws);
-                break;
-            }
+            Ok(Ok(ws)) => return Ok(ws),
             Ok(Err(e)) => tracing::debug!(slot, attempt, error = %e, "ws connect failed"),
             Err(_) => tracing::debug!(slot, attempt, "ws connect timed out"),
         }
         ctx.stats.error("connect");
         tokio::time::sleep(Duration::from_millis(100 << attempt)).await;
     }
-    let Some(mut ws) = stream else {
-        return End::Failed;
+    Err(End::Failed)
+}
+
+/// What the server sent on a vehicle's socket: a decision is applied, an error counted by its
+/// code; the end of the vehicle if the socket closed.
+fn on_ws_message(
+    ctx: &Ctx,
+    slot: usize,
+    s: &mut Session,
+    msg: Option<Result<Message, tokio_tungstenite::tungstenite::Error>>,
+) -> Option<End> {
+    match msg {
+        Some(Ok(Message::Text(t))) => {
+            let Ok(v) = serde_json::from_str::<Value>(&t) else {
+                ctx.stats.error("protocol");
+                return None;
+            };
+            match v.get("type").and_then(Value::as_str) {
+                Some("decision") => {
+                    if let Err(kind) = s.decision(ctx, slot, &v) {
+                        ctx.stats.error(kind);
+                    }
+                }
+                Some("error") => {
+                    ctx.stats
+                        .rejected(v.get("code").and_then(Value::as_str).unwrap_or("unknown"));
+                }
+                Some("welcome") => {}
+                _ => ctx.stats.error("protocol"),
+            }
+            None
+        }
+        Some(Ok(Message::Close(f))) => {
+            tracing::debug!(slot, frame = ?f, "server closed the vehicle socket");
+            ctx.stats.error("closed");
+            Some(End::Failed)
+        }
+        Some(Ok(_)) => None,
+        Some(Err(_)) | None => {
+            ctx.stats.error("closed");
+            Some(End::Failed)
+        }
+    }
+}
+
+async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) -> End {
+    let mut ws = match connect_vehicle_ws(ctx, slot, &s.id).await {
+        Ok(ws) => ws,
+        Err(end) => return end,
     };
     let mut ticker = schedule(ctx.report_period, phase);
     loop {
@@ -386,37 +435,49 @@ async fn ws_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) ->
                 ctx.stats.report_sent();
                 s.sent(out.seq, intended);
             }
-            msg = ws.next() => match msg {
-                Some(Ok(Message::Text(t))) => {
-                    let Ok(v) = serde_json::from_str::<Value>(&t) else {
-                        ctx.stats.error("protocol");
-                        continue;
-                    };
-                    match v.get("type").and_then(Value::as_str) {
-                        Some("decision") => {
-                            if let Err(kind) = s.decision(ctx, slot, &v) {
-                                ctx.stats.error(kind);
-                            }
-                        }
-                        Some("error") => {
-                            ctx.stats.rejected(v.get("code").and_then(Value::as_str).unwrap_or("unknown"));
-                        }
-                        Some("welcome") => {}
-                        _ => ctx.stats.error("protocol"),
-                    }
-                }
-                Some(Ok(Message::Close(f))) => {
-                    tracing::debug!(slot, frame = ?f, "server closed the vehicle socket");
-                    ctx.stats.error("closed");
-                    return End::Failed;
-                }
-                Some(Ok(_)) => {}
-                Some(Err(_)) | None => {
-                    ctx.stats.error("closed");
-                    return End::Failed;
+            msg = ws.next() => {
+                if let Some(end) = on_ws_message(ctx, slot, s, msg) {
+                    return end;
                 }
             }
         }
+    }
+}
+
+/// The error count a failed HTTP request goes under.
+fn http_error_kind(e: &reqwest::Error) -> &'static str {
+    if e.is_timeout() {
+        "timeout"
+    } else if e.is_connect() {
+        "connect"
+    } else {
+        "http"
+    }
+}
+
+/// The answer to a report over HTTP: the decision it carries is applied; a refusal is counted
+/// by its problem code.
+async fn on_http_response(ctx: &Ctx, slot: usize, s: &mut Session, resp: reqwest::Response) {
+    let status = resp.status();
+    let Ok(body) = resp.json::<Value>().await else {
+        ctx.stats.error("protocol");
+        return;
+    };
+    if !status.is_success() {
+        ctx.stats.rejected(
+            body.get("code")
+                .and_then(Value::as_str)
+                .unwrap_or("unknown"),
+        );
+        return;
+    }
+    match body.get("decision") {
+        Some(d) if d.is_object() => {
+            if let Err(kind) = s.decision(ctx, slot, d) {
+                ctx.stats.error(kind);
+            }
+        }
+        _ => ctx.stats.error("protocol"),
     }
 }
 
@@ -458,50 +519,20 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
             }
             r = req.send() => r,
         };
-        let resp = match r {
-            Ok(resp) => resp,
+        match r {
+            Ok(resp) => {
+                connect_failures = 0;
+                on_http_response(ctx, slot, s, resp).await;
+            }
             Err(e) => {
-                let kind = if e.is_timeout() {
-                    "timeout"
-                } else if e.is_connect() {
-                    "connect"
-                } else {
-                    "http"
-                };
-                ctx.stats.error(kind);
+                ctx.stats.error(http_error_kind(&e));
                 if e.is_connect() {
                     connect_failures += 1;
                     if connect_failures >= MAX_CONNECT_ATTEMPTS {
                         return End::Failed;
                     }
                 }
-                continue;
             }
-        };
-        connect_failures = 0;
-        let status = resp.status();
-        let body: Value = match resp.json().await {
-            Ok(v) => v,
-            Err(_) => {
-                ctx.stats.error("protocol");
-                continue;
-            }
-        };
-        if !status.is_success() {
-            ctx.stats.rejected(
-                body.get("code")
-                    .and_then(Value::as_str)
-                    .unwrap_or("unknown"),
-            );
-            continue;
-        }
-        match body.get("decision") {
-            Some(d) if d.is_object() => {
-                if let Err(kind) = s.decision(ctx, slot, d) {
-                    ctx.stats.error(kind);
-                }
-            }
-            _ => ctx.stats.error("protocol"),
         }
     }
 }

@@ -16,7 +16,7 @@
 use super::state::{now_ms, Shared};
 use super::wire::MonitorFrame;
 use crate::config::GameMode;
-use crate::engine::{Budget, Engine, Snapshot, SnapshotError, SolveStatus, TickOutput};
+use crate::engine::{Budget, Engine, Snapshot, SnapshotError, SolveStatus, TickOutput, TickReport};
 use crate::recorder::{Recorder, Source, TickEntry};
 use crate::stats::TimeSummary;
 use axum::extract::ws::Utf8Bytes;
@@ -123,10 +123,12 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         }
     };
     let cfg = shared.config.clone();
-    let period = Duration::from_millis(u64::from(cfg.tick.period_ms));
-    let budget = Duration::from_millis(u64::from(cfg.server.tick_budget_ms(&cfg.tick)));
-    let window = cfg.server.status_window_ticks as usize;
-    let mut interval = tokio::time::interval(period);
+    let pace = Pace {
+        period: Duration::from_millis(u64::from(cfg.tick.period_ms)),
+        budget: Duration::from_millis(u64::from(cfg.server.tick_budget_ms(&cfg.tick))),
+        window: cfg.server.status_window_ticks as usize,
+    };
+    let mut interval = tokio::time::interval(pace.period);
     interval.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut last_at: Option<tokio::time::Instant> = None;
     let mut tick = 0u64;
@@ -139,65 +141,14 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
             at = interval.tick() => at,
         };
         if let Some(prev) = last_at {
-            count_skipped(&shared, at - prev, period);
+            count_skipped(&shared, at - prev, pace.period);
         }
         last_at = Some(at);
         tick += 1;
-        let started = Instant::now();
-        let (snapshot, refs) = shared.take_snapshot(tick, now_ms());
-        let mode_request = shared.take_mode_request();
-        let Some(done) = solve_on_engine(&jobs_tx, snapshot, mode_request, budget).await else {
+        if !one_tick(&shared, &jobs_tx, recorder.as_ref(), tick, pace).await {
             shared.shutdown.cancel();
             break;
-        };
-        let Done {
-            snapshot,
-            output,
-            mode,
-            solve,
-            reset,
-        } = done;
-        shared.set_mode_in_force(mode);
-        let issued_at_ms = now_ms();
-        let msgs = match &output {
-            Ok(out) => shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs),
-            Err(e) => {
-                count_failed_tick(&shared, tick, e);
-                Vec::new()
-            }
-        };
-        broadcast_frame(
-            &shared,
-            tick,
-            issued_at_ms,
-            mode,
-            solve,
-            &snapshot,
-            &msgs,
-            &output,
-        );
-        if let Ok(out) = &output {
-            record(
-                &shared,
-                out,
-                &msgs,
-                solve,
-                started.elapsed(),
-                period,
-                window,
-            );
         }
-        let entry = TickEntry {
-            tick,
-            at_ms: issued_at_ms,
-            mode_request,
-            mode,
-            solve_ms: solve.as_secs_f64() * 1e3,
-            engine_reset: reset,
-            snapshot,
-            result: output,
-        };
-        record_tick(&shared, recorder.as_ref(), entry);
     }
     drop(jobs_tx);
     // The shared handle goes first: the writer ends when the last handle is dropped.
@@ -206,6 +157,75 @@ pub async fn run(shared: Arc<Shared>, engine: Engine) {
         close_recorder(r).await;
     }
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+}
+
+/// The loop's timing: its period, the engine's wall-clock budget per tick, and the window of
+/// ticks the status's percentiles cover.
+#[derive(Debug, Clone, Copy)]
+struct Pace {
+    period: Duration,
+    budget: Duration,
+    window: usize,
+}
+
+/// One tick: snapshot, solve on the engine's thread, publish, report to the monitors, count,
+/// and hand to the recorder. False when the engine's thread is gone (the loop stops).
+async fn one_tick(
+    shared: &Shared,
+    jobs: &mpsc::SyncSender<Job>,
+    recorder: Option<&Recorder>,
+    tick: u64,
+    pace: Pace,
+) -> bool {
+    let started = Instant::now();
+    let (snapshot, refs) = shared.take_snapshot(tick, now_ms());
+    let mode_request = shared.take_mode_request();
+    let Some(done) = solve_on_engine(jobs, snapshot, mode_request, pace.budget).await else {
+        return false;
+    };
+    let Done {
+        snapshot,
+        output,
+        mode,
+        solve,
+        reset,
+    } = done;
+    shared.set_mode_in_force(mode);
+    let issued_at_ms = now_ms();
+    let msgs = match &output {
+        Ok(out) => shared.publish(tick, issued_at_ms, mode, &out.decisions, &snapshot, &refs),
+        Err(e) => {
+            count_failed_tick(shared, tick, e);
+            Vec::new()
+        }
+    };
+    broadcast_frame(
+        shared,
+        tick,
+        issued_at_ms,
+        mode,
+        solve,
+        &snapshot,
+        &msgs,
+        &output,
+    );
+    if let Ok(out) = &output {
+        let took = started.elapsed();
+        record_status(shared, out, solve, took, pace);
+        record_metrics(shared, out, msgs.len(), solve, took, pace.period);
+    }
+    let entry = TickEntry {
+        tick,
+        at_ms: issued_at_ms,
+        mode_request,
+        mode,
+        solve_ms: solve.as_secs_f64() * 1e3,
+        engine_reset: reset,
+        snapshot,
+        result: output,
+    };
+    record_tick(shared, recorder, entry);
+    true
 }
 
 /// Counts the ticks the interval skipped between two ticks `since` apart.
@@ -305,34 +325,30 @@ fn broadcast_frame(
         .send(Utf8Bytes::from(super::wire::text(&frame)));
 }
 
-/// Status and metrics of a finished tick.
-fn record(
-    shared: &Shared,
-    out: &TickOutput,
-    msgs: &[super::wire::DecisionMsg],
-    solve: Duration,
-    took: Duration,
-    period: Duration,
-    window: usize,
-) {
-    let r = &out.report;
+/// The vehicles in each class (RV, PV, OV) and the stale ones among a tick's decisions.
+fn class_counts(out: &TickOutput) -> ([u32; 3], u32) {
     let mut classes = [0u32; 3];
     let mut stale = 0u32;
     for d in &out.decisions {
         classes[d.class as usize] += 1;
         stale += u32::from(d.stale);
     }
-    let overrun = took > period;
-    let exhausted = r.status == SolveStatus::BudgetExhausted;
+    (classes, stale)
+}
+
+/// The status (`GET /v1/status`) after a finished tick.
+fn record_status(shared: &Shared, out: &TickOutput, solve: Duration, took: Duration, pace: Pace) {
+    let r = &out.report;
+    let (classes, stale) = class_counts(out);
     shared.update_status(|s| {
         s.ticks_run += 1;
         s.failing_ticks = 0;
         s.isolated += u64::from(r.isolated);
-        s.overruns += u64::from(overrun);
-        s.budget_exhausted += u64::from(exhausted);
+        s.overruns += u64::from(took > pace.period);
+        s.budget_exhausted += u64::from(r.status == SolveStatus::BudgetExhausted);
         s.last_tick_done = Some(Instant::now());
         for (q, v) in [(&mut s.solve_ms, solve), (&mut s.tick_ms, took)] {
-            if q.len() >= window {
+            if q.len() >= pace.window {
                 q.pop_front();
             }
             q.push_back(v.as_secs_f64() * 1e3);
@@ -343,16 +359,29 @@ fn record(
         s.class_counts = classes;
         s.stale = stale;
     });
+}
+
+/// The Prometheus metrics (`GET /metrics`) of a finished tick that sent `sent` decisions.
+fn record_metrics(
+    shared: &Shared,
+    out: &TickOutput,
+    sent: usize,
+    solve: Duration,
+    took: Duration,
+    period: Duration,
+) {
+    let r = &out.report;
+    let (classes, stale) = class_counts(out);
     shared.metrics.with(|| {
         use metrics::{counter, gauge, histogram};
         counter!("rsu_ticks_total").increment(1);
         if r.isolated > 0 {
             counter!("rsu_isolated_vehicles_total").increment(u64::from(r.isolated));
         }
-        if overrun {
+        if took > period {
             counter!("rsu_tick_overruns_total").increment(1);
         }
-        if exhausted {
+        if r.status == SolveStatus::BudgetExhausted {
             counter!("rsu_solver_budget_exhausted_total").increment(1);
         }
         histogram!("rsu_tick_duration_seconds").record(took.as_secs_f64());
@@ -361,34 +390,42 @@ fn record(
             gauge!("rsu_vehicles", "class" => name).set(f64::from(classes[k]));
         }
         gauge!("rsu_vehicles_stale").set(f64::from(stale));
-        counter!("rsu_decisions_total").increment(msgs.len() as u64);
-        counter!("rsu_solver_sweeps_total").increment(u64::from(r.stats.sweeps));
-        counter!("rsu_solver_best_responses_total").increment(u64::from(r.stats.best_responses));
-        counter!("rsu_solver_qp_solves_total").increment(u64::from(r.stats.qp_solves));
-        counter!("rsu_solver_qp_iterations_total").increment(u64::from(r.stats.qp_iterations));
-        counter!("rsu_solver_qp_reference_solves_total")
-            .increment(u64::from(r.stats.qp_reference_solves));
-        counter!("rsu_fallbacks_total", "kind" => "p_zero")
-            .increment(u64::from(r.fallbacks.p_zero));
-        counter!("rsu_fallbacks_total", "kind" => "noncooperative")
-            .increment(u64::from(r.fallbacks.noncooperative));
-        counter!("rsu_fallbacks_total", "kind" => "safe_stop")
-            .increment(u64::from(r.fallbacks.safe_stop));
-        let sup = &r.safety;
-        for (rule, n) in [
-            ("yield", sup.yields),
-            ("yield_in_zone", sup.in_zone_yields),
-            ("gap", sup.gaps),
-            ("ttc", sup.ttc),
-            ("following", sup.following),
-            ("emergency", sup.emergencies),
-        ] {
-            counter!("rsu_overrides_total", "rule" => rule).increment(u64::from(n));
-        }
-        counter!("rsu_overridden_decisions_total").increment(u64::from(sup.overrides));
-        counter!("rsu_giving_way_in_zone_total").increment(u64::from(sup.giving_way));
-        counter!("rsu_comfort_exceedances_total").increment(u64::from(sup.comfort_exceedances));
+        counter!("rsu_decisions_total").increment(sent as u64);
+        record_solver_metrics(r);
     });
+}
+
+/// The solver's counters, the fallbacks and the supervisor's overrides of one tick (inside the
+/// metrics recorder's scope).
+fn record_solver_metrics(r: &TickReport) {
+    use metrics::counter;
+    counter!("rsu_solver_sweeps_total").increment(u64::from(r.stats.sweeps));
+    counter!("rsu_solver_best_responses_total").increment(u64::from(r.stats.best_responses));
+    counter!("rsu_solver_qp_solves_total").increment(u64::from(r.stats.qp_solves));
+    counter!("rsu_solver_qp_iterations_total").increment(u64::from(r.stats.qp_iterations));
+    counter!("rsu_solver_qp_reference_solves_total")
+        .increment(u64::from(r.stats.qp_reference_solves));
+    for (kind, n) in [
+        ("p_zero", r.fallbacks.p_zero),
+        ("noncooperative", r.fallbacks.noncooperative),
+        ("safe_stop", r.fallbacks.safe_stop),
+    ] {
+        counter!("rsu_fallbacks_total", "kind" => kind).increment(u64::from(n));
+    }
+    let sup = &r.safety;
+    for (rule, n) in [
+        ("yield", sup.yields),
+        ("yield_in_zone", sup.in_zone_yields),
+        ("gap", sup.gaps),
+        ("ttc", sup.ttc),
+        ("following", sup.following),
+        ("emergency", sup.emergencies),
+    ] {
+        counter!("rsu_overrides_total", "rule" => rule).increment(u64::from(n));
+    }
+    counter!("rsu_overridden_decisions_total").increment(u64::from(sup.overrides));
+    counter!("rsu_giving_way_in_zone_total").increment(u64::from(sup.giving_way));
+    counter!("rsu_comfort_exceedances_total").increment(u64::from(sup.comfort_exceedances));
 }
 
 /// p50/p99/max of a window of milliseconds.

@@ -183,56 +183,12 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     let mut ttc = Vec::new();
     let mut pet = Vec::new();
     let mut delays = Vec::new();
-    let mut sum = CampaignSummary {
-        scenario: spec.scenario.clone(),
-        runs: results.len(),
-        warmup_s: spec.base.warmup_s,
-        simulated_s: 0.0,
-        vehicles: 0,
-        completed: 0,
-        collisions: 0,
-        collisions_with_adversaries: 0,
-        gridlocks: 0,
-        long_stops: 0,
-        longest_wait_s: 0.0,
-        emergency_stops: 0,
-        comfort_exceedances: 0,
-        emergency_stops_per_vehicle: 0.0,
-        hard_brakes: 0,
-        hard_brakes_per_vehicle: 0.0,
-        off_path: 0,
-        max_offpath_m: 0.0,
-        conflicts: 0,
-        conflicts_per_1000_vehicles: 0.0,
-        throughput_vph_mean: 0.0,
-        delay_s: Spread::of(Vec::new()),
-        min_ttc_s: None,
-        pet_s: None,
-        solve_ms_p99_max: 0.0,
-        sim_speed_x: 0.0,
-        failures: Vec::new(),
-        worst: WorstRuns::default(),
-    };
+    let mut sum = empty_summary(spec, results.len());
     let (mut wall_s, mut present) = (0.0, 0u32);
     for (job, r) in results {
-        sum.simulated_s += r.duration_s;
+        add_totals(&mut sum, r);
         wall_s += r.wall_s;
-        sum.vehicles += r.vehicles.len();
         present += r.vehicles_after_warmup;
-        sum.completed += r.completed as usize;
-        sum.collisions += r.collisions;
-        sum.collisions_with_adversaries += r.collisions_with_adversaries;
-        sum.gridlocks += r.gridlocks;
-        sum.long_stops += r.long_stops;
-        sum.longest_wait_s = sum.longest_wait_s.max(r.longest_wait_s);
-        sum.emergency_stops += r.emergency_stops;
-        sum.comfort_exceedances += r.comfort_exceedances;
-        sum.hard_brakes += r.hard_brakes;
-        sum.off_path += r.off_path;
-        sum.max_offpath_m = sum.max_offpath_m.max(r.max_offpath_m);
-        sum.conflicts += r.conflicts;
-        sum.throughput_vph_mean += r.throughput_vph;
-        sum.solve_ms_p99_max = sum.solve_ms_p99_max.max(r.solve_ms.p99);
         if r.collisions > 0 || r.gridlocks > 0 {
             sum.failures.push(*job);
         }
@@ -261,6 +217,61 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     sum.pet_s = LowQuantiles::of(pet);
     sum
 }
+
+/// A summary of `runs` runs before any is added.
+fn empty_summary(spec: &CampaignSpec, runs: usize) -> CampaignSummary {
+    CampaignSummary {
+        scenario: spec.scenario.clone(),
+        runs,
+        warmup_s: spec.base.warmup_s,
+        simulated_s: 0.0,
+        vehicles: 0,
+        completed: 0,
+        collisions: 0,
+        collisions_with_adversaries: 0,
+        gridlocks: 0,
+        long_stops: 0,
+        longest_wait_s: 0.0,
+        emergency_stops: 0,
+        comfort_exceedances: 0,
+        emergency_stops_per_vehicle: 0.0,
+        hard_brakes: 0,
+        hard_brakes_per_vehicle: 0.0,
+        off_path: 0,
+        max_offpath_m: 0.0,
+        conflicts: 0,
+        conflicts_per_1000_vehicles: 0.0,
+        throughput_vph_mean: 0.0,
+        delay_s: Spread::of(Vec::new()),
+        min_ttc_s: None,
+        pet_s: None,
+        solve_ms_p99_max: 0.0,
+        sim_speed_x: 0.0,
+        failures: Vec::new(),
+        worst: WorstRuns::default(),
+    }
+}
+
+/// Adds one run's counts, sums and maxima (the rates are taken once every run is in).
+fn add_totals(sum: &mut CampaignSummary, r: &SimResult) {
+    sum.simulated_s += r.duration_s;
+    sum.vehicles += r.vehicles.len();
+    sum.completed += r.completed as usize;
+    sum.collisions += r.collisions;
+    sum.collisions_with_adversaries += r.collisions_with_adversaries;
+    sum.gridlocks += r.gridlocks;
+    sum.long_stops += r.long_stops;
+    sum.longest_wait_s = sum.longest_wait_s.max(r.longest_wait_s);
+    sum.emergency_stops += r.emergency_stops;
+    sum.comfort_exceedances += r.comfort_exceedances;
+    sum.hard_brakes += r.hard_brakes;
+    sum.off_path += r.off_path;
+    sum.max_offpath_m = sum.max_offpath_m.max(r.max_offpath_m);
+    sum.conflicts += r.conflicts;
+    sum.throughput_vph_mean += r.throughput_vph;
+    sum.solve_ms_p99_max = sum.solve_ms_p99_max.max(r.solve_ms.p99);
+}
+
 /// Offers run `job`'s extremes to the campaign's worst runs.
 fn offer_extremes(worst: &mut WorstRuns, job: Job, r: &SimResult, compliant: &[&PairSummary]) {
     let lowest =

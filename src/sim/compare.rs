@@ -14,7 +14,7 @@
 use super::campaign::{run_job, seed_range};
 use super::measures::level_of_service;
 use super::pool::run_jobs;
-use super::SimOptions;
+use super::{SimOptions, SimResult};
 use crate::config::{Config, ConfigError, GameMode};
 use crate::engine::Intersection;
 use crate::stats::{mean_and_standard_error, Sorted};
@@ -62,6 +62,8 @@ pub struct DelayRow {
     pub mean: f64,
     pub mean_se: Option<f64>,
     pub p95: f64,
+    /// The longest delay of all seeds pooled (the worst-off vehicle that was measured).
+    pub max: f64,
 }
 
 /// One mode at one demand, over its seeds.
@@ -98,6 +100,8 @@ pub struct CompareRow {
     pub collisions_with_adversaries: u32,
     pub gridlocks: u32,
     pub long_stops: u32,
+    /// The longest stop of a compliant vehicle over the row's runs (s).
+    pub longest_wait_s: f64,
     /// Mean over seeds of the vehicles still waiting to enter at the end.
     pub waiting_to_enter: f64,
     pub queue_length_p95_veh: f64,
@@ -142,12 +146,16 @@ pub struct SeedRun {
     pub delay_mean_s: Option<f64>,
     /// The same for the aggressive vehicles (κ > `AGGRESSIVE_KAPPA`).
     pub aggressive_delay_mean_s: Option<f64>,
+    /// The run's longest delay of the vehicles `delay_mean_s` counts.
+    pub delay_max_s: Option<f64>,
     /// Vehicles of the run (every vehicle, warm-up included, as the per-vehicle rates count).
     pub vehicles: usize,
     pub emergency_stops: u32,
     pub hard_brakes: u32,
     pub collisions: u32,
     pub gridlocks: u32,
+    pub long_stops: u32,
+    pub longest_wait_s: f64,
     pub min_ttc_s: Option<f64>,
     pub min_pet_s: Option<f64>,
 }
@@ -195,11 +203,55 @@ struct Digest {
     collisions_with_adversaries: u32,
     gridlocks: u32,
     long_stops: u32,
+    longest_wait_s: f64,
     waiting_to_enter: u32,
     queue_p95_veh: f64,
     solve_ms_p99: f64,
     simulated_s: f64,
     wall_s: f64,
+}
+
+impl Digest {
+    /// A finished run's contribution; its delays are those of the vehicles that arrived after
+    /// the warm-up and left.
+    fn of(r: &SimResult) -> Self {
+        let counted = || {
+            r.vehicles
+                .iter()
+                .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
+        };
+        Digest {
+            throughput_vph: r.throughput_vph,
+            delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
+            delays_s: counted().map(|v| v.delay_s).collect(),
+            aggressive_delays_s: counted()
+                .filter(|v| v.kappa > AGGRESSIVE_KAPPA)
+                .map(|v| v.delay_s)
+                .collect(),
+            arrived: r.arrived_after_warmup,
+            waiting_after_warmup: r.waiting_after_warmup,
+            conflicts: r.conflicts,
+            present: r.vehicles_after_warmup,
+            vehicles: r.vehicles.len(),
+            min_ttc_s: r.min_ttc_s(),
+            min_pet_s: r.min_pet_s(),
+            emergencies: r.emergency_stops,
+            comfort: r.comfort_exceedances,
+            hard_brakes: r.hard_brakes,
+            off_path: r.off_path,
+            max_offpath_m: r.max_offpath_m,
+            collisions: r.collisions,
+            collisions_with_adversaries: r.collisions_with_adversaries,
+            gridlocks: r.gridlocks,
+            long_stops: r.long_stops,
+            longest_wait_s: r.longest_wait_s,
+            waiting_to_enter: r.waiting_to_enter,
+            queue_p95_veh: r.queue_length_p95_veh,
+            solve_ms_p99: r.solve_ms.p99,
+            simulated_s: r.duration_s,
+            wall_s: r.wall_s,
+        }
+    }
 }
 
 /// Vehicles above this aggressiveness count as aggressive in `CompareRow::aggressive_delay_s`.
@@ -225,45 +277,7 @@ pub fn compare(
         };
         let job = (demand, seed, spec.lossy);
         let r = run_job(config, &x, &spec.scenario, &base, spec.duration_s, job)?;
-        Ok(r.map(|r| {
-            let counted = || {
-                r.vehicles
-                    .iter()
-                    .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
-            };
-            let delays_s = counted().map(|v| v.delay_s).collect();
-            let aggressive_delays_s = counted()
-                .filter(|v| v.kappa > AGGRESSIVE_KAPPA)
-                .map(|v| v.delay_s)
-                .collect();
-            Digest {
-                throughput_vph: r.throughput_vph,
-                delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
-                delays_s,
-                aggressive_delays_s,
-                arrived: r.arrived_after_warmup,
-                waiting_after_warmup: r.waiting_after_warmup,
-                conflicts: r.conflicts,
-                present: r.vehicles_after_warmup,
-                vehicles: r.vehicles.len(),
-                min_ttc_s: r.min_ttc_s(),
-                min_pet_s: r.min_pet_s(),
-                emergencies: r.emergency_stops,
-                comfort: r.comfort_exceedances,
-                hard_brakes: r.hard_brakes,
-                off_path: r.off_path,
-                max_offpath_m: r.max_offpath_m,
-                collisions: r.collisions,
-                collisions_with_adversaries: r.collisions_with_adversaries,
-                gridlocks: r.gridlocks,
-                long_stops: r.long_stops,
-                waiting_to_enter: r.waiting_to_enter,
-                queue_p95_veh: r.queue_length_p95_veh,
-                solve_ms_p99: r.solve_ms.p99,
-                simulated_s: r.duration_s,
-                wall_s: r.wall_s,
-            }
-        }))
+        Ok(r.map(|r| Digest::of(&r)))
     };
     let digests = run_jobs(&jobs, spec.threads, work, progress)?;
     let runs_of = |mode: GameMode, d: f64| -> Vec<(u64, &Digest)> {
@@ -312,11 +326,14 @@ fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedR
         throughput_vph: g.throughput_vph,
         delay_mean_s: g.delay_mean_s,
         aggressive_delay_mean_s: mean(&g.aggressive_delays_s),
+        delay_max_s: g.delays_s.iter().copied().reduce(f64::max),
         vehicles: g.vehicles,
         emergency_stops: g.emergencies,
         hard_brakes: g.hard_brakes,
         collisions: g.collisions,
         gridlocks: g.gridlocks,
+        long_stops: g.long_stops,
+        longest_wait_s: g.longest_wait_s,
         min_ttc_s: g.min_ttc_s,
         min_pet_s: g.min_pet_s,
     }
@@ -415,6 +432,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
             mean: delay_mean,
             mean_se: delay_se,
             p95: pooled.quantile(0.95).unwrap_or(0.0),
+            max: pooled.max().unwrap_or(0.0),
         },
         aggressive_delay_s,
         los,
@@ -434,6 +452,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         collisions_with_adversaries: sum(|g| g.collisions_with_adversaries),
         gridlocks: sum(|g| g.gridlocks),
         long_stops: sum(|g| g.long_stops),
+        longest_wait_s: runs.iter().map(|g| g.longest_wait_s).fold(0.0, f64::max),
         waiting_to_enter: f64::from(sum(|g| g.waiting_to_enter)) / n,
         queue_length_p95_veh: runs.iter().map(|g| g.queue_p95_veh).sum::<f64>() / n,
         solve_ms_p99: runs.iter().map(|g| g.solve_ms_p99).fold(0.0, f64::max),

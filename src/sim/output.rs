@@ -457,20 +457,33 @@ fn series_svg(
 
 /// The side-by-side table of `rsu compare`: one line per mode and demand.
 pub fn compare_table(s: &super::compare::CompareSummary) -> String {
-    let mut o = String::new();
-    let pm = |v: f64, se: Option<f64>, digits: usize| match se {
+    let mut o = compare_rows(s);
+    o.push_str(&paired_rows(s));
+    o
+}
+
+/// A value and, where there is one, its standard error.
+fn plus_minus(v: f64, se: Option<f64>, digits: usize) -> String {
+    match se {
         Some(se) => format!("{v:.digits$} ± {se:.digits$}"),
         None => format!("{v:.digits$}"),
-    };
+    }
+}
+
+/// The comparison's rows, one per mode and demand, under their header.
+fn compare_rows(s: &super::compare::CompareSummary) -> String {
+    let mut o = String::new();
+    let pm = plus_minus;
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
         "mode",
         "demand",
         "seeds",
         "throughput",
         "delay mean",
         "delay95",
+        "dly max",
         "aggr dly",
         "LOS",
         "confl/1000",
@@ -480,24 +493,26 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
         "coll",
         "grid",
         "waiting",
+        "longest",
         "solve99",
         "speed"
     );
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>7}",
-        "", "veh/h", "", "veh/h", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "ms", "x"
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "s", "ms", "x"
     );
     for r in &s.results {
         let _ = writeln!(
             o,
-            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.2} {:>7.1}",
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.2} {:>7.1}",
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
             pm(r.throughput_vph, r.throughput_vph_se, 0),
             pm(r.delay_s.mean, r.delay_s.mean_se, 1),
             r.delay_s.p95,
+            r.delay_s.max,
             r.aggressive_delay_s.map_or("-".to_string(), |v| format!("{v:.1}")),
             r.los.unwrap_or("-"),
             r.conflicts_per_1000_vehicles,
@@ -507,10 +522,18 @@ pub fn compare_table(s: &super::compare::CompareSummary) -> String {
             r.collisions,
             r.gridlocks,
             r.waiting_to_enter,
+            r.longest_wait_s,
             r.solve_ms_p99,
             r.sim_speed_x
         );
     }
+    o
+}
+
+/// Each mode against the reference on the same seeds; empty without pairs.
+fn paired_rows(s: &super::compare::CompareSummary) -> String {
+    let mut o = String::new();
+    let pm = plus_minus;
     if let Some(reference) = s.reference.filter(|_| !s.paired.is_empty()) {
         let _ = writeln!(
             o,

@@ -234,6 +234,17 @@ fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
         let delay = mean(&|r| r["delay_mean_s"].as_f64().expect("vehicles left"));
         assert!((throughput - row["throughput_vph"].as_f64().unwrap()).abs() < 1e-9);
         assert!((delay - row["delay_s"]["mean"].as_f64().unwrap()).abs() < 1e-9);
+        // The worst waits are the worst run's.
+        let most = |f: &dyn Fn(&serde_json::Value) -> f64| {
+            mine.iter().map(|r| f(r)).fold(f64::NEG_INFINITY, f64::max)
+        };
+        let delay_max = most(&|r| r["delay_max_s"].as_f64().expect("vehicles left"));
+        assert_eq!(delay_max, row["delay_s"]["max"].as_f64().unwrap());
+        assert!(delay_max >= row["delay_s"]["p95"].as_f64().unwrap());
+        let longest = most(&|r| r["longest_wait_s"].as_f64().unwrap());
+        assert_eq!(longest, row["longest_wait_s"].as_f64().unwrap());
+        let long_stops: u64 = mine.iter().map(|r| r["long_stops"].as_u64().unwrap()).sum();
+        assert_eq!(long_stops, row["long_stops"].as_u64().unwrap());
         checked += 1;
     }
     assert_eq!(checked, 2);

@@ -857,7 +857,6 @@ pub struct ServerConfig {
 }
 
 impl ServerConfig {
-    /// The listen address, parsed.
     /// The engine's wall-clock budget per tick: `tick_budget_ms`, at most one tick period.
     pub fn tick_budget_ms(&self, tick: &TickConfig) -> u32 {
         self.tick_budget_ms.min(tick.period_ms)
@@ -874,6 +873,14 @@ impl ServerConfig {
 
     fn validate(&self, tick: &TickConfig) -> Result<(), ConfigError> {
         self.listen_addr()?;
+        self.validate_tokens()?;
+        self.validate_input_bounds(tick)?;
+        self.validate_service_bounds(tick)?;
+        self.validate_hardening()
+    }
+
+    /// Static tokens: long enough, none empty, and the admin's not also a vehicle's.
+    fn validate_tokens(&self) -> Result<(), ConfigError> {
         for t in self.vehicle_tokens.iter().chain([&self.admin_token]) {
             if !t.is_empty() && t.0.chars().count() < TOKEN_MIN_LEN {
                 return Err(ConfigError::OutOfRange {
@@ -901,6 +908,12 @@ impl ServerConfig {
                 expected: "a token that is not also a vehicle token".into(),
             });
         }
+        Ok(())
+    }
+
+    /// The bounds on what clients send: sizes, connections, report rates and the plausibility
+    /// checks of a report.
+    fn validate_input_bounds(&self, tick: &TickConfig) -> Result<(), ConfigError> {
         check_u("server.max_body_bytes", self.max_body_bytes, 512, 1 << 24)?;
         check_u("server.max_frame_bytes", self.max_frame_bytes, 512, 1 << 24)?;
         check_u("server.max_connections", self.max_connections, 1, 100_000)?;
@@ -929,7 +942,6 @@ impl ServerConfig {
             1,
             tick.drop_after_ms,
         )?;
-        check_u("server.tick_budget_ms", self.tick_budget_ms, 1, 60_000)?;
         check_f(
             "server.implausible_jump_m",
             self.implausible_jump_m,
@@ -966,6 +978,13 @@ impl ServerConfig {
             0,
             86_400_000,
         )?;
+        Ok(())
+    }
+
+    /// The daemon's own budgets and timeouts: the engine's tick budget, long polls, monitor
+    /// queues, error and readiness thresholds, the shutdown grace.
+    fn validate_service_bounds(&self, tick: &TickConfig) -> Result<(), ConfigError> {
+        check_u("server.tick_budget_ms", self.tick_budget_ms, 1, 60_000)?;
         check_u(
             "server.long_poll_timeout_ms",
             self.long_poll_timeout_ms,
@@ -997,7 +1016,7 @@ impl ServerConfig {
             0,
             600_000,
         )?;
-        self.validate_hardening()
+        Ok(())
     }
 
     /// Whether the listener serves TLS (`tls_cert_file` and `tls_key_file`).

@@ -443,20 +443,7 @@ pub fn supervise(
         })
         .collect();
     for &j in &order {
-        let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
-        caps.extend(rules.noncompliance(j));
-        let leaders = rules.area_leaders(j, &decided);
-        caps.extend(leaders.iter().map(|l| rules.area_cap(j, l)));
-        caps.extend(rules.time_to_collision(j, &leaders, &decided));
-        caps.extend(rules.following(j));
-        let (a, binding) = rules.resolve(j, accel[j], caps, &mut report);
-        decided.accel_mps2[j] = a;
-        if binding
-            .iter()
-            .any(|r| matches!(r, OverrideReason::YieldInZone { .. }))
-        {
-            decided.floor_mps[j] = 0.0; // it may stop: nobody counts on its floor
-        }
+        let (a, binding) = rules.supervise_one(j, accel[j], &mut decided, &mut report);
         out[j].accel_mps2 = a;
         out[j].reasons = binding;
     }
@@ -982,6 +969,33 @@ impl Rules<'_> {
             }
             None => (-b_max, OverrideReason::Emergency { other }),
         })
+    }
+
+    /// One vehicle, after every vehicle before it in the priority order: the caps of each rule
+    /// (non-compliance, conflict-area exclusion, time to collision, following distance), of
+    /// which the tightest binds; the result joins `decided` for the vehicles after it.
+    fn supervise_one(
+        &self,
+        j: usize,
+        accel: f64,
+        decided: &mut Decided,
+        report: &mut SupervisorReport,
+    ) -> (f64, Vec<OverrideReason>) {
+        let mut caps: Vec<(f64, OverrideReason)> = Vec::new();
+        caps.extend(self.noncompliance(j));
+        let leaders = self.area_leaders(j, decided);
+        caps.extend(leaders.iter().map(|l| self.area_cap(j, l)));
+        caps.extend(self.time_to_collision(j, &leaders, decided));
+        caps.extend(self.following(j));
+        let (a, binding) = self.resolve(j, accel, caps, report);
+        decided.accel_mps2[j] = a;
+        if binding
+            .iter()
+            .any(|r| matches!(r, OverrideReason::YieldInZone { .. }))
+        {
+            decided.floor_mps[j] = 0.0; // it may stop: nobody counts on its floor
+        }
+        (a, binding)
     }
 
     /// The tightest cap binds (never below −b_max); the caps below the decision are its
