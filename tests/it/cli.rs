@@ -473,8 +473,9 @@ fn a_campaigns_worst_run_replays_with_sim() {
 }
 
 /// `rsu check-config | head` and the like: a reader that goes away ends the command quietly
-/// (SIGPIPE), not with a panic's backtrace. The pipe is closed before `rsu` writes anything,
-/// so every write fails.
+/// (SIGPIPE), not with a panic's backtrace. The pipe's read end is closed before `rsu` starts,
+/// so every write fails (closing it after the spawn raced a fast command that had already
+/// written into the pipe's buffer and exited 0).
 #[cfg(unix)]
 #[test]
 fn a_closed_output_pipe_ends_a_command_without_a_panic() {
@@ -487,14 +488,14 @@ fn a_closed_output_pipe_ends_a_command_without_a_panic() {
         if args[0] == "check-config" {
             args.insert(1, default);
         }
-        let mut child = Command::new(env!("CARGO_BIN_EXE_rsu"))
+        let (reader, writer) = std::io::pipe().expect("a pipe");
+        drop(reader);
+        let out = Command::new(env!("CARGO_BIN_EXE_rsu"))
             .args(&args)
-            .stdout(Stdio::piped())
+            .stdout(writer)
             .stderr(Stdio::piped())
-            .spawn()
+            .output()
             .expect("rsu runs");
-        drop(child.stdout.take());
-        let out = child.wait_with_output().expect("rsu ends");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
         assert_eq!(
