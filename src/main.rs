@@ -629,7 +629,6 @@ fn run_compare(args: CompareArgs) -> Result<()> {
     unsafe_runs_fail(collisions, gridlocks)
 }
 
-/// `rsu sim`.
 /// `rsu sim`'s progress line on a terminal (at most once a simulated second); nothing elsewhere.
 fn sim_progress(tty: bool) -> impl FnMut(f64, f64, usize) {
     let mut last_print = -10.0;
@@ -642,6 +641,7 @@ fn sim_progress(tty: bool) -> impl FnMut(f64, f64, usize) {
     }
 }
 
+/// `rsu sim`.
 fn run_sim(args: SimArgs) -> Result<()> {
     let SimArgs {
         scenario,
@@ -990,6 +990,7 @@ fn replay(path: &std::path::Path, verify: bool, format: Format) -> Result<()> {
     Ok(())
 }
 
+/// `rsu replay --verify`'s table.
 fn print_verified(s: &intersection_manager::recorder::replay::VerifySummary) {
     println!(
         "verified: {} ticks ({} decisions) bit-identical in {} run(s), {} segment(s)",
