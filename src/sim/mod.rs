@@ -300,7 +300,7 @@ pub fn run_recorded(
     let mut step: u64 = 0;
     while step <= w.clock.end_steps {
         let t = step as f64 * w.clock.dt_s;
-        let tick = step % w.clock.steps_per_tick == 0;
+        let tick = step.is_multiple_of(w.clock.steps_per_tick);
         if tick {
             w.arrive(t);
             w.report(t);
