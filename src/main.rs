@@ -839,7 +839,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
             };
             let gate_s = if g { "on" } else { "off" };
             let mut progress = |done: usize, total: usize| {
-                if tty && (done % 10 == 0 || done == total) {
+                if tty && (done.is_multiple_of(10) || done == total) {
                     eprint!("\rbench: {label}, gate {gate_s}: {done}/{total} ticks");
                     let _ = std::io::stderr().flush();
                 }
