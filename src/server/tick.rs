@@ -211,8 +211,9 @@ async fn one_tick(
     );
     if let Ok(out) = &output {
         let took = started.elapsed();
-        record_status(shared, out, solve, took, pace);
-        record_metrics(shared, out, msgs.len(), solve, took, pace.period);
+        let counts = class_counts(out);
+        record_status(shared, out, counts, solve, took, pace);
+        record_metrics(shared, out, counts, msgs.len(), solve, took, pace.period);
     }
     let entry = TickEntry {
         tick,
@@ -337,9 +338,15 @@ fn class_counts(out: &TickOutput) -> ([u32; 3], u32) {
 }
 
 /// The status (`GET /v1/status`) after a finished tick.
-fn record_status(shared: &Shared, out: &TickOutput, solve: Duration, took: Duration, pace: Pace) {
+fn record_status(
+    shared: &Shared,
+    out: &TickOutput,
+    (classes, stale): ([u32; 3], u32),
+    solve: Duration,
+    took: Duration,
+    pace: Pace,
+) {
     let r = &out.report;
-    let (classes, stale) = class_counts(out);
     shared.update_status(|s| {
         s.ticks_run += 1;
         s.failing_ticks = 0;
@@ -365,13 +372,13 @@ fn record_status(shared: &Shared, out: &TickOutput, solve: Duration, took: Durat
 fn record_metrics(
     shared: &Shared,
     out: &TickOutput,
+    (classes, stale): ([u32; 3], u32),
     sent: usize,
     solve: Duration,
     took: Duration,
     period: Duration,
 ) {
     let r = &out.report;
-    let (classes, stale) = class_counts(out);
     shared.metrics.with(|| {
         use metrics::{counter, gauge, histogram};
         counter!("rsu_ticks_total").increment(1);
