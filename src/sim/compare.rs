@@ -185,6 +185,7 @@ impl CompareSummary {
 struct Digest {
     throughput_vph: f64,
     delay_mean_s: Option<f64>,
+    delay_max_s: Option<f64>,
     delays_s: Vec<f64>,
     aggressive_delays_s: Vec<f64>,
     arrived: u32,
@@ -223,6 +224,7 @@ impl Digest {
         Digest {
             throughput_vph: r.throughput_vph,
             delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
+            delay_max_s: (r.delay_s.count > 0).then_some(r.delay_s.max),
             delays_s: counted().map(|v| v.delay_s).collect(),
             aggressive_delays_s: counted()
                 .filter(|v| v.kappa > AGGRESSIVE_KAPPA)
@@ -326,7 +328,7 @@ fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedR
         throughput_vph: g.throughput_vph,
         delay_mean_s: g.delay_mean_s,
         aggressive_delay_mean_s: mean(&g.aggressive_delays_s),
-        delay_max_s: g.delays_s.iter().copied().reduce(f64::max),
+        delay_max_s: g.delay_max_s,
         vehicles: g.vehicles,
         emergency_stops: g.emergencies,
         hard_brakes: g.hard_brakes,
