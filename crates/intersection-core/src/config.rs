@@ -294,9 +294,9 @@ impl std::str::FromStr for GameMode {
 pub enum SharedCosts {
     /// Its whole cost V^k, as in the paper.
     All,
-    /// V^k without its efficiency term k_e·V_e: a follower's V_e = (gap / v)² falls when its
-    /// leader slows down, so counting it pays a coalition's leaders to hold their followers
-    /// back (docs/RESULTS.md, "Grand against the claim order").
+    /// V^k without its efficiency term k_e·V_e (the default): a follower's V_e = (gap / v)²
+    /// falls when its leader slows down, so counting it pays a coalition's leaders to hold
+    /// their followers back (docs/MODEL.md §6.2, D35).
     Safety,
 }
 
