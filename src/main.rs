@@ -981,10 +981,10 @@ fn replay(path: &std::path::Path, verify: bool, format: Format) -> Result<()> {
             Format::Table => print_verified(&s),
         }
     } else {
-        let s = RecordingSummary::of(path)?;
+        let s = intersection_manager::recorder::replay::summarise(path)?;
         match format {
             Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
-            Format::Table => println!("{}", s.line()),
+            Format::Table => print_recording(&s),
         }
     }
     Ok(())
@@ -1009,72 +1009,29 @@ fn print_verified(s: &intersection_manager::recorder::replay::VerifySummary) {
     }
 }
 
-/// What a recording holds (`rsu replay` without --verify).
-#[derive(serde::Serialize, Default)]
-struct RecordingSummary {
-    runs: usize,
-    segments: usize,
-    ticks: u64,
-    first_tick: Option<u64>,
-    last_tick: Option<u64>,
-    vehicle_ticks: u64,
-    refused_ticks: u64,
-    mode_changes: u64,
-    events: u64,
-    truncated_bytes: usize,
-}
-
-impl RecordingSummary {
-    fn of(path: &std::path::Path) -> Result<Self> {
-        use intersection_manager::recorder::replay::{self, Line, SegmentReader};
-        let mut s = Self::default();
-        for run in replay::runs(path)? {
-            s.runs += 1;
-            for f in run {
-                s.segments += 1;
-                let mut r = SegmentReader::open(&f)?;
-                while let Some(line) = r.next_line()? {
-                    match line {
-                        Line::Event(_) => s.events += 1,
-                        Line::Tick(t) => {
-                            s.ticks += 1;
-                            s.first_tick.get_or_insert(t.tick);
-                            s.last_tick = Some(t.tick);
-                            s.vehicle_ticks += t.decisions.len() as u64;
-                            s.refused_ticks += u64::from(t.error.is_some());
-                            s.mode_changes += u64::from(t.mode_request.is_some());
-                        }
-                    }
-                }
-                s.truncated_bytes += r.truncated_bytes.unwrap_or(0);
-            }
-        }
-        Ok(s)
-    }
-
-    fn line(&self) -> String {
-        let truncated = if self.truncated_bytes > 0 {
-            format!(
-                ", truncated last line of {} bytes ignored",
-                self.truncated_bytes
-            )
-        } else {
-            String::new()
-        };
+/// `rsu replay`'s table of what a recording holds.
+fn print_recording(s: &intersection_manager::recorder::replay::RecordingSummary) {
+    let truncated = if s.truncated_bytes > 0 {
         format!(
-            "{} run(s), {} segment(s), {} ticks ({:?}..{:?}), {} vehicle-ticks, {} refused, \
-             {} mode requests, {} events{truncated}",
-            self.runs,
-            self.segments,
-            self.ticks,
-            self.first_tick,
-            self.last_tick,
-            self.vehicle_ticks,
-            self.refused_ticks,
-            self.mode_changes,
-            self.events,
+            ", truncated last line of {} bytes ignored",
+            s.truncated_bytes
         )
-    }
+    } else {
+        String::new()
+    };
+    println!(
+        "{} run(s), {} segment(s), {} ticks ({:?}..{:?}), {} vehicle-ticks, {} refused, \
+         {} mode requests, {} events{truncated}",
+        s.runs,
+        s.segments,
+        s.ticks,
+        s.first_tick,
+        s.last_tick,
+        s.vehicle_ticks,
+        s.refused_ticks,
+        s.mode_changes,
+        s.events,
+    );
 }
 
 fn print_bench(results: &[BenchResult], format: Format) -> Result<()> {

@@ -229,6 +229,52 @@ pub fn runs(path: &Path) -> Result<Vec<Vec<PathBuf>>, ReplayError> {
         .collect())
 }
 
+/// What a recording holds (`rsu replay` without --verify): read, not replayed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RecordingSummary {
+    pub runs: usize,
+    pub segments: usize,
+    pub ticks: u64,
+    pub first_tick: Option<u64>,
+    pub last_tick: Option<u64>,
+    /// Decisions over all ticks (a vehicle decided in a tick counts once).
+    pub vehicle_ticks: u64,
+    /// Ticks the engine refused.
+    pub refused_ticks: u64,
+    /// Ticks that carried a mode request.
+    pub mode_changes: u64,
+    pub events: u64,
+    /// Bytes of a truncated last line that were ignored (a killed writer).
+    pub truncated_bytes: usize,
+}
+
+/// Counts what every run of `path` holds; the first unreadable line is the error.
+pub fn summarise(path: &Path) -> Result<RecordingSummary, ReplayError> {
+    let mut s = RecordingSummary::default();
+    for run in runs(path)? {
+        s.runs += 1;
+        for f in run {
+            s.segments += 1;
+            let mut r = SegmentReader::open(&f)?;
+            while let Some(line) = r.next_line()? {
+                match line {
+                    Line::Event(_) => s.events += 1,
+                    Line::Tick(t) => {
+                        s.ticks += 1;
+                        s.first_tick.get_or_insert(t.tick);
+                        s.last_tick = Some(t.tick);
+                        s.vehicle_ticks += t.decisions.len() as u64;
+                        s.refused_ticks += u64::from(t.error.is_some());
+                        s.mode_changes += u64::from(t.mode_request.is_some());
+                    }
+                }
+            }
+            s.truncated_bytes += r.truncated_bytes.unwrap_or(0);
+        }
+    }
+    Ok(s)
+}
+
 /// What a verification covered.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct VerifySummary {

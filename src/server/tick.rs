@@ -210,10 +210,9 @@ async fn one_tick(
         &output,
     );
     if let Ok(out) = &output {
-        let took = started.elapsed();
-        let counts = class_counts(out);
-        record_status(shared, out, counts, solve, took, pace);
-        record_metrics(shared, out, counts, msgs.len(), solve, took, pace.period);
+        let facts = TickFacts::of(out, solve, started.elapsed(), pace.period);
+        record_status(shared, out, &facts, pace.window);
+        record_metrics(shared, out, &facts, msgs.len());
     }
     let entry = TickEntry {
         tick,
@@ -326,36 +325,53 @@ fn broadcast_frame(
         .send(Utf8Bytes::from(super::wire::text(&frame)));
 }
 
-/// The vehicles in each class (RV, PV, OV) and the stale ones among a tick's decisions.
-fn class_counts(out: &TickOutput) -> ([u32; 3], u32) {
-    let mut classes = [0u32; 3];
-    let mut stale = 0u32;
-    for d in &out.decisions {
-        classes[d.class as usize] += 1;
-        stale += u32::from(d.stale);
-    }
-    (classes, stale)
+/// What the status and the metrics both report of a finished tick, taken once.
+struct TickFacts {
+    /// Vehicles per class (RV, PV, OV) among the tick's decisions.
+    classes: [u32; 3],
+    /// Stale vehicles among them.
+    stale: u32,
+    solve: Duration,
+    /// The whole tick, snapshot to publication.
+    took: Duration,
+    /// The tick took longer than its period.
+    overrun: bool,
+    /// The engine ran out of its wall-clock budget.
+    exhausted: bool,
 }
 
-/// The status (`GET /v1/status`) after a finished tick.
-fn record_status(
-    shared: &Shared,
-    out: &TickOutput,
-    (classes, stale): ([u32; 3], u32),
-    solve: Duration,
-    took: Duration,
-    pace: Pace,
-) {
+impl TickFacts {
+    fn of(out: &TickOutput, solve: Duration, took: Duration, period: Duration) -> Self {
+        let mut classes = [0u32; 3];
+        let mut stale = 0u32;
+        for d in &out.decisions {
+            classes[d.class as usize] += 1;
+            stale += u32::from(d.stale);
+        }
+        TickFacts {
+            classes,
+            stale,
+            solve,
+            took,
+            overrun: took > period,
+            exhausted: out.report.status == SolveStatus::BudgetExhausted,
+        }
+    }
+}
+
+/// The status (`GET /v1/status`) after a finished tick; its percentiles cover the last
+/// `window` ticks.
+fn record_status(shared: &Shared, out: &TickOutput, f: &TickFacts, window: usize) {
     let r = &out.report;
     shared.update_status(|s| {
         s.ticks_run += 1;
         s.failing_ticks = 0;
         s.isolated += u64::from(r.isolated);
-        s.overruns += u64::from(took > pace.period);
-        s.budget_exhausted += u64::from(r.status == SolveStatus::BudgetExhausted);
+        s.overruns += u64::from(f.overrun);
+        s.budget_exhausted += u64::from(f.exhausted);
         s.last_tick_done = Some(Instant::now());
-        for (q, v) in [(&mut s.solve_ms, solve), (&mut s.tick_ms, took)] {
-            if q.len() >= pace.window {
+        for (q, v) in [(&mut s.solve_ms, f.solve), (&mut s.tick_ms, f.took)] {
+            if q.len() >= window {
                 q.pop_front();
             }
             q.push_back(v.as_secs_f64() * 1e3);
@@ -363,21 +379,13 @@ fn record_status(
         s.fallbacks_p_zero += u64::from(r.fallbacks.p_zero);
         s.fallbacks_noncooperative += u64::from(r.fallbacks.noncooperative);
         s.fallbacks_safe_stop += u64::from(r.fallbacks.safe_stop);
-        s.class_counts = classes;
-        s.stale = stale;
+        s.class_counts = f.classes;
+        s.stale = f.stale;
     });
 }
 
 /// The Prometheus metrics (`GET /metrics`) of a finished tick that sent `sent` decisions.
-fn record_metrics(
-    shared: &Shared,
-    out: &TickOutput,
-    (classes, stale): ([u32; 3], u32),
-    sent: usize,
-    solve: Duration,
-    took: Duration,
-    period: Duration,
-) {
+fn record_metrics(shared: &Shared, out: &TickOutput, f: &TickFacts, sent: usize) {
     let r = &out.report;
     shared.metrics.with(|| {
         use metrics::{counter, gauge, histogram};
@@ -385,18 +393,18 @@ fn record_metrics(
         if r.isolated > 0 {
             counter!("rsu_isolated_vehicles_total").increment(u64::from(r.isolated));
         }
-        if took > period {
+        if f.overrun {
             counter!("rsu_tick_overruns_total").increment(1);
         }
-        if r.status == SolveStatus::BudgetExhausted {
+        if f.exhausted {
             counter!("rsu_solver_budget_exhausted_total").increment(1);
         }
-        histogram!("rsu_tick_duration_seconds").record(took.as_secs_f64());
-        histogram!("rsu_solve_duration_seconds").record(solve.as_secs_f64());
+        histogram!("rsu_tick_duration_seconds").record(f.took.as_secs_f64());
+        histogram!("rsu_solve_duration_seconds").record(f.solve.as_secs_f64());
         for (k, name) in ["RV", "PV", "OV"].into_iter().enumerate() {
-            gauge!("rsu_vehicles", "class" => name).set(f64::from(classes[k]));
+            gauge!("rsu_vehicles", "class" => name).set(f64::from(f.classes[k]));
         }
-        gauge!("rsu_vehicles_stale").set(f64::from(stale));
+        gauge!("rsu_vehicles_stale").set(f64::from(f.stale));
         counter!("rsu_decisions_total").increment(sent as u64);
         record_solver_metrics(r);
     });

@@ -473,7 +473,6 @@ fn plus_minus(v: f64, se: Option<f64>, digits: usize) -> String {
 /// The comparison's rows, one per mode and demand, under their header.
 fn compare_rows(s: &super::compare::CompareSummary) -> String {
     let mut o = String::new();
-    let pm = plus_minus;
     let _ = writeln!(
         o,
         "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
@@ -509,8 +508,8 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
-            pm(r.throughput_vph, r.throughput_vph_se, 0),
-            pm(r.delay_s.mean, r.delay_s.mean_se, 1),
+            plus_minus(r.throughput_vph, r.throughput_vph_se, 0),
+            plus_minus(r.delay_s.mean, r.delay_s.mean_se, 1),
             r.delay_s.p95,
             r.delay_s.max,
             r.aggressive_delay_s.map_or("-".to_string(), |v| format!("{v:.1}")),
@@ -533,7 +532,6 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
 /// Each mode against the reference on the same seeds; empty without pairs.
 fn paired_rows(s: &super::compare::CompareSummary) -> String {
     let mut o = String::new();
-    let pm = plus_minus;
     if let Some(reference) = s.reference.filter(|_| !s.paired.is_empty()) {
         let _ = writeln!(
             o,
@@ -553,10 +551,10 @@ fn paired_rows(s: &super::compare::CompareSummary) -> String {
                 p.demand_vph,
                 p.seeds,
                 p.delay_diff_s
-                    .map_or("-".to_string(), |d| pm(d, p.delay_diff_se_s, 2)),
+                    .map_or("-".to_string(), |d| plus_minus(d, p.delay_diff_se_s, 2)),
                 p.delay_diff_pct
                     .map_or("-".to_string(), |v| format!("{v:+.1}")),
-                pm(p.throughput_diff_vph, p.throughput_diff_se_vph, 0)
+                plus_minus(p.throughput_diff_vph, p.throughput_diff_se_vph, 0)
             );
         }
     }
