@@ -630,6 +630,42 @@ fn committed_vehicles_give_way_inside_the_zone_only_when_the_planner_asks() {
     );
 }
 
+/// The coalition's look-ahead over the order is bounded by two keys (docs/MODEL.md §8.8,
+/// item 4): with `schedule.lookahead_places = 0` or `schedule.lookahead_budget = 0` it chooses
+/// nothing, so the two give the same runs (the claim order, every vehicle the same); with the
+/// defaults it reorders, so at least one of these runs differs from them. All stay safe.
+#[test]
+fn the_look_ahead_is_bounded_by_its_keys() {
+    let default = Config::default();
+    let mut no_places = default.clone();
+    no_places.schedule.lookahead_places = 0;
+    let mut no_budget = default.clone();
+    no_budget.schedule.lookahead_budget = 0;
+    let x = Intersection::from_config(&default).unwrap();
+    let (mut differs, mut runs) = (0, 0);
+    for mode in [GameMode::Grand, GameMode::Fuzzy] {
+        for seed in 0..2 {
+            let what = format!("{mode} seed {seed}");
+            let [d, p, b] = [&default, &no_places, &no_budget]
+                .map(|cfg| random_minute(cfg, &x, mode, 600.0, seed, false));
+            for r in [&d, &p, &b] {
+                assert_safe(r, &what);
+                runs += 1;
+            }
+            assert_eq!(
+                format!("{:?}", p.vehicles),
+                format!("{:?}", b.vehicles),
+                "{what}: no places and no budget both leave the claim order"
+            );
+            if format!("{:?}", d.vehicles) != format!("{:?}", p.vehicles) {
+                differs += 1;
+            }
+        }
+    }
+    assert_eq!(runs, 12);
+    assert!(differs > 0, "the look-ahead changed none of {runs} runs");
+}
+
 /// One minute of random traffic under `cfg`, on perfect or lossy links.
 fn random_minute(
     cfg: &Config,

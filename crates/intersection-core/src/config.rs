@@ -70,6 +70,13 @@ pub struct ScheduleConfig {
     pub comfort_brake_mps2: f64,
     pub game_slots: bool,
     pub give_way_in_zone: bool,
+    /// The most places, from the front of the order, the coalition's look-ahead chooses
+    /// (`engine::order`); the rest follow the claim's way. 0: the claim order in every mode.
+    pub lookahead_places: u32,
+    /// Slot timings the coalition's look-ahead may evaluate in one tick: a deterministic solver
+    /// budget (no clock in the engine). When the next place would exceed it, the look-ahead
+    /// stops and the rest of the order is the claim's.
+    pub lookahead_budget: u32,
 }
 
 /// The fixed-time traffic light of mode `signal` (`engine::signal`).
@@ -661,7 +668,7 @@ impl SafetyConfig {
 }
 
 impl ScheduleConfig {
-    /// Checks the order planner's comfort limits.
+    /// Checks the order planner's comfort limits and look-ahead bounds.
     fn validate(&self) -> Result<(), ConfigError> {
         check_f(
             "schedule.comfort_accel_mps2",
@@ -674,6 +681,13 @@ impl ScheduleConfig {
             self.comfort_brake_mps2,
             0.2,
             8.0,
+        )?;
+        check_u("schedule.lookahead_places", self.lookahead_places, 0, 64)?;
+        check_u(
+            "schedule.lookahead_budget",
+            self.lookahead_budget,
+            0,
+            10_000_000,
         )?;
         Ok(())
     }

@@ -42,15 +42,8 @@ pub enum OrderObjective {
     Coalition,
 }
 
-/// Slot timings the coalition's look-ahead may evaluate in one tick (estimated before each
-/// place; a deterministic budget: no clock in the engine). With 64 vehicles in the zone this
-/// leaves one or two places to the look-ahead, with 20 all of `REORDER_WINDOW`.
-const ROLLOUT_BUDGET: usize = 8_000;
 /// Improvements smaller than this (s) or than 2 % of the cost never reorder (no chattering).
 const REORDER_EPS: f64 = 0.05;
-/// The most places, from the front, the coalition's look-ahead chooses; the rest follow the
-/// claim's way.
-const REORDER_WINDOW: usize = 12;
 
 /// The game's modes with planned slots: the order the mode's objective prefers (see the module
 /// doc), then the same slot timing and profiles as `fcfs`. Also whether the coalition's
@@ -282,13 +275,16 @@ fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
 }
 
 /// The coalition's order (grand, fuzzy): list scheduling with a look-ahead. For each of the
-/// first `REORDER_WINDOW` places, every free vehicle is tried, the rest completed the claim's
+/// first `schedule.lookahead_places` places, every free vehicle is tried, the rest completed the claim's
 /// way, and the one whose completed order has the least Σ J_i goes there, if that order is
 /// individually rational in the fuzzy sense (no vehicle loses more against its claim cost than
 /// p_i·G⁺) and beats the claim's own choice by more than max(`REORDER_EPS`, 2 %). So the
 /// coalition's order is never costlier than the claim's, p ≡ 0 keeps the claim order, and a
 /// platoon may go before a lone vehicle that could have been first (the smallest total wait).
-/// A wall-clock deadline ends the look-ahead between places (true in the result).
+/// The look-ahead stops before a place whose estimated slot timings would exceed what is left
+/// of `schedule.lookahead_budget` (a deterministic budget: with the default 8,000 and 64
+/// vehicles in the zone it chooses one or two places, with 20 all 12), and a wall-clock
+/// deadline ends it between places (true in the result).
 fn rollout<'c>(
     cx: &'c Context<'c>,
     r: Rates,
@@ -312,9 +308,10 @@ fn rollout<'c>(
         done
     };
     let mut plan = Plan::start(cx, r, granted);
-    let mut budget = ROLLOUT_BUDGET;
+    let sc = &cx.config.schedule;
+    let mut budget = sc.lookahead_budget as usize;
     let mut cut = false;
-    for _ in 0..REORDER_WINDOW {
+    for _ in 0..sc.lookahead_places {
         if plan.rest.is_empty() {
             break;
         }
