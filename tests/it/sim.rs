@@ -779,39 +779,55 @@ fn off_path_counts_the_vehicles_that_strayed_beyond_the_area_margin() {
 
 /// `hard_brakes` counts every compliant vehicle that braked harder than b_safe, whoever
 /// commanded it; emergency stops count only the supervisor's overrides at b_max. So a run with
-/// an emergency stop has a hard brake, and the plan's own stop at the line shows up only here
-/// (paper Case 2 under the game: V1 brakes at 5.2 m/s² with no emergency counted).
+/// an emergency stop has a hard brake, and braking beyond b_safe that no emergency commanded
+/// shows up only here: on lossy links, a stop the supervisor began at b_safe that a late report
+/// or a lost decision makes harder. The plan's own stop at the line never asks more than b_safe
+/// (since session 23; before, paper Case 2's V1 braked at 5.2 m/s² that way), so on perfect
+/// links the paper's cases have no such braking.
 #[test]
 fn hard_brakes_count_every_vehicle_that_braked_beyond_b_safe() {
-    let b_safe = Config::default().safety.brake_mps2;
+    let cfg = Config::default();
+    let b_safe = cfg.safety.brake_mps2;
+    let x = Intersection::from_config(&cfg).unwrap();
     let mut checked = 0;
     let mut uncounted = 0;
+    let mut check = |r: &SimResult, what: &str| {
+        let hard = r
+            .vehicles
+            .iter()
+            .filter(|v| v.compliant && v.brake_max_mps2 > b_safe + 0.01)
+            .count();
+        assert_eq!(r.hard_brakes as usize, hard, "{what}");
+        let share = r.hard_brakes_per_vehicle * r.vehicles.len() as f64;
+        assert!((share - hard as f64).abs() < 1e-9, "{what}");
+        if r.emergency_stops > 0 {
+            assert!(
+                r.hard_brakes > 0,
+                "{what}: an emergency stop brakes at b_max"
+            );
+        }
+        checked += 1;
+        r.emergency_stops == 0 && r.hard_brakes > 0
+    };
     for name in ["paper-case1-a", "paper-case2", "paper-case3"] {
         for mode in [GameMode::Fuzzy, GameMode::Fcfs, GameMode::Signal] {
             let r = sim(name, mode, 0, None, None, vec![]);
-            let hard = r
-                .vehicles
-                .iter()
-                .filter(|v| v.compliant && v.brake_max_mps2 > b_safe + 0.01)
-                .count();
-            assert_eq!(r.hard_brakes as usize, hard, "{name} {mode}");
-            let share = r.hard_brakes_per_vehicle * r.vehicles.len() as f64;
-            assert!((share - hard as f64).abs() < 1e-9, "{name} {mode}");
-            if r.emergency_stops > 0 {
-                assert!(
-                    r.hard_brakes > 0,
-                    "{name} {mode}: an emergency stop brakes at b_max"
-                );
-            }
-            if r.emergency_stops == 0 && r.hard_brakes > 0 {
-                uncounted += 1;
-            }
-            checked += 1;
+            let what = format!("{name} {mode}");
+            assert!(
+                !check(&r, &what),
+                "{what}: beyond b_safe without an emergency"
+            );
         }
     }
-    assert_eq!(checked, 9);
+    for seed in 0..4 {
+        let r = random_minute(&cfg, &x, GameMode::Fuzzy, 600.0, seed, true);
+        if check(&r, &format!("lossy seed {seed}")) {
+            uncounted += 1;
+        }
+    }
+    assert_eq!(checked, 13);
     assert!(
         uncounted > 0,
-        "hard braking without an emergency stop exists (Case 2)"
+        "hard braking without an emergency stop exists (lossy links)"
     );
 }

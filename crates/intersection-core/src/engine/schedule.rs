@@ -152,13 +152,20 @@ const AT_LINE_M: f64 = 0.5;
 /// `go` while it need not brake harder than most of the comfortable rate yet. A vehicle that
 /// stands short of the line (it stopped behind a leader that has since gone) moves up to it:
 /// the head of a queue waits at the line, not a car length back.
-pub fn stop_at_line(v: f64, room: f64, go: f64, r: Rates, hold_mps2: f64) -> f64 {
+///
+/// Never harder than `most_mps2` (b_safe): one that can no longer stop at its line so (a late
+/// or lost report or decision, a slot that moved) stops a little past it, as a rule within the
+/// stop margin before the zone, and only the supervisor brakes harder, where the zone needs it. Before, this asked
+/// for whatever the line needed, and on lossy links most hard brakes were this profile
+/// finishing a stop the supervisor had begun at b_safe (docs/RESULTS.md, "The planner stops at
+/// b_safe").
+pub fn stop_at_line(v: f64, room: f64, go: f64, r: Rates, hold_mps2: f64, most_mps2: f64) -> f64 {
     if v < 0.05 && room < AT_LINE_M {
         return hold_mps2;
     }
     let need = v * v / (2.0 * room.max(0.05));
     if need >= 0.8 * r.brake_mps2 {
-        -need
+        -need.min(most_mps2)
     } else {
         go
     }
@@ -568,7 +575,15 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
                 a.accel_now_mps2
             }
             Meet::Stop { .. } => {
-                stop_at_line(v, cx.to_stop_line_m(i), r.accel_mps2, r, cx.hold_mps2(i))
+                let b_safe = cx.config.safety.brake_mps2;
+                stop_at_line(
+                    v,
+                    cx.to_stop_line_m(i),
+                    r.accel_mps2,
+                    r,
+                    cx.hold_mps2(i),
+                    b_safe,
+                )
             }
         };
     }
@@ -1122,11 +1137,16 @@ mod tests {
     fn too_early_means_stop_and_wait() {
         assert!(matches!(meet(10.0, 2.0, 60.0, R), Meet::Stop { .. }));
         // Stop at the line: 4 m/s with 4 m of room needs 2 m/s², more than 0.8 of the rate.
-        assert!((stop_at_line(4.0, 4.0, 1.0, R, -0.5) + 2.0).abs() < 1e-12);
+        assert!((stop_at_line(4.0, 4.0, 1.0, R, -0.5, 4.0) + 2.0).abs() < 1e-12);
         // Far away it goes on.
-        assert_eq!(stop_at_line(4.0, 40.0, 1.0, R, -0.5), 1.0);
+        assert_eq!(stop_at_line(4.0, 40.0, 1.0, R, -0.5, 4.0), 1.0);
         // Standing at the line it holds; standing short of it, it moves up.
-        assert_eq!(stop_at_line(0.0, 0.3, 1.0, R, -0.5), -0.5);
-        assert_eq!(stop_at_line(0.0, 5.0, 1.0, R, -0.5), 1.0);
+        assert_eq!(stop_at_line(0.0, 0.3, 1.0, R, -0.5, 4.0), -0.5);
+        assert_eq!(stop_at_line(0.0, 5.0, 1.0, R, -0.5, 4.0), 1.0);
+        // Too close to stop at the line at b_safe (6 m/s with 4 m needs 4.5 m/s²; just past
+        // it, more still): it brakes at b_safe and stops a little past the line.
+        assert_eq!(stop_at_line(6.0, 4.0, 1.0, R, -0.5, 4.0), -4.0);
+        assert_eq!(stop_at_line(3.0, -0.2, 1.0, R, -0.5, 4.0), -4.0);
+        assert!((stop_at_line(6.0, 4.0, 1.0, R, -0.5, 5.0) + 4.5).abs() < 1e-12);
     }
 }

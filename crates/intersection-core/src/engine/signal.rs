@@ -167,7 +167,7 @@ pub fn signal_commands(cx: &Context, plan: &SignalPlan, now_s: f64) -> Proposal 
             accel[i] = go(v, r);
             allowed[i] = true;
         } else {
-            accel[i] = stop_at_line(v, room, go(v, r), r, cx.hold_mps2(i));
+            accel[i] = stop_at_line(v, room, go(v, r), r, cx.hold_mps2(i), b_safe);
         }
     }
     let mut order: Vec<usize> = (0..n).collect();
