@@ -275,11 +275,11 @@ fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
 }
 
 /// The coalition's order (grand, fuzzy): list scheduling with a look-ahead. For each of the
-/// first `schedule.lookahead_places` places, every free vehicle is tried, the rest completed the claim's
-/// way, and the one whose completed order has the least Σ J_i goes there, if that order is
-/// individually rational in the fuzzy sense (no vehicle loses more against its claim cost than
-/// p_i·G⁺) and beats the claim's own choice by more than max(`REORDER_EPS`, 2 %). So the
-/// coalition's order is never costlier than the claim's, p ≡ 0 keeps the claim order, and a
+/// first `schedule.lookahead_places` places, every free vehicle is tried, the rest completed
+/// the claim's way, and the one whose completed order has the least Σ J_i goes there, if that
+/// order is individually rational in the fuzzy sense (no vehicle loses more against its claim
+/// cost than p_i·G⁺) and beats the claim's own choice by more than max(`REORDER_EPS`, 2 %). So
+/// the coalition's order is never costlier than the claim's, p ≡ 0 keeps the claim order, and a
 /// platoon may go before a lone vehicle that could have been first (the smallest total wait).
 /// The look-ahead stops before a place whose estimated slot timings would exceed what is left
 /// of `schedule.lookahead_budget` (a deterministic budget: with the default 8,000 and 64
