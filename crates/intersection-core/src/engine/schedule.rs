@@ -155,10 +155,10 @@ const AT_LINE_M: f64 = 0.5;
 ///
 /// Never harder than `most_mps2` (b_safe): one that can no longer stop at its line so (a late
 /// or lost report or decision, a slot that moved) stops a little past it, as a rule within the
-/// stop margin before the zone, and only the supervisor brakes harder, where the zone needs it. Before, this asked
-/// for whatever the line needed, and on lossy links most hard brakes were this profile
-/// finishing a stop the supervisor had begun at b_safe (docs/RESULTS.md, "The planner stops at
-/// b_safe").
+/// stop margin before the zone, and only the supervisor brakes harder, where the zone needs
+/// it. Before, this asked for whatever the line needed, and on lossy links most hard brakes
+/// were this profile finishing a stop the supervisor had begun at b_safe (docs/RESULTS.md,
+/// "The planner stops at b_safe").
 pub fn stop_at_line(v: f64, room: f64, go: f64, r: Rates, hold_mps2: f64, most_mps2: f64) -> f64 {
     if v < 0.05 && room < AT_LINE_M {
         return hold_mps2;
@@ -556,6 +556,7 @@ pub(super) fn commands(cx: &Context, order: Vec<usize>) -> Proposal {
 pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>) -> Proposal {
     let n = cx.agents.len();
     let r = Rates::from_config(cx.config);
+    let b_safe = cx.config.safety.brake_mps2;
     let mut accel: Vec<f64> = cx.agents.iter().map(|a| go(a.state.speed_mps, r)).collect();
     let mut planned = vec![None; n];
     let awaited = awaited(cx, &order, &slots, r);
@@ -574,17 +575,14 @@ pub(super) fn commands_timed(cx: &Context, order: Vec<usize>, slots: Vec<Timing>
                 floor[i] = (awaited[i] && released).then_some(a.accel_now_mps2);
                 a.accel_now_mps2
             }
-            Meet::Stop { .. } => {
-                let b_safe = cx.config.safety.brake_mps2;
-                stop_at_line(
-                    v,
-                    cx.to_stop_line_m(i),
-                    r.accel_mps2,
-                    r,
-                    cx.hold_mps2(i),
-                    b_safe,
-                )
-            }
+            Meet::Stop { .. } => stop_at_line(
+                v,
+                cx.to_stop_line_m(i),
+                r.accel_mps2,
+                r,
+                cx.hold_mps2(i),
+                b_safe,
+            ),
         };
     }
     let rest = ungranted(cx, &order);
