@@ -16,7 +16,7 @@ use super::measures::level_of_service;
 use super::pool::run_jobs;
 use super::{SimOptions, SimResult};
 use crate::config::{Config, ConfigError, GameMode};
-use crate::engine::Intersection;
+use crate::engine::{efficiency_weight, Intersection};
 use crate::stats::{mean_and_standard_error, Sorted};
 use serde::Serialize;
 use std::path::Path;
@@ -83,6 +83,14 @@ pub struct CompareRow {
     /// Pooled mean delay of the aggressive vehicles (κ > `AGGRESSIVE_KAPPA`) that arrived after
     /// the warm-up and left; none if there were none.
     pub aggressive_delay_s: Option<f64>,
+    /// The same for the conservative vehicles (κ < −`AGGRESSIVE_KAPPA`).
+    pub conservative_delay_s: Option<f64>,
+    /// Mean over seeds of each run's efficiency-weighted delay, the mean of k_e(κ)·delay over
+    /// the vehicles `delay_s` counts: the lost time as the coalitions' order weighs it
+    /// (docs/MODEL.md §8.8), where `delay_s` weighs every vehicle alike.
+    pub weighted_delay_s: Option<f64>,
+    /// Its standard error over seeds; none with fewer than two.
+    pub weighted_delay_se_s: Option<f64>,
     pub los: Option<&'static str>,
     pub conflicts_per_1000_vehicles: f64,
     pub min_ttc_s: Option<f64>,
@@ -127,6 +135,10 @@ pub struct PairedRow {
     pub delay_diff_se_s: Option<f64>,
     /// The difference as a share of the reference's mean delay over the same seeds (%).
     pub delay_diff_pct: Option<f64>,
+    /// The same difference in the efficiency-weighted delay (`CompareRow::weighted_delay_s`),
+    /// over the same seeds, and its standard error.
+    pub weighted_delay_diff_s: Option<f64>,
+    pub weighted_delay_diff_se_s: Option<f64>,
     /// Mean over every seed of (the mode's throughput − the reference's), veh/h, and its
     /// standard error.
     pub throughput_diff_vph: f64,
@@ -146,6 +158,10 @@ pub struct SeedRun {
     pub delay_mean_s: Option<f64>,
     /// The same for the aggressive vehicles (κ > `AGGRESSIVE_KAPPA`).
     pub aggressive_delay_mean_s: Option<f64>,
+    /// The same for the conservative vehicles (κ < −`AGGRESSIVE_KAPPA`).
+    pub conservative_delay_mean_s: Option<f64>,
+    /// The run's mean of k_e(κ)·delay over the vehicles `delay_mean_s` counts.
+    pub weighted_delay_mean_s: Option<f64>,
     /// The run's longest delay of the vehicles `delay_mean_s` counts.
     pub delay_max_s: Option<f64>,
     /// Vehicles of the run (every vehicle, warm-up included, as the per-vehicle rates count).
@@ -188,6 +204,9 @@ struct Digest {
     delay_max_s: Option<f64>,
     delays_s: Vec<f64>,
     aggressive_delays_s: Vec<f64>,
+    conservative_delays_s: Vec<f64>,
+    /// Mean of k_e(κ)·delay over the counted vehicles.
+    weighted_delay_mean_s: Option<f64>,
     arrived: u32,
     waiting_after_warmup: u32,
     conflicts: u32,
@@ -221,15 +240,15 @@ impl Digest {
                 .iter()
                 .filter(|v| v.exit_time_s.is_some() && v.arrival_time_s >= r.warmup_s)
         };
+        let groups = ByKappa::of(counted().map(|v| (v.kappa, v.delay_s)));
         Digest {
             throughput_vph: r.throughput_vph,
             delay_mean_s: (r.delay_s.count > 0).then_some(r.delay_s.mean),
             delay_max_s: (r.delay_s.count > 0).then_some(r.delay_s.max),
             delays_s: counted().map(|v| v.delay_s).collect(),
-            aggressive_delays_s: counted()
-                .filter(|v| v.kappa > AGGRESSIVE_KAPPA)
-                .map(|v| v.delay_s)
-                .collect(),
+            aggressive_delays_s: groups.aggressive_s,
+            conservative_delays_s: groups.conservative_s,
+            weighted_delay_mean_s: groups.weighted_mean_s,
             arrived: r.arrived_after_warmup,
             waiting_after_warmup: r.waiting_after_warmup,
             conflicts: r.conflicts,
@@ -256,7 +275,38 @@ impl Digest {
     }
 }
 
-/// Vehicles above this aggressiveness count as aggressive in `CompareRow::aggressive_delay_s`.
+/// A run's delays by aggressiveness: those of the aggressive and of the conservative vehicles,
+/// and the mean of k_e(κ)·delay over all of them.
+struct ByKappa {
+    aggressive_s: Vec<f64>,
+    conservative_s: Vec<f64>,
+    weighted_mean_s: Option<f64>,
+}
+
+impl ByKappa {
+    /// From each counted vehicle's (κ, delay).
+    fn of(counted: impl Iterator<Item = (f64, f64)>) -> Self {
+        let mut g = ByKappa {
+            aggressive_s: Vec::new(),
+            conservative_s: Vec::new(),
+            weighted_mean_s: None,
+        };
+        let mut weighted = Vec::new();
+        for (kappa, delay_s) in counted {
+            if kappa > AGGRESSIVE_KAPPA {
+                g.aggressive_s.push(delay_s);
+            } else if kappa < -AGGRESSIVE_KAPPA {
+                g.conservative_s.push(delay_s);
+            }
+            weighted.push(efficiency_weight(kappa) * delay_s);
+        }
+        g.weighted_mean_s = mean(&weighted);
+        g
+    }
+}
+
+/// Vehicles above this aggressiveness count as aggressive in `CompareRow::aggressive_delay_s`,
+/// and those below its negative as conservative.
 pub const AGGRESSIVE_KAPPA: f64 = 0.4;
 
 /// Runs every mode × demand × seed; `progress(done, total)` after each run.
@@ -328,6 +378,8 @@ fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedR
         throughput_vph: g.throughput_vph,
         delay_mean_s: g.delay_mean_s,
         aggressive_delay_mean_s: mean(&g.aggressive_delays_s),
+        conservative_delay_mean_s: mean(&g.conservative_delays_s),
+        weighted_delay_mean_s: g.weighted_delay_mean_s,
         delay_max_s: g.delay_max_s,
         vehicles: g.vehicles,
         emergency_stops: g.emergencies,
@@ -365,6 +417,11 @@ fn paired_row(
         .map(|(g, b)| g.throughput_vph - b.throughput_vph)
         .collect();
     let (throughput_diff_vph, throughput_diff_se_vph) = mean_and_standard_error(&throughput);
+    let weighted: Vec<f64> = pairs
+        .iter()
+        .filter_map(|(g, b)| Some(g.weighted_delay_mean_s? - b.weighted_delay_mean_s?))
+        .collect();
+    let (weighted_diff, weighted_delay_diff_se_s) = mean_and_standard_error(&weighted);
     PairedRow {
         mode,
         reference,
@@ -374,6 +431,8 @@ fn paired_row(
         delay_diff_se_s,
         delay_diff_pct: (!delays.is_empty() && base_mean > 0.0)
             .then(|| 100.0 * delay_diff_s / base_mean),
+        weighted_delay_diff_s: (!weighted.is_empty()).then_some(weighted_diff),
+        weighted_delay_diff_se_s,
         throughput_diff_vph,
         throughput_diff_se_vph,
     }
@@ -402,6 +461,15 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         .flat_map(|g| g.aggressive_delays_s.iter().copied())
         .collect();
     let aggressive_delay_s = mean(&aggressive);
+    let conservative: Vec<f64> = runs
+        .iter()
+        .flat_map(|g| g.conservative_delays_s.iter().copied())
+        .collect();
+    let weighted: Vec<f64> = runs
+        .iter()
+        .filter_map(|g| g.weighted_delay_mean_s)
+        .collect();
+    let (weighted_mean, weighted_delay_se_s) = mean_and_standard_error(&weighted);
     let arrived = sum(|g| g.arrived);
     let waiting = sum(|g| g.waiting_after_warmup);
     // As for one run (`steady_state`): the share of the pooled demand left unserved,
@@ -437,6 +505,9 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
             max: pooled.max().unwrap_or(0.0),
         },
         aggressive_delay_s,
+        conservative_delay_s: mean(&conservative),
+        weighted_delay_s: (!weighted.is_empty()).then_some(weighted_mean),
+        weighted_delay_se_s,
         los,
         conflicts_per_1000_vehicles: if present > 0 {
             1000.0 * f64::from(sum(|g| g.conflicts)) / f64::from(present)
@@ -585,8 +656,48 @@ mod tests {
         Digest {
             throughput_vph,
             delay_mean_s,
+            weighted_delay_mean_s: delay_mean_s.map(|d| d / 2.0),
             ..Digest::default()
         }
+    }
+
+    #[test]
+    fn delays_are_grouped_by_aggressiveness_and_weighted_by_k_e() {
+        // κ = 0 has k_e = ½; ±0.4 itself belongs to neither group.
+        let g = ByKappa::of(
+            [
+                (0.9, 4.0),
+                (0.4, 8.0),
+                (0.0, 2.0),
+                (-0.4, 6.0),
+                (-0.7, 10.0),
+            ]
+            .into_iter(),
+        );
+        assert_eq!(g.aggressive_s, vec![4.0]);
+        assert_eq!(g.conservative_s, vec![10.0]);
+        let expected = [
+            (0.9, 4.0),
+            (0.4, 8.0),
+            (0.0, 2.0),
+            (-0.4, 6.0),
+            (-0.7, 10.0),
+        ]
+        .iter()
+        .map(|&(k, d): &(f64, f64)| d / (1.0 + (-2.0 * k).exp()))
+        .sum::<f64>()
+            / 5.0;
+        let w = g.weighted_mean_s.unwrap();
+        assert!((w - expected).abs() < 1e-12, "{w} against {expected}");
+        // An aggressive vehicle's delay weighs more than a conservative one's of the same length.
+        let a = ByKappa::of([(0.8, 5.0)].into_iter())
+            .weighted_mean_s
+            .unwrap();
+        let c = ByKappa::of([(-0.8, 5.0)].into_iter())
+            .weighted_mean_s
+            .unwrap();
+        assert!(a > 4.0 && c < 1.0, "{a} {c}");
+        assert_eq!(ByKappa::of(std::iter::empty()).weighted_mean_s, None);
     }
 
     #[test]
@@ -622,6 +733,12 @@ mod tests {
         let se = p.delay_diff_se_s.unwrap();
         assert!((se - (1.0f64 / 3.0).sqrt()).abs() < 1e-12, "{se}");
         assert!((p.delay_diff_pct.unwrap() + 10.0).abs() < 1e-9);
+        // The weighted delays (half the delays here) pair on the same seeds.
+        assert!(
+            (p.weighted_delay_diff_s.unwrap() + 1.0).abs() < 1e-12,
+            "{p:?}"
+        );
+        assert!((p.weighted_delay_diff_se_s.unwrap() - se / 2.0).abs() < 1e-12);
         // Throughput: every seed both have (0–3): +100, +100, +300, 0.
         assert!((p.throughput_diff_vph - 125.0).abs() < 1e-9);
         assert!(p.throughput_diff_se_vph.unwrap() > 0.0);
@@ -637,8 +754,13 @@ mod tests {
             &base,
         );
         assert_eq!(
-            (none.seeds, none.delay_diff_s, none.delay_diff_pct),
-            (0, None, None)
+            (
+                none.seeds,
+                none.delay_diff_s,
+                none.delay_diff_pct,
+                none.weighted_delay_diff_s
+            ),
+            (0, None, None, None)
         );
     }
 

@@ -475,7 +475,7 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
         "mode",
         "demand",
         "seeds",
@@ -484,6 +484,8 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
         "delay95",
         "dly max",
         "aggr dly",
+        "cons dly",
+        "k_e·delay",
         "LOS",
         "confl/1000",
         "min PET",
@@ -498,13 +500,13 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
     );
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
-        "", "veh/h", "", "veh/h", "s", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "s", "ms", "x"
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "s", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "s", "ms", "x"
     );
     for r in &s.results {
         let _ = writeln!(
             o,
-            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8.1} {:>8} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.2} {:>7.1}",
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8.1} {:>8} {:>8} {:>14} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.2} {:>7.1}",
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
@@ -513,6 +515,8 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
             r.delay_s.p95,
             r.delay_s.max,
             r.aggressive_delay_s.map_or("-".to_string(), |v| format!("{v:.1}")),
+            r.conservative_delay_s.map_or("-".to_string(), |v| format!("{v:.1}")),
+            r.weighted_delay_s.map_or("-".to_string(), |v| plus_minus(v, r.weighted_delay_se_s, 2)),
             r.los.unwrap_or("-"),
             r.conflicts_per_1000_vehicles,
             r.min_pet_s.map_or("-".to_string(), |v| format!("{v:.2}")),
@@ -540,13 +544,13 @@ fn paired_rows(s: &super::compare::CompareSummary) -> String {
         );
         let _ = writeln!(
             o,
-            "{:<15} {:>7} {:>5} {:>16} {:>8} {:>16}",
-            "mode", "demand", "seeds", "delay diff s", "%", "throughput diff"
+            "{:<15} {:>7} {:>5} {:>16} {:>8} {:>16} {:>16}",
+            "mode", "demand", "seeds", "delay diff s", "%", "k_e·delay diff s", "throughput diff"
         );
         for p in &s.paired {
             let _ = writeln!(
                 o,
-                "{:<15} {:>7.0} {:>5} {:>16} {:>8} {:>16}",
+                "{:<15} {:>7.0} {:>5} {:>16} {:>8} {:>16} {:>16}",
                 p.mode.as_str(),
                 p.demand_vph,
                 p.seeds,
@@ -554,6 +558,12 @@ fn paired_rows(s: &super::compare::CompareSummary) -> String {
                     .map_or("-".to_string(), |d| plus_minus(d, p.delay_diff_se_s, 2)),
                 p.delay_diff_pct
                     .map_or("-".to_string(), |v| format!("{v:+.1}")),
+                p.weighted_delay_diff_s
+                    .map_or("-".to_string(), |d| plus_minus(
+                        d,
+                        p.weighted_delay_diff_se_s,
+                        2
+                    )),
                 plus_minus(p.throughput_diff_vph, p.throughput_diff_se_vph, 0)
             );
         }

@@ -234,6 +234,13 @@ fn compare_lists_every_run_and_first_seed_shifts_the_seeds() {
         let delay = mean(&|r| r["delay_mean_s"].as_f64().expect("vehicles left"));
         assert!((throughput - row["throughput_vph"].as_f64().unwrap()).abs() < 1e-9);
         assert!((delay - row["delay_s"]["mean"].as_f64().unwrap()).abs() < 1e-9);
+        // So is the k_e-weighted delay, which weighs every vehicle by at most 1.
+        let weighted = mean(&|r| r["weighted_delay_mean_s"].as_f64().expect("vehicles left"));
+        assert!((weighted - row["weighted_delay_s"].as_f64().unwrap()).abs() < 1e-9);
+        assert!(
+            weighted > 0.0 && weighted < delay,
+            "{weighted} against {delay}"
+        );
         // The worst waits are the worst run's.
         let most = |f: &dyn Fn(&serde_json::Value) -> f64| {
             mine.iter().map(|r| f(r)).fold(f64::NEG_INFINITY, f64::max)
@@ -294,6 +301,10 @@ fn compare_json_has_every_field_for_every_mode() {
         "throughput_vph",
         "throughput_vph_se",
         "delay_s",
+        "aggressive_delay_s",
+        "conservative_delay_s",
+        "weighted_delay_s",
+        "weighted_delay_se_s",
         "los",
         "conflicts_per_1000_vehicles",
         "min_pet_s",

@@ -32,6 +32,7 @@ pub(crate) mod step;
 pub(crate) mod supervisor;
 pub mod vehicle_model;
 
+pub use aggressiveness::efficiency_weight;
 pub use decision::{Decision, Fallback, FallbackCounts, Isolated, TickOutput, TickReport};
 pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
