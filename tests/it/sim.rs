@@ -3,7 +3,7 @@
 //! compliant vehicles and zero gridlocks (long stops in queues are not failures).
 
 use intersection_manager::arrivals::Behaviour;
-use intersection_manager::config::{Config, GameMode};
+use intersection_manager::config::{Config, GameMode, OrderTimeWeight};
 use intersection_manager::engine::Intersection;
 use intersection_manager::scenarios::paper_case_names;
 use intersection_manager::sim::scenario::build;
@@ -664,6 +664,40 @@ fn the_look_ahead_is_bounded_by_its_keys() {
     }
     assert_eq!(runs, 12);
     assert!(differs > 0, "the look-ahead changed none of {runs} runs");
+}
+
+/// `schedule.order_time_weight` reaches the coalitions' plan cost and nothing else (docs/MODEL.md
+/// §8.8): the noncooperative claim order does not read it, so its runs are the same under
+/// either weight; in the coalitions it changes at least one of these runs. All stay safe.
+#[test]
+fn the_order_time_weight_reaches_only_the_coalitions_plan_cost() {
+    let efficiency = Config::default();
+    let mut equal = efficiency.clone();
+    equal.schedule.order_time_weight = OrderTimeWeight::Equal;
+    let x = Intersection::from_config(&efficiency).unwrap();
+    let (mut differs, mut runs) = (0, 0);
+    for mode in [GameMode::Noncooperative, GameMode::Grand, GameMode::Fuzzy] {
+        for seed in 0..2 {
+            let what = format!("{mode} seed {seed}");
+            let [e, q] =
+                [&efficiency, &equal].map(|cfg| random_minute(cfg, &x, mode, 600.0, seed, false));
+            for r in [&e, &q] {
+                assert_safe(r, &what);
+                runs += 1;
+            }
+            let same = format!("{:?}", e.vehicles) == format!("{:?}", q.vehicles);
+            if mode == GameMode::Noncooperative {
+                assert!(same, "{what}: the claim order does not weigh lost time");
+            } else if !same {
+                differs += 1;
+            }
+        }
+    }
+    assert_eq!(runs, 12);
+    assert!(
+        differs > 0,
+        "the weight changed none of the coalitions' {runs} runs"
+    );
 }
 
 /// One minute of random traffic under `cfg`, on perfect or lossy links.

@@ -77,6 +77,20 @@ pub struct ScheduleConfig {
     /// budget (no clock in the engine). When the next place would exceed it, the look-ahead
     /// stops and the rest of the order is the claim's.
     pub lookahead_budget: u32,
+    /// How the coalition's look-ahead weighs each vehicle's lost time in its plan cost.
+    pub order_time_weight: OrderTimeWeight,
+}
+
+/// The weight of a vehicle's lost time in the order planner's plan cost
+/// (`schedule.order_time_weight`; docs/MODEL.md §8.8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OrderTimeWeight {
+    /// Its efficiency weight k_e(κ), the game's own (the default): an aggressive vehicle's
+    /// second counts up to five times a conservative one's.
+    Efficiency,
+    /// ½ = k_e(0) for every vehicle: every vehicle's second counts alike (an analysis setting).
+    Equal,
 }
 
 /// The fixed-time traffic light of mode `signal` (`engine::signal`).

@@ -31,6 +31,7 @@ use super::schedule::Timing;
 use super::schedule::{approach, commands, commands_timed, time_slots, update_requests};
 use super::schedule::{Context, Pass, Proposal};
 use super::schedule::{Rates, ScheduleState};
+use crate::config::OrderTimeWeight;
 
 /// How a mode chooses among passing orders.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -262,7 +263,8 @@ fn arrival_of(t: &Timing) -> f64 {
     t.arrival.map_or(0.0, |(at, _)| at)
 }
 
-/// The plan cost of vehicle `i` under `timing` (see the module doc).
+/// The plan cost of vehicle `i` under `timing` (see the module doc; with
+/// `schedule.order_time_weight = "equal"` the lost time is weighted ½ for everyone).
 fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
     let Some((target, v_arr)) = timing.arrival else {
         return 0.0;
@@ -271,7 +273,11 @@ fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
     let v = a.state.speed_mps;
     let earliest = approach(cx.to_entry_m(i), v, r.v_max_mps, r).arrive_s;
     let shed = (v - v_arr).max(0.0);
-    a.k_e * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
+    let time_weight = match cx.config.schedule.order_time_weight {
+        OrderTimeWeight::Efficiency => a.k_e,
+        OrderTimeWeight::Equal => 0.5,
+    };
+    time_weight * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
 }
 
 /// The coalition's order (grand, fuzzy): list scheduling with a look-ahead. For each of the
