@@ -86,8 +86,8 @@ pub struct ScheduleConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum OrderTimeWeight {
-    /// Its efficiency weight k_e(κ), the game's own (the default): an aggressive vehicle's
-    /// second counts up to five times a conservative one's.
+    /// Its efficiency weight k_e(κ), the game's own (the default): at κ = 0.8 a vehicle's
+    /// second counts five times one at κ = −0.8.
     Efficiency,
     /// ½ = k_e(0) for every vehicle: every vehicle's second counts alike (an analysis setting).
     Equal,
