@@ -286,22 +286,22 @@ struct ByKappa {
 impl ByKappa {
     /// From each counted vehicle's (κ, delay).
     fn of(counted: impl Iterator<Item = (f64, f64)>) -> Self {
-        let mut g = ByKappa {
-            aggressive_s: Vec::new(),
-            conservative_s: Vec::new(),
-            weighted_mean_s: None,
-        };
-        let mut weighted = Vec::new();
+        let (mut aggressive_s, mut conservative_s) = (Vec::new(), Vec::new());
+        let (mut weighted_sum_s, mut n) = (0.0, 0usize);
         for (kappa, delay_s) in counted {
             if kappa > AGGRESSIVE_KAPPA {
-                g.aggressive_s.push(delay_s);
+                aggressive_s.push(delay_s);
             } else if kappa < -AGGRESSIVE_KAPPA {
-                g.conservative_s.push(delay_s);
+                conservative_s.push(delay_s);
             }
-            weighted.push(efficiency_weight(kappa) * delay_s);
+            weighted_sum_s += efficiency_weight(kappa) * delay_s;
+            n += 1;
         }
-        g.weighted_mean_s = mean(&weighted);
-        g
+        ByKappa {
+            aggressive_s,
+            conservative_s,
+            weighted_mean_s: (n > 0).then(|| weighted_sum_s / n as f64),
+        }
     }
 }
 
@@ -664,28 +664,20 @@ mod tests {
     #[test]
     fn delays_are_grouped_by_aggressiveness_and_weighted_by_k_e() {
         // κ = 0 has k_e = ½; ±0.4 itself belongs to neither group.
-        let g = ByKappa::of(
-            [
-                (0.9, 4.0),
-                (0.4, 8.0),
-                (0.0, 2.0),
-                (-0.4, 6.0),
-                (-0.7, 10.0),
-            ]
-            .into_iter(),
-        );
-        assert_eq!(g.aggressive_s, vec![4.0]);
-        assert_eq!(g.conservative_s, vec![10.0]);
-        let expected = [
+        let vehicles: [(f64, f64); 5] = [
             (0.9, 4.0),
             (0.4, 8.0),
             (0.0, 2.0),
             (-0.4, 6.0),
             (-0.7, 10.0),
-        ]
-        .iter()
-        .map(|&(k, d): &(f64, f64)| d / (1.0 + (-2.0 * k).exp()))
-        .sum::<f64>()
+        ];
+        let g = ByKappa::of(vehicles.into_iter());
+        assert_eq!(g.aggressive_s, vec![4.0]);
+        assert_eq!(g.conservative_s, vec![10.0]);
+        let expected = vehicles
+            .iter()
+            .map(|&(k, d): &(f64, f64)| d / (1.0 + (-2.0 * k).exp()))
+            .sum::<f64>()
             / 5.0;
         let w = g.weighted_mean_s.unwrap();
         assert!((w - expected).abs() < 1e-12, "{w} against {expected}");

@@ -263,6 +263,10 @@ fn arrival_of(t: &Timing) -> f64 {
     t.arrival.map_or(0.0, |(at, _)| at)
 }
 
+/// The lost-time weight of every vehicle under `schedule.order_time_weight = "equal"`: k_e(0),
+/// the efficiency weight of a neutral vehicle (`aggressiveness::efficiency_weight`).
+const EQUAL_TIME_WEIGHT: f64 = 0.5;
+
 /// The plan cost of vehicle `i` under `timing` (see the module doc; with
 /// `schedule.order_time_weight = "equal"` the lost time is weighted ½ for everyone).
 fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
@@ -275,7 +279,7 @@ fn plan_cost(cx: &Context, r: Rates, i: usize, timing: &Timing) -> f64 {
     let shed = (v - v_arr).max(0.0);
     let time_weight = match cx.config.schedule.order_time_weight {
         OrderTimeWeight::Efficiency => a.k_e,
-        OrderTimeWeight::Equal => 0.5,
+        OrderTimeWeight::Equal => EQUAL_TIME_WEIGHT,
     };
     time_weight * (target - earliest).max(0.0) + a.k_s * shed * shed / (2.0 * r.brake_mps2)
 }
