@@ -696,7 +696,7 @@ fn the_order_time_weight_reaches_only_the_coalitions_plan_cost() {
     assert_eq!(runs, 12);
     assert!(
         differs > 0,
-        "the weight changed none of the coalitions' {runs} runs"
+        "the weight changed none of the coalitions' runs"
     );
 }
 
