@@ -4,11 +4,15 @@
 # checked by reading only (multi-stage, non-root, HEALTHCHECK through the binary itself). Build
 # it where Docker runs:
 #   docker build -t intersection-manager .
-#   docker run -p 8080:8080 \
-#     -e RSU_SERVER_VEHICLE_TOKENS=<16+ chars> -e RSU_SERVER_ADMIN_TOKEN=<16+ chars> \
+#   docker run -p 8080:8080 -v /etc/rsu:/etc/rsu:ro \
+#     -e RSU_SERVER_VEHICLE_JWT_PUBLIC_KEY_FILE=/etc/rsu/fleet.pub.pem \
+#     -e RSU_SERVER_ADMIN_TOKEN=<16+ chars> \
+#     -e RSU_SERVER_TLS_CERT_FILE=/etc/rsu/cert.pem -e RSU_SERVER_TLS_KEY_FILE=/etc/rsu/key.pem \
 #     intersection-manager
-# The image listens on 0.0.0.0:8080, which the daemon refuses without both tokens (or
-# `--insecure`): set them with the RSU_SERVER_* variables above or a mounted --config file.
+# The image listens on 0.0.0.0:8080, which the daemon refuses without TLS, vehicle
+# authentication (a JWT key or server.vehicle_tokens) and an admin token (or `--insecure`):
+# set them with the RSU_SERVER_* variables above or a mounted --config file. The HEALTHCHECK
+# reads the same variables, so it speaks TLS to the daemon and trusts its certificate.
 
 # --- build stage -------------------------------------------------------------------------
 FROM rust:1.95-bookworm AS build

@@ -17,13 +17,15 @@ info:
     may report for, `exp` required, `aud` checked when `server.vehicle_jwt_audience` is set). A
     report for another id than the JWT's `sub` is 403 `wrong_vehicle`; a missing, badly signed
     or expired token is 401. Operator actions need the admin token. With no credentials
-    configured (loopback default) everything is open.
+    configured (loopback default) everything is open; with only `server.admin_token`, the
+    vehicle endpoints are open and the operator actions need that token (401 without it).
 
     Transport: HTTP/1.1, over TLS when `server.tls_cert_file`/`server.tls_key_file` are set
     (then only TLS). A request header block over `server.max_header_bytes` is answered 431 (no
     body) and the connection closed; a header not complete within
     `server.header_read_timeout_ms`, or a connection idle for `server.idle_timeout_ms`, is
-    closed without an answer. Connection limits (`max_connections`, `max_connections_per_peer`,
+    closed without an answer; a body not complete within `server.body_read_timeout_ms` of its
+    header is answered 408 `body_timeout` and the connection closed. Connection limits (`max_connections`, `max_connections_per_peer`,
     `reserved_connections`) close a connection at accept, before any HTTP.
 servers:
   - url: http://127.0.0.1:8080
@@ -46,7 +48,7 @@ components:
           enum: [malformed_json, invalid_field, invalid_vehicle_id, vehicle_mismatch, out_of_range,
                  unknown_route, invalid_state, off_route, wrong_heading, route_changed, time_went_back,
                  from_future, too_old, stale_seq, rate_limited,
-                 too_many_vehicles, too_many_vehicles_from_peer, vehicle_taken, body_too_large, unsupported_media_type,
+                 too_many_vehicles, too_many_vehicles_from_peer, vehicle_taken, body_too_large, body_timeout, unsupported_media_type,
                  unauthorized, forbidden, not_found, method_not_allowed, no_decision_in_time,
                  shutting_down, too_many_monitors, wrong_vehicle, over_capacity, not_a_websocket,
                  upgrade_required]
@@ -314,6 +316,7 @@ paths:
         "401": {$ref: "#/components/responses/Problem"}
         "403": {$ref: "#/components/responses/Problem"}
         "404": {$ref: "#/components/responses/Problem"}
+        "408": {$ref: "#/components/responses/Problem"}
         "409": {$ref: "#/components/responses/Problem"}
         "413": {$ref: "#/components/responses/Problem"}
         "415": {$ref: "#/components/responses/Problem"}
@@ -394,6 +397,7 @@ paths:
         "400": {$ref: "#/components/responses/Problem"}
         "401": {$ref: "#/components/responses/Problem"}
         "403": {$ref: "#/components/responses/Problem"}
+        "408": {$ref: "#/components/responses/Problem"}
         "413": {$ref: "#/components/responses/Problem"}
         "415": {$ref: "#/components/responses/Problem"}
   /v1/ws:

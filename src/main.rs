@@ -83,7 +83,8 @@ enum Command {
         insecure: bool,
     },
     /// Ask a running daemon whether it is alive (/healthz) or ready (--ready, /readyz); exit 0
-    /// only on 200. For container health checks.
+    /// only on 200. For container health checks. With TLS in the configuration it speaks TLS,
+    /// trusting exactly the daemon's certificate (server.tls_cert_file).
     Healthcheck {
         /// host:port of the daemon; default: server.listen of the configuration.
         #[arg(long)]
@@ -506,15 +507,16 @@ fn run(cli: Cli) -> Result<()> {
             ready,
             timeout_ms,
         } => {
-            let addr = match addr {
-                Some(a) => a,
-                None => load_config(&config)?.server.listen.clone(),
-            };
+            use intersection_manager::server::healthcheck::{check, Transport};
+            let cfg = load_config(&config)?;
+            let addr = addr.unwrap_or_else(|| cfg.server.listen.clone());
+            let transport = Transport::of(&cfg.server)?;
             let path = if ready { "/readyz" } else { "/healthz" };
-            intersection_manager::server::healthcheck::check(
+            check(
                 &addr,
                 path,
                 std::time::Duration::from_millis(timeout_ms),
+                &transport,
             )?;
             Ok(())
         }

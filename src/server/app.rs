@@ -19,9 +19,11 @@
 //! (`tls_cert_file`, `tls_key_file`; rustls with the `ring` provider).
 
 use super::http::{self, AppState};
+use super::problem::ProblemCode;
 use super::ws;
 use crate::config::ServerConfig;
 use axum::body::Body;
+use axum::extract::State;
 use axum::http::{Request, Response, StatusCode};
 use axum::routing::{get, post, put};
 use axum::Router;
@@ -65,7 +67,25 @@ pub fn router(state: AppState) -> Router {
         .route("/readyz", get(http::readyz))
         .fallback(http::not_found)
         .method_not_allowed_fallback(http::method_not_allowed)
+        .layer(axum::middleware::map_response_with_state(
+            state.clone(),
+            count_refusal,
+        ))
         .with_state(state)
+}
+
+/// Counts every refusal answered over HTTP by its code (`rsu_http_refusals_total{code}`),
+/// whatever the route: a limit reached, bad input, missing credentials.
+async fn count_refusal(
+    State(shared): State<AppState>,
+    response: axum::response::Response,
+) -> axum::response::Response {
+    if let Some(&ProblemCode(code)) = response.extensions().get::<ProblemCode>() {
+        shared
+            .metrics
+            .count_labelled("rsu_http_refusals_total", "code", code);
+    }
+    response
 }
 
 /// Why the TLS configuration could not be used (at start).
@@ -143,6 +163,9 @@ struct Entry {
     busy: u32,
     upgraded: bool,
     idle_since: Instant,
+    /// When the first byte of a request header still incomplete came (the connection's start
+    /// for its first request); None while no request is on its way.
+    header_since: Option<Instant>,
     kill: CancellationToken,
 }
 
@@ -227,6 +250,7 @@ impl Admission {
                 busy: 0,
                 upgraded: false,
                 idle_since: Instant::now(),
+                header_since: Some(Instant::now()),
                 kill: kill.clone(),
             },
         );
@@ -241,11 +265,34 @@ impl Admission {
         ))
     }
 
-    /// When connection `id` has been idle for `timeout`; `None` while it is busy or upgraded.
-    fn idle_deadline(&self, id: u64, timeout: Duration) -> Option<Instant> {
+    /// When connection `id` is to be closed if nothing changes, and why: `idle` after its last
+    /// request, or `header` after the first byte of a request header that is still not
+    /// complete, whichever comes first; `None` while a request is in progress or it is upgraded.
+    fn deadline(
+        &self,
+        id: u64,
+        idle: Duration,
+        header: Duration,
+    ) -> Option<(Instant, &'static str)> {
         let t = self.table();
         let e = t.conns.get(&id)?;
-        (e.busy == 0 && !e.upgraded).then(|| e.idle_since + timeout)
+        if e.busy > 0 || e.upgraded {
+            return None;
+        }
+        let idle = (e.idle_since + idle, "idle_timeout");
+        Some(match e.header_since {
+            Some(since) if since + header < idle.0 => (since + header, "header_timeout"),
+            _ => idle,
+        })
+    }
+
+    /// Bytes came in on connection `id`: between requests, the start of the next header.
+    fn note_read(&self, id: u64) {
+        if let Some(e) = self.table().conns.get_mut(&id) {
+            if e.busy == 0 && !e.upgraded && e.header_since.is_none() {
+                e.header_since = Some(Instant::now());
+            }
+        }
     }
 
     fn is_busy(&self, id: u64) -> bool {
@@ -298,6 +345,7 @@ impl ConnCtx {
     fn begin(&self) -> Busy {
         if let Some(e) = self.adm.table().conns.get_mut(&self.id) {
             e.busy += 1;
+            e.header_since = None;
         }
         Busy(self.clone())
     }
@@ -356,11 +404,9 @@ pub async fn run(
             kill,
             shutdown: shutdown.clone(),
             idle_timeout,
+            header_timeout,
         };
-        let io = Io {
-            stream,
-            _slot: slot,
-        };
+        let io = Io { stream, slot };
         match tls.clone() {
             None => conns.spawn(conn.serve(io)),
             Some(acceptor) => conns.spawn(conn.serve_tls(acceptor, io, header_timeout)),
@@ -377,13 +423,15 @@ pub async fn run(
     }
 }
 
-/// HTTP/1.1 with keep-alive, within the configured header size and header read time.
+/// HTTP/1.1 with keep-alive, within the configured header size. The header read time is
+/// [`Connection::serve`]'s: hyper's own timer would also run while a keep-alive connection
+/// waits for its next request, and so cut `idle_timeout_ms` short.
 fn http1_builder(cfg: &ServerConfig) -> hyper::server::conn::http1::Builder {
     let mut builder = hyper::server::conn::http1::Builder::new();
     builder
         .timer(TokioTimer::new())
         .keep_alive(true)
-        .header_read_timeout(Duration::from_millis(u64::from(cfg.header_read_timeout_ms)))
+        .header_read_timeout(None)
         .max_header_size(cfg.max_header_bytes as usize)
         .max_buf_size((cfg.max_header_bytes as usize).max(8192) + 8192);
     builder
@@ -448,6 +496,7 @@ struct Connection {
     kill: CancellationToken,
     shutdown: CancellationToken,
     idle_timeout: Duration,
+    header_timeout: Duration,
 }
 
 impl Connection {
@@ -505,16 +554,20 @@ impl Connection {
             .with_upgrades();
         tokio::pin!(conn);
         let mut draining = false;
-        loop {
-            let deadline = self
-                .ctx
+        let deadline = || {
+            self.ctx
                 .adm
-                .idle_deadline(self.ctx.id, self.idle_timeout)
-                .unwrap_or_else(|| Instant::now() + self.idle_timeout);
+                .deadline(self.ctx.id, self.idle_timeout, self.header_timeout)
+        };
+        loop {
+            let wake = deadline().map_or_else(|| Instant::now() + self.idle_timeout, |(at, _)| at);
             tokio::select! {
                 r = conn.as_mut() => {
                     if let Err(e) = r {
                         debug!(error = %e, "connection ended with an error");
+                        if let Some(reason) = closed_by_hyper(&e) {
+                            self.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", reason);
+                        }
                     }
                     break;
                 }
@@ -526,9 +579,10 @@ impl Connection {
                     conn.as_mut().graceful_shutdown();
                     draining = true;
                 }
-                _ = tokio::time::sleep_until(deadline.into()) => {
-                    if self.ctx.adm.idle_deadline(self.ctx.id, self.idle_timeout).is_some_and(|d| d <= Instant::now()) {
-                        self.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", "idle_timeout");
+                _ = tokio::time::sleep_until(wake.into()) => {
+                    if let Some((at, reason)) = deadline().filter(|(at, _)| *at <= Instant::now()) {
+                        debug!(?at, reason, "connection closed");
+                        self.shared.metrics.count_labelled("rsu_connections_closed_total", "reason", reason);
                         break;
                     }
                 }
@@ -537,19 +591,31 @@ impl Connection {
     }
 }
 
+/// The limit a connection that hyper ended with `e` ran into, if it was one of ours: a header
+/// larger than `max_header_bytes` (`header_too_large`, answered 431).
+fn closed_by_hyper(e: &hyper::Error) -> Option<&'static str> {
+    e.is_parse_too_large().then_some("header_too_large")
+}
+
 /// A connection's stream holding its [`Slot`] until it is dropped.
 pub struct Io {
     stream: TcpStream,
-    _slot: Slot,
+    slot: Slot,
 }
 
 impl AsyncRead for Io {
+    /// Reads, and tells the admission table that bytes came (the header clock's start).
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.stream).poll_read(cx, buf)
+        let before = buf.filled().len();
+        let r = Pin::new(&mut self.stream).poll_read(cx, buf);
+        if matches!(r, Poll::Ready(Ok(()))) && buf.filled().len() > before {
+            self.slot.adm.note_read(self.slot.id);
+        }
+        r
     }
 }
 

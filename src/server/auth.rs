@@ -4,7 +4,8 @@
 //! `server.vehicle_jwt_public_key_file`.
 //!
 //! With no `vehicle_tokens` and no JWT key configured the vehicle endpoints are open (the
-//! loopback default); admin actions then need no token either unless an `admin_token` is set.
+//! loopback default); admin actions then need no token either unless an `admin_token` is set,
+//! and then only that token (401 without it); callers without it act as fleet vehicles.
 //! With vehicle credentials but no admin token, admin actions are refused (403): nobody can be
 //! an operator.
 //!
@@ -72,11 +73,7 @@ impl Credential {
             Credential::Open | Credential::Fleet | Credential::Admin => Ok(()),
             Credential::Vehicle { id: sub, exp } => {
                 if now_s() > *exp {
-                    return Err(Rejection::new(
-                        StatusCode::UNAUTHORIZED,
-                        "unauthorized",
-                        "the vehicle token has expired",
-                    ));
+                    return Err(expired());
                 }
                 if sub != id {
                     return Err(Rejection::new(
@@ -90,6 +87,28 @@ impl Credential {
             }
         }
     }
+}
+
+/// How long this credential is still good for: a JWT until its `exp` has passed (the first
+/// whole second after it), anything else for good (None).
+pub fn valid_for(credential: &Credential) -> Option<std::time::Duration> {
+    let Credential::Vehicle { exp, .. } = credential else {
+        return None;
+    };
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default();
+    let end = std::time::Duration::from_secs(exp.saturating_add(1));
+    Some(end.saturating_sub(now))
+}
+
+/// The refusal of a vehicle token past its `exp`.
+pub fn expired() -> Rejection {
+    Rejection::new(
+        StatusCode::UNAUTHORIZED,
+        "unauthorized",
+        "the vehicle token has expired",
+    )
 }
 
 fn now_s() -> u64 {
@@ -194,8 +213,18 @@ fn matches(token: &[u8], secret: &Secret) -> bool {
 /// Checks the bearer token; a missing, wrong, expired or badly signed one is 401 when
 /// credentials are configured.
 pub fn credential(cfg: &ServerConfig, headers: &HeaderMap) -> Result<Credential, Rejection> {
-    if !vehicles_authenticate(cfg) && cfg.admin_token.is_empty() {
-        return Ok(Credential::Open);
+    if !vehicles_authenticate(cfg) {
+        if cfg.admin_token.is_empty() {
+            return Ok(Credential::Open);
+        }
+        // The vehicle endpoints are open; the admin token alone marks the operator, and
+        // everyone else may act as any vehicle of the fleet (never as the operator).
+        let admin = bearer(headers).is_some_and(|t| matches(t, &cfg.admin_token));
+        return Ok(if admin {
+            Credential::Admin
+        } else {
+            Credential::Fleet
+        });
     }
     let Some(token) = bearer(headers) else {
         return Err(Rejection::unauthorized());
@@ -255,6 +284,9 @@ pub fn vehicle(cfg: &ServerConfig, headers: &HeaderMap) -> Result<Caller, Reject
 pub fn admin(cfg: &ServerConfig, headers: &HeaderMap) -> Result<(), Rejection> {
     match caller(cfg, headers)? {
         Caller::Open | Caller::Admin => Ok(()),
+        // With open vehicle endpoints the admin token is the only credential: its absence
+        // is a missing credential.
+        Caller::Vehicle if !vehicles_authenticate(cfg) => Err(Rejection::unauthorized()),
         Caller::Vehicle => Err(Rejection::forbidden(if cfg.admin_token.is_empty() {
             "operator actions are disabled: no server.admin_token is configured"
         } else {

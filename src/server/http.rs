@@ -1,8 +1,8 @@
 //! The REST handlers (`api/openapi.yaml`): vehicle state reports with optional long-poll, the
 //! vehicle table, status, geometry, mode changes, metrics, liveness and readiness.
 //!
-//! Bodies are read here with the configured byte limit (413 as problem JSON, not a bare
-//! status) and parsed by [`super::wire`]; every refusal is a [`Rejection`].
+//! Bodies are read here within the configured byte limit and time (413 and 408 as problem JSON,
+//! not a bare status) and parsed by [`super::wire`]; every refusal is a [`Rejection`].
 
 use super::app::ConnCtx;
 use super::auth;
@@ -12,7 +12,8 @@ use super::tick::summary;
 use super::wire::{self, StateAnswer};
 use crate::table::Owner;
 use axum::body::Body;
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::{FromRequestParts, Path, RawQuery, State};
+use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json};
@@ -22,7 +23,28 @@ use std::time::Duration;
 
 pub type AppState = Arc<Shared>;
 
-/// Reads a JSON body within `max_body_bytes`.
+/// The `{id}` of a vehicle route as text. An id that is not UTF-8 once percent-decoded is 400
+/// `invalid_vehicle_id` as problem JSON (axum's own rejection is plain text); what the text
+/// may hold is `wire::check_id`'s rule, which the handlers apply after authentication.
+pub struct VehicleId(pub String);
+
+impl<S: Send + Sync> FromRequestParts<S> for VehicleId {
+    type Rejection = Rejection;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Rejection> {
+        match Path::<String>::from_request_parts(parts, state).await {
+            Ok(Path(id)) => Ok(VehicleId(id)),
+            Err(e) => Err(Rejection::new(
+                StatusCode::BAD_REQUEST,
+                "invalid_vehicle_id",
+                format!("the vehicle id in the path is unusable: {}", e.body_text()),
+            )
+            .with_field("vehicle_id")),
+        }
+    }
+}
+
+/// Reads a JSON body within `max_body_bytes` and `body_read_timeout_ms`.
 async fn read_json(shared: &Shared, headers: &HeaderMap, body: Body) -> Result<Value, Rejection> {
     let ct = headers
         .get(header::CONTENT_TYPE)
@@ -53,8 +75,19 @@ async fn read_json(shared: &Shared, headers: &HeaderMap, body: Body) -> Result<V
             return Err(too_large());
         }
     }
-    let bytes = axum::body::to_bytes(body, limit)
+    let wait_ms = shared.config.server.body_read_timeout_ms;
+    let read = axum::body::to_bytes(body, limit);
+    let bytes = tokio::time::timeout(Duration::from_millis(u64::from(wait_ms)), read)
         .await
+        .map_err(|_| {
+            Rejection::new(
+                StatusCode::REQUEST_TIMEOUT,
+                "body_timeout",
+                format!(
+                    "the body did not arrive within {wait_ms} ms (server.body_read_timeout_ms)"
+                ),
+            )
+        })?
         .map_err(|_| too_large())?;
     wire::parse_json(&bytes)
 }
@@ -80,7 +113,7 @@ fn wait_next(query: Option<&str>) -> Result<bool, Rejection> {
 
 pub async fn post_state(
     State(shared): State<AppState>,
-    Path(id): Path<String>,
+    VehicleId(id): VehicleId,
     RawQuery(query): RawQuery,
     conn: Option<Extension<ConnCtx>>,
     headers: HeaderMap,
@@ -167,7 +200,7 @@ pub async fn list_vehicles(
 /// `GET /v1/vehicles/{id}`.
 pub async fn get_vehicle(
     State(shared): State<AppState>,
-    Path(id): Path<String>,
+    VehicleId(id): VehicleId,
     headers: HeaderMap,
 ) -> Result<Response, Rejection> {
     auth::vehicle(&shared.config.server, &headers)?;
@@ -182,7 +215,7 @@ pub async fn get_vehicle(
 /// to an open WebSocket (a vehicle on a socket leaves with `bye`).
 pub async fn delete_vehicle(
     State(shared): State<AppState>,
-    Path(id): Path<String>,
+    VehicleId(id): VehicleId,
     headers: HeaderMap,
 ) -> Result<Response, Rejection> {
     let credential = auth::credential(&shared.config.server, &headers)?;

@@ -82,7 +82,7 @@ pub async fn serve(
     let shared = Shared::new(config, intersection, shutdown.clone());
     let addr = listener.local_addr()?;
     if !auth::vehicles_authenticate(&shared.config.server) {
-        warn!("no server.vehicle_tokens: anyone who can reach {addr} may report as any vehicle");
+        warn!("no vehicle credentials (server.vehicle_tokens, server.vehicle_jwt_public_key_file): anyone who can reach {addr} may report as any vehicle");
     }
     info!(
         %addr,

@@ -13,6 +13,11 @@ use serde::Serialize;
 /// The prefix of every problem `type`.
 pub const PROBLEM_TYPE_PREFIX: &str = "urn:intersection-manager:problem:";
 
+/// The code of a refusal, left on its HTTP response for the refusal counter
+/// (`rsu_http_refusals_total`, `server::app::count_refusal`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProblemCode(pub &'static str);
+
 /// A refused request or message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{code}: {detail}")]
@@ -123,6 +128,12 @@ impl IntoResponse for Rejection {
         if self.status == StatusCode::UNAUTHORIZED {
             r.headers_mut()
                 .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        r.extensions_mut().insert(ProblemCode(self.code));
+        if self.status == StatusCode::REQUEST_TIMEOUT {
+            // The rest of a body that did not come in time is not waited for.
+            r.headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
         }
         r
     }

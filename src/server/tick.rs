@@ -434,6 +434,7 @@ fn record_solver_metrics(r: &TickReport) {
         ("gap", sup.gaps),
         ("ttc", sup.ttc),
         ("following", sup.following),
+        ("non_compliant", sup.non_compliant_caps),
         ("emergency", sup.emergencies),
     ] {
         counter!("rsu_overrides_total", "rule" => rule).increment(u64::from(n));

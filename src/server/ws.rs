@@ -365,6 +365,9 @@ impl VehicleSocket<'_> {
         if let ControlFlow::Break(ending) = self.send(welcome(self.shared, "vehicle")).await {
             return ending;
         }
+        // A JWT's socket ends when the token does, whether or not the vehicle still talks.
+        let valid_for = auth::valid_for(self.who.credential);
+        let expiry = tokio::time::Instant::now() + valid_for.unwrap_or(Duration::ZERO);
         loop {
             let next = tokio::select! {
                 biased;
@@ -374,6 +377,9 @@ impl VehicleSocket<'_> {
                         Some(ending) => ControlFlow::Break(ending),
                         None => ControlFlow::Continue(()),
                     }
+                }
+                _ = tokio::time::sleep_until(expiry), if valid_for.is_some() => {
+                    self.refuse(&auth::expired(), None).await
                 }
                 changed = next_decision(&mut self.rx) => self.forward_decision(changed).await,
                 msg = self.peer.recv() => self.on_message(msg).await,

@@ -97,6 +97,52 @@ fn environment_overrides_apply_to_every_command() {
     assert_eq!(checked, 3);
 }
 
+/// The command line's own `RSU_…` variables (`--config`, the log filter, `rsu load --token`)
+/// are not configuration keys, and a configuration read beside them does not refuse them.
+#[test]
+fn the_command_lines_own_variables_are_not_refused_as_keys() {
+    let f = temp_file("own.toml", "");
+    let mut checked = 0;
+    for (var, value) in [
+        ("RSU_LOG", "debug"),
+        ("RSU_LOAD_TOKEN", "abcdefghijklmnopqrstuv"),
+        ("RSU_CONFIG", f.to_str().unwrap()),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_rsu"))
+            .args(["check-config", f.to_str().unwrap()])
+            .env(var, value)
+            .output()
+            .expect("rsu runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{var} was refused: {err}");
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+    // `rsu load` reads the token from its variable and gets as far as the (absent) server.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let url = format!("http://127.0.0.1:{port}");
+    let out = Command::new(env!("CARGO_BIN_EXE_rsu"))
+        .args([
+            "load",
+            "--url",
+            &url,
+            "--vehicles",
+            "1",
+            "--duration-s",
+            "1",
+        ])
+        .env("RSU_LOAD_TOKEN", "abcdefghijklmnopqrstuv")
+        .output()
+        .expect("rsu runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&url), "{err}");
+    assert!(!err.contains("names no configuration key"), "{err}");
+}
+
 #[test]
 fn geometry_that_cannot_be_driven_is_refused() {
     // Steering that cannot follow even a 30 m arc makes the left turns impossible.

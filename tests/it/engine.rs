@@ -1037,3 +1037,55 @@ fn a_relative_less_safe_tolerance_keeps_dense_ticks_cooperative() {
         strict.fallbacks_by_kind
     );
 }
+
+/// A vehicle on its approach that does not do what it is told is found out after
+/// `safety.noncompliance_ticks` and told to stop before the zone; those caps are counted as
+/// `non_compliant` (the daemon's `rsu_overrides_total{rule="non_compliant"}`). Followed
+/// faithfully, the same case has none.
+#[test]
+fn a_vehicle_that_ignores_its_decisions_is_capped_and_counted() {
+    let mut checked = 0;
+    for ignores in [false, true] {
+        let mut e = engine(GameMode::Fuzzy);
+        let mut snap = case("paper-case1-a", &e);
+        let (mut caps, mut named) = (0, 0);
+        for _ in 0..20 {
+            let out = e.step(&snap, &mut Unlimited).unwrap();
+            caps += out.report.safety.non_compliant_caps;
+            let d = out.decisions.iter().find(|d| d.vehicle_id == "V1").unwrap();
+            named += d
+                .overrides
+                .iter()
+                .filter(|r| r.rule() == "non_compliant")
+                .count() as u32;
+            let mut next = drive(&e, &snap, &out);
+            if ignores {
+                // V1 coasts down at 1 m/s² whatever it is told, and says so.
+                let v1 = next.vehicles.iter_mut().find(|v| v.id == "V1").unwrap();
+                let was = snap.vehicles.iter().find(|v| v.id == "V1").unwrap();
+                let p = VehicleParams::from_config(&e.config().vehicle);
+                let s = State {
+                    x_m: was.x_m,
+                    y_m: was.y_m,
+                    heading_rad: was.heading_rad,
+                    speed_mps: was.speed_mps,
+                };
+                let n = advance(&p, &s, -1.0, d.steer_rad, e.config().tick.period_s(), 8.0);
+                (v1.x_m, v1.y_m, v1.heading_rad) = (n.x_m, n.y_m, n.heading_rad);
+                (v1.speed_mps, v1.accel_mps2) = (n.speed_mps, -1.0);
+            }
+            snap = next;
+        }
+        assert_eq!(caps, named, "the report counts what the decisions name");
+        if ignores {
+            assert!(
+                caps > 0,
+                "the vehicle that ignores its decisions was never capped"
+            );
+        } else {
+            assert_eq!(caps, 0, "a compliant vehicle was capped as non-compliant");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+}

@@ -1,6 +1,8 @@
 //! `examples/vehicle.py` (Python, `websockets` only) against a server in this process: it must
-//! cross the conflict zone on the daemon's decisions. Needs `python3` with `websockets`
-//! (`.ci/run` installs it); without them the test fails, it does not skip.
+//! cross the conflict zone on the daemon's decisions. Needs `python3` with `websockets`. The
+//! README's test command needs only the Rust toolchain, so where they are missing the test says
+//! so on stderr and checks nothing, unless `IM_REQUIRE_PYTHON=1` is set: then it fails.
+//! `.ci/run` installs `websockets` and sets it, so CI always runs the script.
 
 use crate::server::TestServer;
 use std::process::Command;
@@ -8,6 +10,18 @@ use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn python_vehicle_crosses_the_zone_on_the_daemons_decisions() {
+    if !python_with_websockets() {
+        assert!(
+            std::env::var("IM_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "IM_REQUIRE_PYTHON=1 but `python3 -c 'import websockets'` fails \
+             (install python3 and `pip install websockets`)"
+        );
+        eprintln!(
+            "vehicle_py: skipped, `python3 -c 'import websockets'` fails \
+             (set IM_REQUIRE_PYTHON=1 to make this a failure)"
+        );
+        return;
+    }
     let dir = std::env::temp_dir().join(format!("rsu-it-{}-vehicle-py", std::process::id()));
     let s = TestServer::start(&format!(
         "[recorder]\ndir = {:?}\n",
@@ -53,4 +67,12 @@ async fn python_vehicle_crosses_the_zone_on_the_daemons_decisions() {
     assert!(gone, "the vehicle's bye did not remove it");
     s.stop().await;
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Whether `python3` runs and has `websockets`.
+fn python_with_websockets() -> bool {
+    Command::new("python3")
+        .args(["-c", "import websockets"])
+        .output()
+        .is_ok_and(|o| o.status.success())
 }

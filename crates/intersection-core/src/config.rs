@@ -873,6 +873,7 @@ pub struct ServerConfig {
     pub max_vehicles_per_peer: u32,
     pub reserved_connections: u32,
     pub header_read_timeout_ms: u32,
+    pub body_read_timeout_ms: u32,
     pub idle_timeout_ms: u32,
     pub max_header_bytes: u32,
     pub ws_send_timeout_ms: u32,
@@ -1079,6 +1080,12 @@ impl ServerConfig {
             600_000,
         )?;
         check_u(
+            "server.body_read_timeout_ms",
+            self.body_read_timeout_ms,
+            10,
+            600_000,
+        )?;
+        check_u(
             "server.idle_timeout_ms",
             self.idle_timeout_ms,
             10,
@@ -1159,8 +1166,9 @@ impl RecorderConfig {
     }
 }
 
-/// Environment variables that are the command line's, not config keys.
-pub const ENV_RESERVED: [&str; 2] = ["RSU_CONFIG", "RSU_LOG"];
+/// Environment variables that are the command line's, not config keys: the `--config` file,
+/// the log filter and `rsu load --token`.
+pub const ENV_RESERVED: [&str; 3] = ["RSU_CONFIG", "RSU_LOG", "RSU_LOAD_TOKEN"];
 
 impl Config {
     /// Parses a configuration text merged over the embedded default, then applies `RSU_…`

@@ -214,6 +214,16 @@ async fn bad_reports_are_refused_and_other_vehicles_unaffected() {
             )
         },
         Case {
+            id: "%FF".into(),
+            ..case(
+                "id that is not UTF-8",
+                g(),
+                400,
+                "invalid_vehicle_id",
+                Some("vehicle_id"),
+            )
+        },
+        Case {
             content_type: "text/plain",
             ..case(
                 "not JSON content type",
@@ -254,6 +264,18 @@ async fn bad_reports_are_refused_and_other_vehicles_unaffected() {
         assert_eq!(m["vehicle_id"], "GOOD");
         other.apply(&m, v_max);
         ws.send(&other.state()).await;
+    }
+    // An id that is not UTF-8 on the other vehicle routes: problem JSON as well.
+    for method in ["GET", "DELETE"] {
+        let r = s
+            .call(method, "/v1/vehicles/{id}", "/v1/vehicles/%FF", None, None)
+            .await;
+        assert_eq!(
+            (r.status, r.body["code"].as_str()),
+            (400, Some("invalid_vehicle_id")),
+            "{method}: {}",
+            r.body
+        );
     }
     // B1 still has its last good report, nothing from the refused ones.
     let b1 = s.get("/v1/vehicles/{id}", "/v1/vehicles/B1").await;

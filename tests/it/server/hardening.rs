@@ -100,6 +100,109 @@ async fn a_slowloris_socket_is_closed_after_the_header_read_timeout() {
         t >= Duration::from_millis(250) && t < Duration::from_millis(1500),
         "{t:?}"
     );
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_connections_closed_total{reason=\"header_timeout\"} 1"),
+        "{m}"
+    );
+    s.stop().await;
+}
+
+/// A keep-alive connection waiting for its next request is closed at `idle_timeout_ms`, not at
+/// the header read time, which starts only with the next request's first byte.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_keep_alive_connection_lasts_the_idle_timeout() {
+    let s =
+        TestServer::start("[server]\nheader_read_timeout_ms = 300\nidle_timeout_ms = 1500\n").await;
+    let mut c = TcpStream::connect(s.addr).await.unwrap();
+    c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let mut b = [0u8; 1024];
+    let n = tokio::time::timeout(Duration::from_secs(2), c.read(&mut b))
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&b[..n]).starts_with("HTTP/1.1 200"));
+    let start = Instant::now();
+    // Still open well past the header read time...
+    let early = tokio::time::timeout(Duration::from_millis(800), c.read(&mut b)).await;
+    assert!(
+        early.is_err(),
+        "closed after {:?}: {early:?}",
+        start.elapsed()
+    );
+    // ...and a second request on it is served.
+    c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let n = tokio::time::timeout(Duration::from_secs(2), c.read(&mut b))
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&b[..n]).starts_with("HTTP/1.1 200"));
+    let start = Instant::now();
+    let out = read_until_closed(&mut c, Duration::from_secs(4)).await;
+    let t = start.elapsed();
+    assert!(out.is_ok(), "still open after {t:?}");
+    assert!(
+        t >= Duration::from_millis(1300) && t < Duration::from_millis(3000),
+        "{t:?}"
+    );
+    // Counted as idle (the test client's own keep-alive connection may be too), never as a
+    // header timeout.
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_connections_closed_total{reason=\"idle_timeout\"}"),
+        "{m}"
+    );
+    assert!(!m.contains("reason=\"header_timeout\""), "{m}");
+    s.stop().await;
+}
+
+/// A body that stops coming holds its connection only for `body_read_timeout_ms`: then a 408
+/// problem, and the connection is closed, for a report as for a mode change.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_that_never_finishes_gets_408_and_the_connection_closed() {
+    let s = TestServer::start("[server]\nbody_read_timeout_ms = 300\n").await;
+    let mut checked = 0;
+    for (method, path) in [("POST", "/v1/vehicles/SB1/state"), ("PUT", "/v1/mode")] {
+        let mut c = TcpStream::connect(s.addr).await.unwrap();
+        let head = format!(
+            "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n\
+             Content-Length: 200\r\n\r\n{{"
+        );
+        c.write_all(head.as_bytes()).await.unwrap();
+        let start = Instant::now();
+        let out = read_until_closed(&mut c, Duration::from_secs(3)).await;
+        let t = start.elapsed();
+        let text = String::from_utf8_lossy(out.as_deref().unwrap_or_default()).to_string();
+        assert!(
+            out.is_ok(),
+            "{method} {path}: still open after {t:?}: {text}"
+        );
+        assert!(text.starts_with("HTTP/1.1 408"), "{method} {path}: {text}");
+        assert!(text.contains("application/problem+json"), "{text}");
+        assert!(text.contains("\"code\":\"body_timeout\""), "{text}");
+        assert!(
+            t >= Duration::from_millis(250) && t < Duration::from_millis(2000),
+            "{t:?}"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_http_refusals_total{code=\"body_timeout\"} 2"),
+        "{m}"
+    );
+    // The server still answers.
+    let r = healthz_client(None)
+        .get(format!("http://{}/healthz", s.addr))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
     s.stop().await;
 }
 
@@ -163,7 +266,13 @@ async fn websockets_leave_the_reserve_to_health_and_metrics() {
     for path in ["/healthz", "/readyz"] {
         assert_eq!(s.get(path, path).await.status, 200);
     }
-    assert!(s.metrics().await.contains("rsu_ws_connections"));
+    let m = s.metrics().await;
+    assert!(m.contains("rsu_ws_connections"));
+    assert!(
+        m.contains("rsu_http_refusals_total{code=\"over_capacity\"} 1"),
+        "the refused upgrade is counted:\n{m}"
+    );
+    assert!(m.contains("rsu_http_refusals_total{code=\"not_a_websocket\"} 1"));
     drop((a, b));
     s.stop().await;
 }
@@ -181,6 +290,11 @@ async fn a_100_kib_header_gets_431() {
         .expect("closed");
     let text = String::from_utf8_lossy(&got);
     assert!(text.starts_with("HTTP/1.1 431"), "{text}");
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_connections_closed_total{reason=\"header_too_large\"} 1"),
+        "{m}"
+    );
     s.stop().await;
 }
 
@@ -201,6 +315,59 @@ async fn ws_route_checks_the_token_before_the_upgrade() {
         assert_eq!(r.status, 400, "{}", r.body);
         assert_eq!(r.body["code"], "not_a_websocket");
     }
+    s.stop().await;
+}
+
+/// With only `admin_token` set, the vehicle endpoints stay open and the operator actions need
+/// that token: without it they are 401, and a caller without it cannot remove a vehicle bound
+/// to a socket.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_admin_token_alone_guards_only_the_operator_actions() {
+    let s = TestServer::start(&format!("[server]\nadmin_token = \"{ADMIN_TOKEN}\"\n")).await;
+    let mut d = Driver::new(&s, "OPEN1", "M1-inside-left", 30.0, 4.0);
+    let r = s.post_state("OPEN1", &d.state(), false, None).await;
+    assert_eq!(r.status, 200, "{}", r.body);
+    let r = s.get("/v1/vehicles", "/v1/vehicles").await;
+    assert_eq!(r.status, 200, "{}", r.body);
+    let mode = json!({"mode": "grand"});
+    let mut refused = 0;
+    for token in [None, Some("wrong-token-0123456789"), Some(VEHICLE_TOKEN)] {
+        let r = s
+            .call("PUT", "/v1/mode", "/v1/mode", token, Some(&mode))
+            .await;
+        assert_eq!(
+            (r.status, r.body["code"].as_str()),
+            (401, Some("unauthorized")),
+            "{token:?}"
+        );
+        refused += 1;
+    }
+    assert_eq!(refused, 3);
+    // A vehicle on a socket is removed by the operator only.
+    let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    ws.recv().await;
+    let mut w = Driver::new(&s, "SOCK1", "M2-inside-left", 30.0, 4.0);
+    ws.send(&w.state()).await;
+    ws.recv_type("decision").await;
+    let path = "/v1/vehicles/SOCK1";
+    let r = s
+        .call("DELETE", "/v1/vehicles/{id}", path, None, None)
+        .await;
+    assert_eq!(r.status, 403, "{}", r.body);
+    let r = s
+        .call("DELETE", "/v1/vehicles/{id}", path, Some(ADMIN_TOKEN), None)
+        .await;
+    assert_eq!(r.status, 204, "{}", r.body);
+    let r = s
+        .call(
+            "PUT",
+            "/v1/mode",
+            "/v1/mode",
+            Some(ADMIN_TOKEN),
+            Some(&mode),
+        )
+        .await;
+    assert_eq!(r.status, 200, "{}", r.body);
     s.stop().await;
 }
 
@@ -446,6 +613,25 @@ async fn a_vehicle_jwt_reports_only_for_its_own_id_and_expires() {
         let e = Ws::connect(&s, "/v1/ws", Some(&bad)).await.err().unwrap();
         assert!(e.contains("401"), "{e}");
     }
+    // A socket whose token runs out while its vehicle is silent: decisions stop with an
+    // `error` 401 and close 1008 once `exp` has passed, without another report.
+    let exp = now_s() + 1;
+    let short = jwt(
+        &private,
+        json!({"sub": "V4", "exp": exp, "aud": "rsu-test"}),
+    );
+    let mut silent = Ws::connect(&s, "/v1/ws", Some(&short)).await.unwrap();
+    silent.recv().await;
+    let mut d4 = Driver::new(&s, "V4", "M4-inside-left", 25.0, 4.0);
+    silent.send(&d4.state()).await;
+    assert_eq!(silent.recv_type("decision").await["vehicle_id"], "V4");
+    let e = silent.recv_type("error").await;
+    assert_eq!(
+        (e["status"].as_u64(), e["code"].as_str()),
+        (Some(401), Some("unauthorized"))
+    );
+    assert!(now_ms() > (exp + 1) * 1000 - 50, "closed before exp: {e}");
+    assert_eq!(silent.closed().await, Some(1008));
     drop((ws, other));
     s.stop().await;
 }
@@ -462,10 +648,15 @@ struct TlsServer {
 
 impl TlsServer {
     async fn start(extra: &str) -> TlsServer {
+        TlsServer::start_named(extra, &["127.0.0.1", "localhost"]).await
+    }
+
+    /// The same with a certificate for `names`.
+    async fn start_named(extra: &str, names: &[&str]) -> TlsServer {
         server::app::install_crypto_provider();
         let dir = TempDir::new("tls");
-        let ck = rcgen::generate_simple_self_signed(vec!["127.0.0.1".into(), "localhost".into()])
-            .unwrap();
+        let names: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        let ck = rcgen::generate_simple_self_signed(names).unwrap();
         let cert = dir.write("cert.pem", &ck.cert.pem());
         let key = dir.write("key.pem", &ck.signing_key.serialize_pem());
         let toml = format!(
@@ -520,6 +711,49 @@ impl TlsServer {
             .unwrap()
             .unwrap();
     }
+}
+
+/// `rsu healthcheck` with the daemon's TLS configuration speaks TLS and trusts exactly the
+/// daemon's certificate, whatever names it carries (here none that is 127.0.0.1); plain HTTP,
+/// or another certificate, fails.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn healthcheck_speaks_tls_pinned_to_the_daemons_certificate() {
+    let s = TlsServer::start_named("", &["rsu.example"]).await;
+    let dir = s.ca_file.parent().unwrap().to_path_buf();
+    let other = rcgen::generate_simple_self_signed(vec!["rsu.example".into()]).unwrap();
+    let other_cert = dir.join("other.pem");
+    std::fs::write(&other_cert, other.cert.pem()).unwrap();
+    let addr = s.addr.to_string();
+    let probe = |cert: Option<PathBuf>| {
+        let addr = addr.clone();
+        let key = dir.join("key.pem");
+        tokio::task::spawn_blocking(move || {
+            let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_rsu"));
+            c.args(["healthcheck", "--addr", &addr, "--timeout-ms", "3000"]);
+            if let Some(cert) = cert {
+                c.env("RSU_SERVER_TLS_CERT_FILE", cert)
+                    .env("RSU_SERVER_TLS_KEY_FILE", key);
+            }
+            let out = c.output().expect("rsu runs");
+            (
+                out.status.success(),
+                String::from_utf8_lossy(&out.stderr).to_string(),
+            )
+        })
+    };
+    let mut checked = 0;
+    for (cert, healthy) in [
+        (Some(s.ca_file.clone()), true),
+        (None, false),
+        (Some(other_cert), false),
+    ] {
+        let what = format!("{cert:?}");
+        let (ok, err) = probe(cert).await.unwrap();
+        assert_eq!(ok, healthy, "{what}: {err}");
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+    s.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -78,7 +78,8 @@ pub struct Engine {
     intersection: Intersection,
     memory: BTreeMap<String, Memory>,
     supervisor: SupervisorState,
-    /// The `fcfs` baseline's request order.
+    /// The request order of `fcfs` and of the game modes' order planner, with how often
+    /// each vehicle has been passed (docs/MODEL.md §8.8 item 5).
     schedule: ScheduleState,
     /// The `signal` baseline's timing (None when the layout cannot be split-phased).
     signal: Option<SignalPlan>,

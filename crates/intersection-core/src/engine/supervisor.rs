@@ -155,6 +155,8 @@ pub struct SupervisorReport {
     pub following: u32,
     /// Decisions capped to keep the time to collision (`Ttc`).
     pub ttc: u32,
+    /// Decisions capped because the vehicle does not follow its decisions (`NonCompliant`).
+    pub non_compliant_caps: u32,
     /// Committed vehicles the priority order puts after a vehicle that can still stop before
     /// the zone: they give way inside it (`schedule.give_way_in_zone`).
     pub giving_way: u32,
@@ -1027,7 +1029,8 @@ impl Rules<'_> {
                 OverrideReason::Gap { .. } => report.gaps += 1,
                 OverrideReason::Following { .. } => report.following += 1,
                 OverrideReason::Ttc { .. } => report.ttc += 1,
-                OverrideReason::Emergency { .. } | OverrideReason::NonCompliant => {}
+                OverrideReason::NonCompliant => report.non_compliant_caps += 1,
+                OverrideReason::Emergency { .. } => {}
             }
         }
         let period = self.config.tick.period_s();
