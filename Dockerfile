@@ -36,6 +36,10 @@ FROM debian:bookworm-slim
 RUN groupadd --system rsu && useradd --system --gid rsu --home-dir /nonexistent \
         --shell /usr/sbin/nologin rsu
 COPY --from=build /src/target/release/rsu /usr/local/bin/rsu
+# The flight recorder writes under the working directory (recorder.dir is relative to it).
+RUN mkdir -p /var/lib/rsu && chown rsu:rsu /var/lib/rsu
+WORKDIR /var/lib/rsu
+VOLUME /var/lib/rsu
 USER rsu:rsu
 ENV RSU_SERVER_LISTEN=0.0.0.0:8080 \
     RSU_LOG=info

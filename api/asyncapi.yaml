@@ -13,7 +13,8 @@ info:
 
     Close codes: 1000 after `bye`; 1001 server shutting down; 1002 a protocol violation
     (unmasked frame, reserved opcode or bits, bad fragmentation); 1007 a text message that is
-    not UTF-8; 1008 after `server.max_consecutive_errors` invalid messages in a row, a ping
+    not UTF-8; 1008 after `server.max_consecutive_errors` invalid messages in a row, more
+    messages than `server.ws_max_messages_per_s` allows (burst `server.ws_message_burst`), a ping
     unanswered for `server.ws_pong_timeout_ms` (the server pings every
     `server.ws_ping_interval_ms`; any frame from the peer counts as an answer), or an expired
     vehicle JWT; 1009 a message over `server.max_frame_bytes`; 4000 the vehicle was removed

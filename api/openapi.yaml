@@ -25,7 +25,9 @@ info:
     body) and the connection closed; a header not complete within
     `server.header_read_timeout_ms`, or a connection idle for `server.idle_timeout_ms`, is
     closed without an answer; a body not complete within `server.body_read_timeout_ms` of its
-    header is answered 408 `body_timeout` and the connection closed. Connection limits (`max_connections`, `max_connections_per_peer`,
+    header is answered 408 `body_timeout` and the connection closed. Bytes that do not parse
+    as HTTP/1.1 (a bad request or header line, a bad `Content-Length`) are answered 400 with no
+    body, before any route is reached, and the connection closed. Connection limits (`max_connections`, `max_connections_per_peer`,
     `reserved_connections`) close a connection at accept, before any HTTP.
 servers:
   - url: http://127.0.0.1:8080

@@ -591,10 +591,17 @@ impl Connection {
     }
 }
 
-/// The limit a connection that hyper ended with `e` ran into, if it was one of ours: a header
-/// larger than `max_header_bytes` (`header_too_large`, answered 431).
+/// Why hyper ended a connection with `e`, when it was the peer's fault: a header larger than
+/// `max_header_bytes` (`header_too_large`, answered 431), or bytes that are not HTTP/1.1
+/// (`malformed_http`, answered 400 without a body: hyper answers before any handler runs).
 fn closed_by_hyper(e: &hyper::Error) -> Option<&'static str> {
-    e.is_parse_too_large().then_some("header_too_large")
+    if e.is_parse_too_large() {
+        Some("header_too_large")
+    } else if e.is_parse() {
+        Some("malformed_http")
+    } else {
+        None
+    }
 }
 
 /// A connection's stream holding its [`Slot`] until it is dropped.

@@ -198,12 +198,14 @@ pub fn vehicles_authenticate(cfg: &ServerConfig) -> bool {
     !cfg.vehicle_tokens.is_empty() || !cfg.vehicle_jwt_public_key_file.is_empty()
 }
 
+/// The token of an `Authorization: Bearer <token>` header (the scheme in any case, RFC 9110
+/// §11.1).
 fn bearer(headers: &HeaderMap) -> Option<&[u8]> {
     let v = headers.get(header::AUTHORIZATION)?.as_bytes();
-    let rest = v
-        .strip_prefix(b"Bearer ")
-        .or_else(|| v.strip_prefix(b"bearer "))?;
-    Some(rest.trim_ascii())
+    let (scheme, rest) = v.split_at_checked(7)?;
+    scheme
+        .eq_ignore_ascii_case(b"Bearer ")
+        .then(|| rest.trim_ascii())
 }
 
 fn matches(token: &[u8], secret: &Secret) -> bool {
@@ -323,4 +325,29 @@ pub fn check_exposure(cfg: &ServerConfig, insecure: bool) -> Result<(), String> 
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bearer;
+    use axum::http::{header, HeaderMap, HeaderValue};
+
+    #[test]
+    fn the_bearer_scheme_is_read_in_any_case() {
+        let mut checked = 0;
+        for (value, token) in [
+            ("Bearer abc", Some("abc")),
+            ("bearer abc ", Some("abc")),
+            ("BEARER abc", Some("abc")),
+            ("Basic abc", None),
+            ("Bearer", None),
+            ("Bearerabc", None),
+        ] {
+            let mut h = HeaderMap::new();
+            h.insert(header::AUTHORIZATION, HeaderValue::from_static(value));
+            assert_eq!(bearer(&h), token.map(str::as_bytes), "{value:?}");
+            checked += 1;
+        }
+        assert_eq!(checked, 6);
+    }
 }

@@ -70,8 +70,8 @@ const DESCRIBED: &[(Kind, &str, &str)] = &[
     (Kind::Counter, "rsu_fallbacks_total", "decisions from the fallback chain, by kind"),
     (Kind::Gauge, "rsu_ws_connections", "open WebSockets by channel (vehicle, monitor)"),
     (Kind::Counter, "rsu_connections_refused_total", "TCP connections closed at once, by reason (per_peer: max_connections_per_peer; full: max_connections with none idle)"),
-    (Kind::Counter, "rsu_connections_closed_total", "connections the server closed, by reason (evicted: idle, to admit a new one at max_connections; idle_timeout; header_timeout; header_too_large: answered 431; tls_handshake)"),
-    (Kind::Counter, "rsu_ws_closed_total", "WebSockets the server closed for a fault of the peer, by reason (send_timeout, pong_timeout, protocol, utf8)"),
+    (Kind::Counter, "rsu_connections_closed_total", "connections the server closed, by reason (evicted: idle, to admit a new one at max_connections; idle_timeout; header_timeout; header_too_large: answered 431; malformed_http: answered 400 without a body; tls_handshake)"),
+    (Kind::Counter, "rsu_ws_closed_total", "WebSockets the server closed for a fault of the peer, by reason (send_timeout, pong_timeout, protocol, utf8, too_big, message_rate)"),
     (Kind::Counter, "rsu_vehicles_removed_total", "vehicles removed, by reason (expired, bye, deleted)"),
     (Kind::Counter, "rsu_monitor_frames_skipped_total", "monitor frames a slow monitor socket skipped"),
 ];

@@ -122,7 +122,10 @@ pub fn parse_client_message(v: &Value, x: &Intersection) -> Result<ClientMessage
         Some(Value::String(t)) if t == "state" => {
             Ok(ClientMessage::State(Box::new(parse_state(v, None, x)?)))
         }
-        Some(Value::String(t)) if t == "bye" => Ok(ClientMessage::Bye),
+        Some(Value::String(t)) if t == "bye" => match m.keys().find(|k| *k != "type") {
+            Some(k) => Err(Rejection::field(k, "unknown field (a bye has only `type`)")),
+            None => Ok(ClientMessage::Bye),
+        },
         Some(Value::String(t)) => Err(Rejection::field(
             "type",
             format!(

@@ -18,8 +18,9 @@
 //!
 //! Close codes: 1000 after `bye`, 1001 on server shutdown, 1002 for a protocol violation
 //! (unmasked frame, reserved opcode or bits, bad fragmentation), 1007 for a text message that is
-//! not UTF-8, 1008 after `max_consecutive_errors` invalid messages in a row, an unanswered ping
-//! or an expired token, 1009 for a message over `max_frame_bytes`, 4000 when the vehicle was
+//! not UTF-8, 1008 after `max_consecutive_errors` invalid messages in a row, more messages than
+//! `ws_max_messages_per_s` allows (with `ws_message_burst`), an unanswered ping or an expired
+//! token, 1009 for a message over `max_frame_bytes`, 4000 when the vehicle was
 //! removed (operator, or expiry). After a close frame the server reads on (at most
 //! `ws_send_timeout_ms`) until the peer's close, so the frame is not lost to a TCP reset.
 
@@ -29,7 +30,7 @@ use super::http::AppState;
 use super::problem::Rejection;
 use super::state::{now_ms, DecisionRx, Shared};
 use super::wire::{self, ClientMessage, ErrorMsg, Welcome};
-use crate::table::{Holder, Owner};
+use crate::table::{Holder, Owner, TokenBucket};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
@@ -238,6 +239,30 @@ fn close_for(shared: &Shared, e: axum::Error) -> Ending {
     Some((code, reason))
 }
 
+/// The message rate of one socket (`server.ws_max_messages_per_s`, `ws_message_burst`):
+/// every text or binary message takes a token, valid or not.
+struct MessageRate(TokenBucket);
+
+impl MessageRate {
+    fn new(shared: &Shared) -> MessageRate {
+        let burst = f64::from(shared.config.server.ws_message_burst);
+        MessageRate(TokenBucket::full(burst, now_ms()))
+    }
+
+    /// Ok while the peer keeps to the rate; the ending (1008, counted) once it does not.
+    fn take(&mut self, shared: &Shared) -> Result<(), Ending> {
+        let s = &shared.config.server;
+        let burst = f64::from(s.ws_message_burst);
+        if self.0.take(now_ms(), s.ws_max_messages_per_s, burst) {
+            return Ok(());
+        }
+        shared
+            .metrics
+            .count_labelled("rsu_ws_closed_total", "reason", "message_rate");
+        Err(Some((CLOSE_POLICY, "too many messages")))
+    }
+}
+
 /// How a socket ends, for either channel, when the peer did not answer a ping within
 /// `ws_pong_timeout_ms` (counted).
 fn no_pong(shared: &Shared) -> Ending {
@@ -330,6 +355,7 @@ async fn vehicle_loop(
         bound: None,
         rx: None,
         errors: 0,
+        rate: MessageRate::new(&shared),
     };
     let ending = v.run().await;
     if let Some((code, reason)) = ending {
@@ -356,6 +382,7 @@ struct VehicleSocket<'a> {
     bound: Option<String>,
     rx: Option<DecisionRx>,
     errors: u32,
+    rate: MessageRate,
 }
 
 impl VehicleSocket<'_> {
@@ -427,6 +454,11 @@ impl VehicleSocket<'_> {
         &mut self,
         msg: Option<Result<Message, axum::Error>>,
     ) -> ControlFlow<Ending> {
+        if let Some(Ok(Message::Text(_) | Message::Binary(_))) = &msg {
+            if let Err(ending) = self.rate.take(self.shared) {
+                return ControlFlow::Break(ending);
+            }
+        }
         let text = match msg {
             Some(Ok(Message::Text(t))) => t,
             Some(Ok(Message::Binary(_))) => {
@@ -513,7 +545,7 @@ fn handle_text(
                 if id != report.vehicle_id {
                     return Err(counted(
                         Rejection::new(
-                            StatusCode::FORBIDDEN,
+                            StatusCode::BAD_REQUEST,
                             "vehicle_mismatch",
                             format!("this socket carries vehicle {id}; open another socket for another vehicle"),
                         )
@@ -582,6 +614,7 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
         .gauge_add("rsu_ws_connections", "channel", "monitor", 1.0);
     let mut frames = shared.monitor_tx.subscribe();
     let mut peer = Peer::new(socket, &shared);
+    let mut rate = MessageRate::new(&shared);
     let ending: Ending = 'run: {
         if peer.send(welcome(&shared, "monitor")).await.is_err() {
             break 'run None;
@@ -608,7 +641,8 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
                         Ok(()) => {}
                         Err(g @ Gone::SendTimeout) => {
                             count_gone(&shared, g);
-                            let skipped = frames.len() as u64;
+                            // The frame whose send timed out, and those queued behind it.
+                            let skipped = frames.len() as u64 + 1;
                             shared.metrics.count("rsu_monitor_frames_skipped_total", skipped);
                             let _ = peer.send(lagged(skipped)).await;
                             break 'run None;
@@ -619,7 +653,13 @@ async fn monitor_loop(shared: Arc<Shared>, socket: WebSocket) {
                 msg = peer.recv() => match msg {
                     Some(Ok(Message::Close(_))) | None => break 'run None,
                     Some(Err(e)) => break 'run close_for(&shared, e),
-                    Some(Ok(_)) => {} // read-only channel: anything else is ignored
+                    Some(Ok(Message::Text(_) | Message::Binary(_))) => {
+                        // A read-only channel: messages are ignored, within the rate.
+                        if let Err(ending) = rate.take(&shared) {
+                            break 'run ending;
+                        }
+                    }
+                    Some(Ok(_)) => {} // ping/pong: answered by the library
                 },
             }
         }

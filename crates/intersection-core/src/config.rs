@@ -853,6 +853,8 @@ pub struct ServerConfig {
     pub max_monitors: u32,
     pub max_reports_per_s: f64,
     pub report_burst: u32,
+    pub ws_max_messages_per_s: f64,
+    pub ws_message_burst: u32,
     pub clock_skew_tolerance_ms: u32,
     pub max_report_age_ms: u32,
     pub tick_budget_ms: u32,
@@ -959,6 +961,13 @@ impl ServerConfig {
             10_000.0,
         )?;
         check_u("server.report_burst", self.report_burst, 1, 10_000)?;
+        check_f(
+            "server.ws_max_messages_per_s",
+            self.ws_max_messages_per_s,
+            0.1,
+            100_000.0,
+        )?;
+        check_u("server.ws_message_burst", self.ws_message_burst, 1, 100_000)?;
         check_u(
             "server.clock_skew_tolerance_ms",
             self.clock_skew_tolerance_ms,

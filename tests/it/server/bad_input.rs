@@ -416,12 +416,22 @@ async fn ws_bad_messages_get_errors_and_another_ids_report_is_refused() {
             "vehicle_mismatch",
             Some("vehicle_id"),
         ),
+        (
+            "a bye with another field",
+            json!({"type": "bye", "extra": 1}).to_string(),
+            "invalid_field",
+            Some("extra"),
+        ),
     ];
     for (name, text, code, field) in cases {
         a.send_text(text).await;
         let e = a.recv_type("error").await;
         assert_eq!(e["code"], code, "{name}: {e}");
         assert_eq!(e["field"].as_str(), field, "{name}: {e}");
+        // The status is the one the same refusal has over REST.
+        if code == "vehicle_mismatch" {
+            assert_eq!(e["status"], 400, "{name}: {e}");
+        }
         // B2 is untouched: still its own position and seq.
         let m = b.recv_type("decision").await;
         vb.apply(&m, v_max);
@@ -516,6 +526,46 @@ async fn oversized_ws_message_closes_with_1009() {
 /// A binary frame gets an `unsupported_frame` error; a valid message resets the count of
 /// invalid ones; the `server.max_consecutive_errors`-th invalid message in a row gets its
 /// error and then closes the socket with 1008. Another vehicle's socket stays open.
+/// A socket that sends faster than `ws_max_messages_per_s` allows (beyond its burst) is closed
+/// with 1008 and counted, even when valid reports keep its errors from adding up; another
+/// socket, on the same rate, is served throughout. The monitor channel has the same bound.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_socket_over_its_message_rate_is_closed_with_1008() {
+    let s = TestServer::start(
+        "[server]\nws_max_messages_per_s = 5.0\nws_message_burst = 8\nmax_consecutive_errors = 1000\n",
+    )
+    .await;
+    let mut ws = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    let mut other = Ws::connect(&s, "/v1/ws", None).await.unwrap();
+    let mut monitor = Ws::connect(&s, "/v1/ws/monitor", None).await.unwrap();
+    ws.recv().await;
+    other.recv().await;
+    monitor.recv().await;
+    // Eight within the burst, a valid report among them; then one too many.
+    for k in 0..9 {
+        if k == 4 {
+            ws.send(&with(good("R9", 1), "type", json!("state"))).await;
+        } else {
+            ws.send_text("{\"type\":".into()).await;
+        }
+    }
+    assert_eq!(ws.closed().await, Some(1008));
+    for _ in 0..9 {
+        monitor.send_text("{}".into()).await;
+    }
+    assert_eq!(monitor.closed().await, Some(1008));
+    other
+        .send(&with(good("D5", 1), "type", json!("state")))
+        .await;
+    wait_report_seq(&mut other, 1).await;
+    let m = s.metrics().await;
+    assert!(
+        m.contains("rsu_ws_closed_total{reason=\"message_rate\"} 2"),
+        "{m}"
+    );
+    s.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn consecutive_invalid_ws_messages_close_the_socket_with_1008() {
     let s = TestServer::start("[server]\nmax_consecutive_errors = 3\n").await;

@@ -278,7 +278,7 @@ async fn websockets_leave_the_reserve_to_health_and_metrics() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_100_kib_header_gets_431() {
+async fn a_100_kib_header_gets_431_and_bytes_that_are_not_http_400() {
     let s = TestServer::start("").await;
     let mut c = TcpStream::connect(s.addr).await.unwrap();
     let big = "a".repeat(100 * 1024);
@@ -290,9 +290,23 @@ async fn a_100_kib_header_gets_431() {
         .expect("closed");
     let text = String::from_utf8_lossy(&got);
     assert!(text.starts_with("HTTP/1.1 431"), "{text}");
+    // Bytes that are not HTTP: hyper's bare 400, counted.
+    let mut c = TcpStream::connect(s.addr).await.unwrap();
+    c.write_all(b"GET /healthz HTTP/1.1\r\nContent-Length: nope\r\n\r\n")
+        .await
+        .unwrap();
+    let got = read_until_closed(&mut c, Duration::from_secs(3))
+        .await
+        .expect("closed");
+    let text = String::from_utf8_lossy(&got);
+    assert!(text.starts_with("HTTP/1.1 400"), "{text}");
     let m = s.metrics().await;
     assert!(
         m.contains("rsu_connections_closed_total{reason=\"header_too_large\"} 1"),
+        "{m}"
+    );
+    assert!(
+        m.contains("rsu_connections_closed_total{reason=\"malformed_http\"} 1"),
         "{m}"
     );
     s.stop().await;

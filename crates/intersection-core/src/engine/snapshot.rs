@@ -378,7 +378,14 @@ impl VehicleReport {
             "must be finite and within 10 km",
         )?;
         let h = HEADING_ABS_MAX_RAD;
-        field(id, "heading_rad", self.heading_rad, -h, h, "must be finite")?;
+        field(
+            id,
+            "heading_rad",
+            self.heading_rad,
+            -h,
+            h,
+            "must be finite and within ±100 rad",
+        )?;
         field(
             id,
             "speed_mps",

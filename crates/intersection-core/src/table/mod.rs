@@ -101,13 +101,42 @@ pub struct EntryView<'a, D> {
     pub slot: &'a D,
 }
 
+/// A token bucket on the caller's clock: `per_s` tokens a second, at most `burst` saved up.
+/// One copy for every rate limit of the daemon (reports per vehicle, messages per socket).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TokenBucket {
+    tokens: f64,
+    at_ms: u64,
+}
+
+impl TokenBucket {
+    /// A full bucket at `now_ms`.
+    pub fn full(burst: f64, now_ms: u64) -> TokenBucket {
+        TokenBucket {
+            tokens: burst,
+            at_ms: now_ms,
+        }
+    }
+
+    /// Takes one token if there is one (refilled up to `now_ms` either way).
+    pub fn take(&mut self, now_ms: u64, per_s: f64, burst: f64) -> bool {
+        let elapsed_s = now_ms.saturating_sub(self.at_ms) as f64 / 1000.0;
+        self.tokens = (self.tokens + elapsed_s * per_s).min(burst);
+        self.at_ms = self.at_ms.max(now_ms);
+        if self.tokens < 1.0 {
+            return false;
+        }
+        self.tokens -= 1.0;
+        true
+    }
+}
+
 struct Entry<D> {
     latest: StateReport,
     received_at_ms: u64,
     reports_accepted: u64,
-    /// Token bucket of the report rate limit.
-    tokens: f64,
-    tokens_at_ms: u64,
+    /// The report rate limit.
+    bucket: TokenBucket,
     implausible_until_ms: u64,
     /// Where its first report put it, and whether a plausible report has since shown it
     /// at least `PROVEN_MOVE_M` away (only then may it be kept as a long-lived ghost).
@@ -182,8 +211,7 @@ impl<D> VehicleTable<D> {
                 latest: r.clone(),
                 received_at_ms: now_ms,
                 reports_accepted: 0,
-                tokens: burst,
-                tokens_at_ms: now_ms,
+                bucket: TokenBucket::full(burst, now_ms),
                 implausible_until_ms: 0,
                 origin: (r.report.x_m, r.report.y_m),
                 proven: false,
@@ -223,26 +251,28 @@ impl<D> VehicleTable<D> {
         Ok(())
     }
 
-    /// Room for a new vehicle: its holder's share (`server.max_vehicles_per_peer`, counted
-    /// over the table only when a new vehicle would enter it) and the table's size
-    /// (`tick.max_vehicles`).
+    /// Room for a new vehicle: the table's size (`tick.max_vehicles`), then its holder's share
+    /// (`server.max_vehicles_per_peer`, counted over the table only when a new vehicle would
+    /// enter it; off at or above the table's size, so a full table is always
+    /// `too_many_vehicles`).
     fn check_capacity(&self, holder: &Holder) -> Result<(), Refusal> {
+        let max = self.config.tick.max_vehicles as usize;
+        if self.entries.len() >= max {
+            return Err(Refusal::TooManyVehicles { max });
+        }
         let per_holder = self.config.server.max_vehicles_per_peer as usize;
-        if self
-            .entries
-            .values()
-            .filter(|e| e.holder == *holder)
-            .count()
-            >= per_holder
+        if per_holder < max
+            && self
+                .entries
+                .values()
+                .filter(|e| e.holder == *holder)
+                .count()
+                >= per_holder
         {
             return Err(Refusal::TooManyFromHolder {
                 per_holder,
                 credential: matches!(holder, Holder::Credential(_)),
             });
-        }
-        let max = self.config.tick.max_vehicles as usize;
-        if self.entries.len() >= max {
-            return Err(Refusal::TooManyVehicles { max });
         }
         Ok(())
     }
@@ -287,18 +317,14 @@ impl<D> VehicleTable<D> {
             .entries
             .get_mut(&r.vehicle_id)
             .expect("looked up above");
-        let elapsed_s = now_ms.saturating_sub(e.tokens_at_ms) as f64 / 1000.0;
-        let tokens = (e.tokens + elapsed_s * s.max_reports_per_s).min(burst);
-        e.tokens_at_ms = now_ms;
-        if tokens < 1.0 {
-            e.tokens = tokens;
-            return Err(Refusal::RateLimited {
+        if e.bucket.take(now_ms, s.max_reports_per_s, burst) {
+            Ok(())
+        } else {
+            Err(Refusal::RateLimited {
                 per_s: s.max_reports_per_s,
                 burst: s.report_burst,
-            });
+            })
         }
-        e.tokens = tokens - 1.0;
-        Ok(())
     }
 
     /// Stores an accepted report: plausibility (a jump the vehicle could not make, or a
@@ -749,6 +775,50 @@ mod tests {
             .accept(next, Owner::Request, &peer(), 1_100, || ())
             .unwrap();
         assert_eq!(table.len(), 2);
+    }
+
+    /// The share per client is off at the table's size: a full table is `too_many_vehicles`
+    /// for everyone; below it, a client's share binds first.
+    #[test]
+    fn the_share_per_client_is_off_at_the_tables_size() {
+        let (_, reports) = setup();
+        let mut checked = 0;
+        for (per_peer, refused_at, expected) in [
+            (2, 2, Refusal::TooManyVehicles { max: 2 }),
+            (5, 2, Refusal::TooManyVehicles { max: 2 }),
+            (
+                1,
+                1,
+                Refusal::TooManyFromHolder {
+                    per_holder: 1,
+                    credential: false,
+                },
+            ),
+        ] {
+            let mut config = Config::default();
+            config.tick.max_vehicles = 2;
+            config.server.max_vehicles_per_peer = per_peer;
+            let config = Arc::new(config);
+            let x = Arc::new(Intersection::from_config(&config).unwrap());
+            let mut table: VehicleTable<()> = VehicleTable::new(config, x);
+            for r in &reports[..refused_at] {
+                table
+                    .accept(r.clone(), Owner::Request, &peer(), 1_000, || ())
+                    .unwrap();
+            }
+            let e = table
+                .accept(
+                    reports[refused_at].clone(),
+                    Owner::Request,
+                    &peer(),
+                    1_000,
+                    || (),
+                )
+                .unwrap_err();
+            assert_eq!(e, expected, "max_vehicles_per_peer = {per_peer}");
+            checked += 1;
+        }
+        assert_eq!(checked, 3);
     }
 
     #[test]
