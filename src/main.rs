@@ -322,6 +322,28 @@ struct SteadyArgs {
 }
 
 impl SteadyArgs {
+    /// Every `--adversary` names a vehicle the scenario can have: one of its fixed arrivals,
+    /// or a name of its random traffic (R00001, …).
+    fn check_adversaries(&self, sc: &intersection_manager::sim::scenario::Scenario) -> Result<()> {
+        for (id, _) in &self.adversaries {
+            let fixed = sc.arrivals.iter().any(|a| a.id == *id);
+            let random = sc.random.is_some() && intersection_manager::arrivals::is_random_id(id);
+            if !(fixed || random) {
+                let names: Vec<&str> = sc.arrivals.iter().map(|a| a.id.as_str()).collect();
+                let hint = if sc.random.is_some() {
+                    "random traffic names its vehicles R00001, R00002, …".to_string()
+                } else {
+                    format!("its vehicles are {}", names.join(", "))
+                };
+                bail!(
+                    "--adversary {id}: scenario `{}` has no such vehicle ({hint})",
+                    sc.name
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// The options of every run, checked against its duration.
     fn options(
         &self,
@@ -405,13 +427,52 @@ fn threads_or_cores(threads: Option<usize>) -> usize {
     threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-fn check_demands(seeds: u64, demands_vph: &[f64], duration_s: f64) -> Result<()> {
-    if seeds == 0 || demands_vph.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
-        bail!("--seeds must be positive and every demand a positive number");
+/// The most demand per lane the simulator takes (veh/h), as `signal.design_demand_vph`.
+const DEMAND_MAX_VPH: f64 = 10_000.0;
+
+/// A demand per lane the simulator takes: in (0, 10000] veh/h.
+fn check_demand(flag: &str, d: f64) -> Result<()> {
+    if !(d.is_finite() && d > 0.0 && d <= DEMAND_MAX_VPH) {
+        bail!("{flag}: {d} is not a demand in (0, {DEMAND_MAX_VPH}] veh/h per lane");
+    }
+    Ok(())
+}
+
+/// The seeds `first_seed`, …, `first_seed + seeds − 1`, the demands (each once) and the run
+/// length of a campaign or comparison.
+fn check_runs(seeds: u64, first_seed: u64, demands_vph: &[f64], duration_s: f64) -> Result<()> {
+    if seeds == 0 {
+        bail!("--seeds must be positive");
+    }
+    if first_seed.checked_add(seeds - 1).is_none() {
+        bail!("--first-seed {first_seed} with --seeds {seeds} runs past the last seed (2^64 - 1)");
+    }
+    if demands_vph.is_empty() {
+        bail!("--demands-vph must name at least one demand");
+    }
+    for (k, &d) in demands_vph.iter().enumerate() {
+        check_demand("--demands-vph", d)?;
+        if demands_vph[..k].contains(&d) {
+            bail!("--demands-vph: {d} is given twice (each demand is one point of the sample)");
+        }
     }
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 86_400.0) {
         bail!("--duration-s must be in (0, 86400]");
     }
+    Ok(())
+}
+
+/// Makes the `--out` directory and checks that files can be written in it, before any run: a
+/// long comparison must not be lost to a path it cannot write at the end.
+fn prepare_out(out: &Option<PathBuf>) -> Result<()> {
+    let Some(dir) = out else {
+        return Ok(());
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("--out {}", dir.display()))?;
+    let probe = dir.join(".rsu-write-check");
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("--out {}: cannot write in it", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
     Ok(())
 }
 
@@ -450,9 +511,26 @@ fn main() {
         quit_when_the_reader_goes();
     }
     if let Err(e) = run(cli) {
-        eprintln!("rsu: {e:#}");
+        eprintln!("rsu: {}", one_line(&e));
         std::process::exit(1);
     }
+}
+
+/// The error and its causes on one line, `outer: cause: …`, each cause once: an error whose
+/// message already ends in its cause's text (`cannot read X: No such file…`) does not repeat it.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.ends_with(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
 
 /// A command whose output is piped into a reader that stops early (`rsu check-config | head`)
@@ -543,10 +621,11 @@ fn run_campaign(args: CampaignArgs) -> Result<()> {
     } = args;
     let cfg = load_config(&config)?;
     let x = Intersection::from_config(&cfg)?;
-    if intersection_manager::sim::scenario::build(&scenario, &x, None, 0).is_none() {
+    let Some(sc) = intersection_manager::sim::scenario::build(&scenario, &x, None, 0) else {
         bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
-    }
-    check_demands(seeds, &demands_vph, duration_s)?;
+    };
+    steady.check_adversaries(&sc)?;
+    check_runs(seeds, first_seed, &demands_vph, duration_s)?;
     let spec = intersection_manager::sim::campaign::CampaignSpec {
         scenario,
         demands_vph,
@@ -586,11 +665,23 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         out,
     } = args;
     let cfg = load_config(&config)?;
-    check_demands(seeds, &demands_vph, duration_s)?;
+    check_runs(seeds, first_seed, &demands_vph, duration_s)?;
     let modes = modes.unwrap_or_else(|| GameMode::CONTROLS.to_vec());
     if modes.is_empty() {
         bail!("--modes must name at least one mode");
     }
+    if let Some((k, m)) = modes
+        .iter()
+        .enumerate()
+        .find(|(k, m)| modes[..*k].contains(m))
+    {
+        bail!("--modes: {} is given twice (at {})", m.as_str(), k + 1);
+    }
+    let x = Intersection::from_config(&cfg)?;
+    let random = intersection_manager::sim::scenario::build("random", &x, None, 0)
+        .expect("random traffic is a built-in scenario");
+    steady.check_adversaries(&random)?;
+    prepare_out(&out)?;
     if let Some(r) = reference.filter(|r| !modes.contains(r)) {
         bail!("--reference {} is not among the compared modes", r.as_str());
     }
@@ -611,10 +702,6 @@ fn run_compare(args: CompareArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let s = intersection_manager::sim::compare::compare(&cfg, &spec, &progress)?;
     bar.finish_and_clear();
-    if let Some(dir) = &out {
-        intersection_manager::sim::compare::write_outputs(dir, &s)
-            .with_context(|| format!("writing {}", dir.display()))?;
-    }
     match format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
         Format::Table => {
@@ -626,6 +713,11 @@ fn run_compare(args: CompareArgs) -> Result<()> {
                 started.elapsed().as_secs_f64()
             );
         }
+    }
+    // After the result is out, so a late write error does not lose it.
+    if let Some(dir) = &out {
+        intersection_manager::sim::compare::write_outputs(dir, &s)
+            .with_context(|| format!("writing {}", dir.display()))?;
     }
     let (collisions, gridlocks) = s.failures();
     unsafe_runs_fail(collisions, gridlocks)
@@ -665,8 +757,13 @@ fn run_sim(args: SimArgs) -> Result<()> {
     } = args;
     let cfg = load_config(&config)?;
     let x = Intersection::from_config(&cfg)?;
+    if let Some(d) = demand_vph {
+        check_demand("--demand-vph", d)?;
+    }
+    prepare_out(&out)?;
     let sc = intersection_manager::sim::scenario::build(&scenario, &x, demand_vph, seed)
         .with_context(|| format!("unknown scenario `{scenario}` (see `rsu scenarios`)"))?;
+    steady.check_adversaries(&sc)?;
     let options = intersection_manager::sim::SimOptions {
         seed,
         duration_s,
@@ -713,13 +810,14 @@ fn run_sim(args: SimArgs) -> Result<()> {
             .with_context(|| format!("--record {}", record.unwrap_or_default().display()))?;
         eprintln!("sim: recorded {} records, {} bytes", s.records, s.bytes);
     }
-    if let Some(dir) = &out {
-        intersection_manager::sim::output::write_outputs(dir, &r, &x)
-            .with_context(|| format!("writing {}", dir.display()))?;
-    }
     match format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
         Format::Table => print!("{}", intersection_manager::sim::output::table(&r)),
+    }
+    // After the result is out, so a late write error does not lose it.
+    if let Some(dir) = &out {
+        intersection_manager::sim::output::write_outputs(dir, &r, &x)
+            .with_context(|| format!("writing {}", dir.display()))?;
     }
     unsafe_runs_fail(r.collisions, r.gridlocks)
 }
@@ -821,6 +919,10 @@ fn run_bench(args: BenchArgs) -> Result<()> {
     };
     if ticks == 0 {
         bail!("--ticks must be at least 1");
+    }
+    let max = cfg.tick.max_vehicles as usize;
+    if let Some(&n) = vehicles.iter().find(|&&n| n == 0 || n > max) {
+        bail!("--vehicles: {n} is not in [1, {max}] (tick.max_vehicles)");
     }
     let case = match &scenario {
         Some(name) => Some(

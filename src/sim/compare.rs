@@ -58,12 +58,13 @@ impl CompareSpec {
 
 /// Mean delay with its standard error over seeds, and the pooled 95th percentile.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// None where no seed measured a delay (not a placeholder 0).
 pub struct DelayRow {
-    pub mean: f64,
+    pub mean: Option<f64>,
     pub mean_se: Option<f64>,
-    pub p95: f64,
+    pub p95: Option<f64>,
     /// The longest delay of all seeds pooled (the worst-off vehicle that was measured).
-    pub max: f64,
+    pub max: Option<f64>,
 }
 
 /// One mode at one demand, over its seeds.
@@ -472,12 +473,10 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
     let (weighted_mean, weighted_delay_se_s) = mean_and_standard_error(&weighted);
     let arrived = sum(|g| g.arrived);
     let waiting = sum(|g| g.waiting_after_warmup);
-    // As for one run (`steady_state`): the share of the pooled demand left unserved,
-    // 1 − (vehicles that left after the warm-up) / (vehicles that arrived after it).
-    let measured_h = (spec.duration_s - spec.base.warmup_s).max(0.0) / 3600.0;
-    let left: f64 = runs.iter().map(|g| g.throughput_vph * measured_h).sum();
+    // As for one run (`steady_state`): the share of the pooled arrivals after the warm-up
+    // still waiting to enter at the end.
     let share = if arrived > 0 {
-        (1.0 - left / f64::from(arrived)).max(0.0)
+        f64::from(waiting) / f64::from(arrived)
     } else {
         0.0
     };
@@ -499,10 +498,10 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         throughput_vph,
         throughput_vph_se,
         delay_s: DelayRow {
-            mean: delay_mean,
+            mean: (!seed_means.is_empty()).then_some(delay_mean),
             mean_se: delay_se,
-            p95: pooled.quantile(0.95).unwrap_or(0.0),
-            max: pooled.max().unwrap_or(0.0),
+            p95: pooled.quantile(0.95),
+            max: pooled.max(),
         },
         aggressive_delay_s,
         conservative_delay_s: mean(&conservative),
@@ -557,7 +556,7 @@ pub fn write_outputs(dir: &Path, s: &CompareSummary) -> Result<(), CompareOutput
         csv.serialize(run)?;
     }
     csv.flush()?;
-    let plot = |file: &str, title: &str, ylabel: &str, f: fn(&CompareRow) -> f64| {
+    let plot = |file: &str, title: &str, ylabel: &str, f: fn(&CompareRow) -> Option<f64>| {
         let path = dir.join(file);
         plot_against_demand(&path, s, title, ylabel, f).map_err(|message| {
             CompareOutputError::Plot {
@@ -576,18 +575,19 @@ pub fn write_outputs(dir: &Path, s: &CompareSummary) -> Result<(), CompareOutput
         "throughput.svg",
         "Throughput against demand",
         "throughput (veh/h)",
-        |r| r.throughput_vph,
+        |r| Some(r.throughput_vph),
     )?;
     Ok(())
 }
 
-/// One line per mode of `f` against the demand, with axis labels and a legend.
+/// One line per mode of `f` against the demand (in increasing demand; a row where `f` is
+/// undefined is left out), with axis labels and a legend.
 fn plot_against_demand(
     path: &Path,
     s: &CompareSummary,
     title: &str,
     ylabel: &str,
-    f: fn(&CompareRow) -> f64,
+    f: fn(&CompareRow) -> Option<f64>,
 ) -> Result<(), String> {
     use plotters::prelude::*;
     let err = |e: &dyn std::fmt::Display| e.to_string();
@@ -605,7 +605,13 @@ fn plot_against_demand(
         });
     let x0 = if x0.is_finite() { x0 } else { 0.0 };
     let pad = (0.05 * (x1 - x0)).max(10.0);
-    let y1 = s.results.iter().map(f).fold(0.0f64, f64::max).max(1.0) * 1.1;
+    let y1 = s
+        .results
+        .iter()
+        .filter_map(f)
+        .fold(0.0f64, f64::max)
+        .max(1.0)
+        * 1.1;
     let root = SVGBackend::new(path, (760, 460)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let mut chart = ChartBuilder::on(&root)
@@ -623,12 +629,13 @@ fn plot_against_demand(
         .map_err(|e| err(&e))?;
     for (k, mode) in modes.iter().enumerate() {
         let colour = Palette99::pick(k).to_rgba();
-        let points: Vec<(f64, f64)> = s
+        let mut points: Vec<(f64, f64)> = s
             .results
             .iter()
             .filter(|r| r.mode == *mode)
-            .map(|r| (r.demand_vph, f(r)))
+            .filter_map(|r| Some((r.demand_vph, f(r)?)))
             .collect();
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
         chart
             .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
             .map_err(|e| err(&e))?

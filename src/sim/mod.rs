@@ -298,7 +298,9 @@ pub fn run_recorded(
     let wall = Instant::now();
     let mut w = World::new(config, scenario, options)?;
     let mut step: u64 = 0;
-    while step <= w.clock.end_steps {
+    // Each step advances the world from t to t + dt, so the run of `end_steps` steps ends at
+    // its duration exactly.
+    while step < w.clock.end_steps {
         let t = step as f64 * w.clock.dt_s;
         let tick = step.is_multiple_of(w.clock.steps_per_tick);
         if tick {
@@ -329,7 +331,7 @@ struct Clock {
     /// The sub-step, a whole fraction of the tick.
     dt_s: f64,
     steps_per_tick: u64,
-    /// The last sub-step of the run, and the run's duration.
+    /// The run's sub-steps (it ends at `end_steps`·dt = its duration), and its duration.
     end_steps: u64,
     duration_s: f64,
     /// How long a decision stays valid after its tick.

@@ -63,10 +63,12 @@ pub(crate) fn steady_state(
             .iter()
             .filter(|v| v.arrival_time_s >= warmup_s)
             .count();
-    // The share of the demand the intersection did not serve: 1 − throughput / arrival rate.
-    // Above LOS_F_WAITING_SHARE the demand exceeds capacity (v/c > 1), which is level F.
-    let waiting_share = if arrived > 0 && measured_h > 0.0 {
-        (1.0 - throughput_vph / (arrived as f64 / measured_h)).max(0.0)
+    // The share of the vehicles that arrived after the warm-up and could not even enter by the
+    // end: the queue has backed up past the approach. Above LOS_F_WAITING_SHARE the demand
+    // exceeds capacity (v/c > 1), which is level F. (Vehicles still on their way through the
+    // zone at the end are not unserved: in a short run they are many.)
+    let waiting_share = if arrived > 0 {
+        waiting as f64 / arrived as f64
     } else {
         0.0
     };

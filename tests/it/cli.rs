@@ -565,3 +565,183 @@ fn a_closed_output_pipe_ends_a_command_without_a_panic() {
     }
     assert_eq!(checked, 2);
 }
+
+/// Flags that would make a run meaningless or lose its result are refused before any run, with
+/// a one-line reason that names the flag: repeated list values (they would count a sample
+/// twice), seeds past the last one, demands out of range, an adversary no vehicle can be, a
+/// bench larger than the engine takes, an `--out` that cannot be written.
+#[test]
+fn bad_run_flags_are_refused_before_any_run() {
+    let blocker = temp_file("not-a-dir", "");
+    let blocked = blocker.join("out");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["compare", "--seeds", "1", "--demands-vph", "150,150"],
+            "--demands-vph: 150 is given twice",
+        ),
+        (
+            vec!["compare", "--seeds", "1", "--modes", "grand,fcfs,grand"],
+            "--modes: grand is given twice",
+        ),
+        (
+            vec!["campaign", "--seeds", "1", "--demands-vph", "300,300"],
+            "--demands-vph: 300 is given twice",
+        ),
+        (
+            vec![
+                "campaign",
+                "--seeds",
+                "3",
+                "--first-seed",
+                "18446744073709551615",
+            ],
+            "--first-seed",
+        ),
+        (
+            vec![
+                "compare",
+                "--seeds",
+                "2",
+                "--first-seed",
+                "18446744073709551615",
+            ],
+            "--first-seed",
+        ),
+        (
+            vec!["compare", "--demands-vph", "1e9"],
+            "--demands-vph: 1000000000",
+        ),
+        (
+            vec!["sim", "--scenario", "random", "--demand-vph", "1e12"],
+            "--demand-vph",
+        ),
+        (
+            vec!["sim", "--scenario", "random", "--demand-vph", "0"],
+            "--demand-vph",
+        ),
+        (
+            vec!["sim", "--scenario", "random", "--adversary", "V999:ignore"],
+            "--adversary V999",
+        ),
+        (
+            vec![
+                "sim",
+                "--scenario",
+                "paper-case2",
+                "--adversary",
+                "R00001:ignore",
+            ],
+            "its vehicles are V1",
+        ),
+        (
+            vec!["compare", "--seeds", "1", "--adversary", "V1:ignore"],
+            "--adversary V1",
+        ),
+        (
+            vec!["bench", "--vehicles", "257", "--ticks", "1"],
+            "--vehicles: 257",
+        ),
+        (
+            vec![
+                "sim",
+                "--scenario",
+                "paper-case1-a",
+                "--out",
+                blocked.to_str().unwrap(),
+            ],
+            "--out",
+        ),
+        (
+            vec![
+                "compare",
+                "--seeds",
+                "1",
+                "--out",
+                blocked.to_str().unwrap(),
+            ],
+            "--out",
+        ),
+    ];
+    let mut checked = 0;
+    for (args, expected) in &cases {
+        let started = std::time::Instant::now();
+        let (code, out, err) = rsu(args);
+        assert_eq!(code, 1, "{args:?}: {err}");
+        assert!(out.is_empty(), "{args:?} printed {out}");
+        assert!(err.contains(expected), "{args:?}: {err}");
+        assert_eq!(
+            err.trim().lines().count(),
+            1,
+            "{args:?}: one-line reason: {err}"
+        );
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(5),
+            "{args:?} ran before refusing"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, cases.len());
+    // A named random-traffic vehicle is accepted (it may come in a longer run).
+    let (code, _, err) = rsu(&[
+        "sim",
+        "--scenario",
+        "random",
+        "--duration-s",
+        "5",
+        "--adversary",
+        "R00001:ignore",
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
+/// The level of service of an uncongested run is its delay's, not F: vehicles still on their
+/// way through the zone at the end are not unserved demand. And a row whose seeds measured no
+/// delay prints `null`, not a placeholder 0.
+#[test]
+fn an_uncongested_run_is_graded_by_its_delay_and_undefined_delays_are_null() {
+    let (code, out, err) = rsu(&[
+        "sim",
+        "--scenario",
+        "random",
+        "--demand-vph",
+        "150",
+        "--duration-s",
+        "60",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["duration_s"], 60.0, "the run lasts its duration");
+    assert!(
+        v["delay_s"]["mean"].as_f64().unwrap() < 10.0,
+        "{}",
+        v["delay_s"]
+    );
+    assert_eq!(v["los"], "A", "{}", v["los"]);
+    let (code, out, err) = rsu(&[
+        "compare",
+        "--modes",
+        "fcfs",
+        "--demands-vph",
+        "150",
+        "--seeds",
+        "2",
+        "--duration-s",
+        "12",
+        "--warmup-s",
+        "8",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let s: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let row = &s["results"][0];
+    for field in ["mean", "p95", "max"] {
+        assert!(
+            row["delay_s"][field].is_null(),
+            "{field}: {}",
+            row["delay_s"]
+        );
+    }
+}

@@ -122,7 +122,7 @@ impl ArrivalStream {
         self.count += 1;
         Arrival {
             time_s,
-            id: format!("R{:05}", self.count),
+            id: random_id(self.count),
             route,
             s_m: 0.0,
             speed_mps: self.traffic.entry_speed_mps,
@@ -148,4 +148,19 @@ impl ArrivalStream {
             .position(|(r, _)| r.contains(&route))
             .expect("every route starts on a lane")
     }
+}
+
+/// The name of the `count`-th vehicle of random traffic.
+fn random_id(count: u64) -> String {
+    format!("R{count:05}")
+}
+
+/// Whether `id` is a name random traffic gives its vehicles (`R00001`, `R00002`, …): what
+/// `random_id` writes, for some count from 1 on.
+pub fn is_random_id(id: &str) -> bool {
+    id.strip_prefix('R').is_some_and(|n| {
+        n.len() >= 5
+            && n.bytes().all(|b| b.is_ascii_digit())
+            && n.parse::<u64>().is_ok_and(|k| k >= 1 && random_id(k) == id)
+    })
 }
