@@ -1102,7 +1102,7 @@ fn print_verified(s: &intersection_manager::recorder::replay::VerifySummary) {
     );
     println!(
         "  of which {} had exhausted the wall-clock budget (replayed with the recorded \
-         number of best responses), {} were refused snapshots",
+         best responses and look-ahead cut), {} were refused snapshots",
         s.budget_exhausted_verified, s.refused_verified
     );
     if s.truncated_bytes > 0 {

@@ -23,6 +23,8 @@ pub enum ExportError {
         #[source]
         source: csv::Error,
     },
+    #[error("{path} is a segment of the recording it would be exported from")]
+    OverInput { path: PathBuf },
 }
 
 /// One CSV row.
@@ -68,15 +70,48 @@ pub fn sumo_angle_deg(heading_rad: f64) -> f64 {
 }
 
 /// Exports every run of `input` (a segment file or a directory) to one CSV file. `time` is
-/// seconds since the first tick of each run.
+/// seconds since the first tick of each run. The CSV is written beside `out` and moved there
+/// only once complete, so a failed export leaves no partial file (and an old `out` as it
+/// was); an `out` that is one of the recording's segments is refused.
 pub fn export_csv(input: &Path, out: &Path) -> Result<ExportSummary, ExportError> {
+    let runs = runs(input)?;
+    let out_real = out.canonicalize().ok();
+    if runs
+        .iter()
+        .flatten()
+        .any(|f| out_real.is_some() && f.canonicalize().ok() == out_real)
+    {
+        return Err(ExportError::OverInput {
+            path: out.to_path_buf(),
+        });
+    }
+    let name = out
+        .file_name()
+        .map_or_else(|| "export".into(), |n| n.to_string_lossy().into_owned());
+    let partial = out.with_file_name(format!(".{name}.partial"));
+    let written = write_rows(runs, &partial);
+    let moved = written.and_then(|sum| {
+        std::fs::rename(&partial, out).map_err(|e| ExportError::Write {
+            path: out.to_path_buf(),
+            source: e.into(),
+        })?;
+        Ok(sum)
+    });
+    if moved.is_err() {
+        let _ = std::fs::remove_file(&partial);
+    }
+    moved
+}
+
+/// Writes the rows of `runs` to `out`.
+fn write_rows(runs: Vec<Vec<PathBuf>>, out: &Path) -> Result<ExportSummary, ExportError> {
     let werr = |source: csv::Error| ExportError::Write {
         path: out.to_path_buf(),
         source,
     };
     let mut w = csv::Writer::from_path(out).map_err(werr)?;
     let mut sum = ExportSummary::default();
-    for run in runs(input)? {
+    for run in runs {
         let mut t0: Option<u64> = None;
         for f in run {
             let mut r = SegmentReader::open(&f)?;

@@ -5,9 +5,11 @@
 //! The daemon's engine runs under a wall-clock budget, which a replay cannot reproduce. It
 //! does not need to: the budget is asked once before every best response and, once exhausted,
 //! stays exhausted, so a tick that did `n` best responses (`TickReport.stats.best_responses`)
-//! is reproduced exactly by a budget of `n` best responses (`engine::BestResponseBudget`),
-//! whether its deadline struck or not. Ticks whose budget was exhausted are therefore verified
-//! like the others, and counted.
+//! is reproduced exactly by a budget of `n` best responses, whether its deadline struck or
+//! not. The order planner's look-ahead asks the deadline between places; the tick records the
+//! check at which it had passed (`TickReport.lookahead_cut_at`), and the replay's budget says
+//! so from the same check on (`engine::RecordedBudget`). Ticks whose budget was exhausted are
+//! therefore verified like the others, and counted.
 //!
 //! What cannot be verified is said so, as an error: a run whose first segment is missing (the
 //! engine's state at the start of a later segment is not recorded), or a gap in the ticks (a
@@ -17,7 +19,7 @@
 use super::writer::is_segment_name;
 use super::{config_hash, Header, SCHEMA_VERSION};
 use crate::config::GameMode;
-use crate::engine::{BestResponseBudget, Engine, Snapshot, SolveStatus, TickOutput};
+use crate::engine::{Engine, RecordedBudget, Snapshot, SolveStatus, TickOutput};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -105,10 +107,16 @@ pub enum Line {
 pub struct SegmentReader {
     pub path: PathBuf,
     pub header: Header,
-    lines: std::io::Lines<BufReader<File>>,
+    reader: BufReader<File>,
     line_no: usize,
     /// Bytes of a truncated last line, once reached.
     pub truncated_bytes: Option<usize>,
+}
+
+/// The next line with its newline, if it has one; None at the end of the file.
+fn read_line(reader: &mut BufReader<File>) -> std::io::Result<Option<String>> {
+    let mut line = String::new();
+    Ok((reader.read_line(&mut line)? > 0).then_some(line))
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ReplayError + '_ {
@@ -121,16 +129,15 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ReplayError + '_ {
 impl SegmentReader {
     pub fn open(path: &Path) -> Result<SegmentReader, ReplayError> {
         let f = File::open(path).map_err(io(path))?;
-        let mut lines = BufReader::with_capacity(1 << 16, f).lines();
+        let mut reader = BufReader::with_capacity(1 << 16, f);
         let corrupt = |reason: String| ReplayError::Corrupt {
             path: path.to_path_buf(),
             line: 1,
             reason,
         };
-        let first = lines
-            .next()
-            .ok_or_else(|| corrupt("empty file, no header".into()))?
-            .map_err(io(path))?;
+        let first = read_line(&mut reader)
+            .map_err(io(path))?
+            .ok_or_else(|| corrupt("empty file, no header".into()))?;
         let header: Header =
             serde_json::from_str(&first).map_err(|e| corrupt(format!("bad header: {e}")))?;
         if header.type_ != "header" {
@@ -150,21 +157,23 @@ impl SegmentReader {
         Ok(SegmentReader {
             path: path.to_path_buf(),
             header,
-            lines,
+            reader,
             line_no: 1,
             truncated_bytes: None,
         })
     }
 
-    /// The next line; None at the end. A line that does not parse ends the segment if nothing
-    /// follows it (a write cut short), and is an error otherwise.
+    /// The next line; None at the end. A last line without its newline that does not parse
+    /// ends the segment (a write cut short: the writer ends every record with one); any other
+    /// line that does not parse, the last one included, is corruption.
     pub fn next_line(&mut self) -> Result<Option<Line>, ReplayError> {
-        let Some(text) = self.lines.next() else {
+        let Some(raw) = read_line(&mut self.reader).map_err(io(&self.path))? else {
             return Ok(None);
         };
-        let text = text.map_err(io(&self.path))?;
+        let complete = raw.ends_with('\n');
+        let text = raw.trim_end_matches(['\n', '\r']);
         self.line_no += 1;
-        let parsed = serde_json::from_str::<Value>(&text)
+        let parsed = serde_json::from_str::<Value>(text)
             .map_err(|e| e.to_string())
             .and_then(|v| match v.get("type").and_then(Value::as_str) {
                 Some("tick") => serde_json::from_value::<TickRecord>(v)
@@ -177,7 +186,7 @@ impl SegmentReader {
         match parsed {
             Ok(l) => Ok(Some(l)),
             Err(reason) => {
-                if self.lines.next().is_none() {
+                if !complete {
                     self.truncated_bytes = Some(text.len());
                     Ok(None)
                 } else {
@@ -201,6 +210,9 @@ pub fn runs(path: &Path) -> Result<Vec<Vec<PathBuf>>, ReplayError> {
             .filter_map(Result::ok)
             .map(|e| e.path())
             .filter(|p| is_segment_name(p))
+            // An empty file holds nothing (a writer killed before its header reached the
+            // disk); it does not make the rest unreadable.
+            .filter(|p| std::fs::metadata(p).map_or(true, |m| m.len() > 0))
             .collect();
         v.sort();
         if v.is_empty() {
@@ -283,7 +295,7 @@ pub struct VerifySummary {
     /// Ticks replayed and found bit-identical (decisions and tick report).
     pub ticks_verified: u64,
     /// Of those, ticks whose solve had exhausted the daemon's wall-clock budget (replayed with
-    /// a budget of the recorded number of best responses).
+    /// the recorded number of best responses and the check at which the look-ahead was cut).
     pub budget_exhausted_verified: u64,
     /// Of those, ticks the engine refused (the same refusal reproduced).
     pub refused_verified: u64,
@@ -381,13 +393,18 @@ fn replay_tick(
         // The daemon logs and ignores a refused mode change; so does the replay.
         let _ = engine.set_mode(m);
     }
-    let best_responses = t
-        .report
-        .as_ref()
-        .and_then(|r| r.pointer("/stats/best_responses"))
-        .and_then(Value::as_u64)
-        .unwrap_or(u64::MAX);
-    let mut budget = BestResponseBudget(best_responses);
+    let recorded = |pointer: &str| {
+        t.report
+            .as_ref()
+            .and_then(|r| r.pointer(pointer))
+            .and_then(Value::as_u64)
+    };
+    // The work the tick did before its budget ran out, and where its wall-clock deadline cut
+    // the order planner's look-ahead (recordings before that field: never).
+    let mut budget = RecordedBudget::new(
+        recorded("/stats/best_responses").unwrap_or(u64::MAX),
+        recorded("/lookahead_cut_at").and_then(|k| u32::try_from(k).ok()),
+    );
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         engine.step(&t.snapshot, &mut budget)
     }));

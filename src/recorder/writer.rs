@@ -88,6 +88,21 @@ struct Stats {
     bytes: AtomicU64,
     segments: AtomicU64,
     write_errors: AtomicU64,
+    /// False from a failed write or segment open until a segment opens again.
+    failing: std::sync::atomic::AtomicBool,
+}
+
+impl Stats {
+    fn snapshot(&self) -> StatsSnapshot {
+        StatsSnapshot {
+            dropped: self.dropped.load(Ordering::Relaxed),
+            records: self.records.load(Ordering::Relaxed),
+            bytes: self.bytes.load(Ordering::Relaxed),
+            segments: self.segments.load(Ordering::Relaxed),
+            write_errors: self.write_errors.load(Ordering::Relaxed),
+            writing: !self.failing.load(Ordering::Relaxed),
+        }
+    }
 }
 
 /// The recorder's counters (Prometheus `rsu_recorder_*`).
@@ -99,6 +114,9 @@ pub struct StatsSnapshot {
     pub bytes: u64,
     pub segments: u64,
     pub write_errors: u64,
+    /// Whether records are being written: no write or segment open has failed since the last
+    /// segment opened.
+    pub writing: bool,
 }
 
 /// The handle the tick loop (or the simulator) records through. Cloning it is cheap; the
@@ -287,14 +305,7 @@ impl Recorder {
     }
 
     pub fn stats(&self) -> StatsSnapshot {
-        let s = &self.stats;
-        StatsSnapshot {
-            dropped: s.dropped.load(Ordering::Relaxed),
-            records: s.records.load(Ordering::Relaxed),
-            bytes: s.bytes.load(Ordering::Relaxed),
-            segments: s.segments.load(Ordering::Relaxed),
-            write_errors: s.write_errors.load(Ordering::Relaxed),
-        }
+        self.stats.snapshot()
     }
 
     /// Closes this handle and, if it is the last one, waits for the writer to write everything
@@ -312,14 +323,7 @@ impl Recorder {
                 Err(_) => first_error = Some(RecorderError::Panicked),
             }
         }
-        let s = &stats;
-        let snap = StatsSnapshot {
-            dropped: s.dropped.load(Ordering::Relaxed),
-            records: s.records.load(Ordering::Relaxed),
-            bytes: s.bytes.load(Ordering::Relaxed),
-            segments: s.segments.load(Ordering::Relaxed),
-            write_errors: s.write_errors.load(Ordering::Relaxed),
-        };
+        let snap = stats.snapshot();
         match first_error {
             Some(e) => Err(e),
             None => Ok(snap),
@@ -440,6 +444,7 @@ impl SegmentWriter<'_> {
     /// after every tick; a record that cannot be written is counted as dropped.
     fn write(&mut self, buf: &[u8], tick: Option<u64>) {
         self.rotate_if_full(buf.len(), tick);
+        self.reopen_if_removed(tick);
         let Some(s) = self.open_if_closed(tick) else {
             return;
         };
@@ -472,6 +477,32 @@ impl SegmentWriter<'_> {
         }
     }
 
+    /// A directory sink whose open segment file was removed (the directory deleted under the
+    /// daemon) would go on writing to a file nobody can read: before a tick record, such a
+    /// segment is given up, counted as a failure, and the next one opens (the directory made
+    /// again). Replay then starts that run at the new segment, and says so.
+    fn reopen_if_removed(&mut self, tick: Option<u64>) {
+        let (Some(s), Sink::Dir { .. }, Some(_)) = (&self.segment, &self.sink, tick) else {
+            return;
+        };
+        if s.path.exists() {
+            return;
+        }
+        let e = RecorderError::Write {
+            path: s.path.clone(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "the segment file was removed",
+            ),
+        };
+        self.segment = None;
+        // An error, not a dropped record: the record goes to the new segment.
+        self.error(
+            e,
+            "recorder: the open segment was removed; starting a new one",
+        );
+    }
+
     /// A directory sink closes its segment (flushed on every tick already) before a tick
     /// record that would take it past `segment_bytes`.
     fn rotate_if_full(&mut self, len: usize, tick: Option<u64>) {
@@ -496,6 +527,7 @@ impl SegmentWriter<'_> {
                 if self.failing {
                     info!(path = %s.path.display(), "recorder: writing again");
                     self.failing = false;
+                    self.stats.failing.store(false, Ordering::Relaxed);
                 }
                 self.segment = Some(s);
                 self.segment.as_mut()
@@ -513,12 +545,18 @@ impl SegmentWriter<'_> {
     /// Counts a failed write (the record dropped), logs the first of a run of them and keeps
     /// the first error of all.
     fn fail(&mut self, e: RecorderError, what: &str) {
+        self.error(e, what);
+        self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a write error, logs the first of a run of them and keeps the first of all.
+    fn error(&mut self, e: RecorderError, what: &str) {
         if !self.failing {
             error!(error = %e, "{what}");
             self.failing = true;
+            self.stats.failing.store(true, Ordering::Relaxed);
         }
         self.stats.write_errors.fetch_add(1, Ordering::Relaxed);
-        self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         self.first_error.get_or_insert(e);
     }
 
@@ -547,14 +585,24 @@ fn open_segment(sink: &Sink, header: &Header, stats: &Stats) -> Result<Segment, 
         path: path.clone(),
         source,
     };
+    if let Sink::Dir { dir, .. } = sink {
+        // Made again if it was removed since the start ("created on demand").
+        std::fs::create_dir_all(dir).map_err(|source| RecorderError::CreateDir {
+            path: dir.clone(),
+            source,
+        })?;
+    }
     let file = File::create(&path).map_err(werr)?;
     let mut out = BufWriter::with_capacity(1 << 16, file);
     let mut line = serde_json::to_vec(header)
         .map_err(|e| werr(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
     line.push(b'\n');
-    out.write_all(&line)
-        .and_then(|()| out.flush())
-        .map_err(werr)?;
+    if let Err(e) = out.write_all(&line).and_then(|()| out.flush()) {
+        // No segment without its header (a full disk): replay would refuse the directory.
+        drop(out);
+        let _ = std::fs::remove_file(&path);
+        return Err(werr(e));
+    }
     stats.segments.fetch_add(1, Ordering::Relaxed);
     stats.bytes.fetch_add(line.len() as u64, Ordering::Relaxed);
     if let Sink::Dir {
@@ -580,13 +628,30 @@ fn prune(dir: &Path, keep: usize, current: &Path) {
         .map(|e| e.path())
         .filter(|p| is_segment_name(p))
         .collect();
-    files.sort();
+    files.sort_by_cached_key(|p| write_order(p));
     let excess = files.len().saturating_sub(keep);
     for p in files.into_iter().filter(|p| p != current).take(excess) {
         if let Err(e) = std::fs::remove_file(&p) {
             error!(path = %p.display(), error = %e, "recorder: cannot delete an old segment");
         }
     }
+}
+
+/// The order segment files were written in, from their names `rsu-{start ms}-{pid}-{n}-{segment}`
+/// read as numbers (the segment is padded to five digits only, so names alone would put
+/// segment 100000 before 99999); the name breaks ties.
+fn write_order(p: &Path) -> (Vec<u64>, PathBuf) {
+    let numbers = p
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .map(|s| {
+            s.split('-')
+                .skip(1)
+                .map(|x| x.parse().unwrap_or(u64::MAX))
+                .collect()
+        })
+        .unwrap_or_default();
+    (numbers, p.to_path_buf())
 }
 
 /// Whether a path is named like a segment (`rsu-….jsonl`).

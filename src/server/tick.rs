@@ -483,7 +483,7 @@ fn start_recorder(shared: &Shared) -> Option<Recorder> {
         use metrics::{describe_counter, describe_gauge, gauge};
         describe_gauge!(
             "rsu_recorder_active",
-            "1 when the flight recorder is writing, 0 when disabled or it could not start"
+            "1 when the flight recorder is writing, 0 when disabled, it could not start, or its last write or segment open failed"
         );
         describe_counter!(
             "rsu_recorder_dropped_records_total",
@@ -515,5 +515,6 @@ fn recorder_metrics(shared: &Shared, r: &Recorder) {
         counter!("rsu_recorder_bytes_total").absolute(s.bytes);
         counter!("rsu_recorder_segments_total").absolute(s.segments);
         counter!("rsu_recorder_write_errors_total").absolute(s.write_errors);
+        metrics::gauge!("rsu_recorder_active").set(if s.writing { 1.0 } else { 0.0 });
     });
 }

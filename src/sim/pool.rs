@@ -5,8 +5,9 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-/// Runs `work` on every job over `threads` threads; `progress(done, total)` after each. The
-/// first error stops the workers from taking new jobs and is returned.
+/// Runs `work` on every job over `threads` threads; `progress(done, total)` once before the
+/// first (0 done) and after each. The first error stops the workers from taking new jobs and
+/// is returned.
 pub(crate) fn run_jobs<J: Sync, R: Send, E: Send>(
     jobs: &[J],
     threads: usize,
@@ -18,6 +19,7 @@ pub(crate) fn run_jobs<J: Sync, R: Send, E: Send>(
     let failed = AtomicBool::new(false);
     let results: Mutex<Vec<(usize, R)>> = Mutex::new(Vec::with_capacity(jobs.len()));
     let error: Mutex<Option<E>> = Mutex::new(None);
+    progress(0, jobs.len());
     std::thread::scope(|s| {
         for _ in 0..threads.clamp(1, jobs.len().max(1)) {
             s.spawn(|| loop {

@@ -57,6 +57,8 @@ fn bad_config_fails_naming_the_key() {
             "[limits]\nspeed_max_mps = \"fast\"\n",
             "limits.speed_max_mps",
         ),
+        // A syntax error: where it is, on one line.
+        ("[game]\nmode = \"grand\n", "line 2, column"),
     ] {
         let f = temp_file("bad.toml", text);
         let (code, out, err) = rsu(&["check-config", f.to_str().unwrap()]);

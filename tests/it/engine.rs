@@ -4,8 +4,8 @@
 use intersection_manager::config::{Config, GameMode, SharedCosts};
 use intersection_manager::engine::vehicle_model::{advance, State, VehicleParams};
 use intersection_manager::engine::{
-    BestResponseBudget, Engine, Fallback, Intersection, Snapshot, SnapshotError, SolveStatus,
-    TickOutput, Unlimited, VehicleReport,
+    BestResponseBudget, Engine, Fallback, Intersection, RecordedBudget, Snapshot, SnapshotError,
+    SolveStatus, TickOutput, Unlimited, VehicleReport,
 };
 use intersection_manager::scenarios::{paper_case, paper_case_names};
 use proptest::prelude::*;
@@ -658,6 +658,71 @@ fn a_passed_deadline_cuts_the_order_planners_look_ahead() {
     let out = e.step(&snap, &mut PastDeadline).unwrap();
     assert_ne!(out.report.status, SolveStatus::BudgetExhausted);
     assert_eq!(checked, 4);
+}
+
+/// A tick whose wall-clock deadline passed in the middle of the order planner's look-ahead
+/// says at which check (`lookahead_cut_at`), and a [`RecordedBudget`] of its best responses and
+/// that check gives the same tick again, bit for bit: what `rsu replay --verify` relies on.
+/// Replayed without the check, a cut tick comes out otherwise.
+#[test]
+fn a_recorded_budget_replays_a_tick_cut_in_its_look_ahead() {
+    /// Past its deadline from the `from`-th check on.
+    struct PastFrom {
+        from: u32,
+        asked: u32,
+    }
+    impl intersection_manager::engine::Budget for PastFrom {
+        fn exhausted(&mut self) -> bool {
+            false
+        }
+        fn past_deadline(&mut self) -> bool {
+            self.asked += 1;
+            self.asked >= self.from
+        }
+    }
+    let mut e = engine(GameMode::Grand);
+    let mut snap = case("paper-case3", &e);
+    let mut replayed = 0;
+    let mut outputs = Vec::new();
+    for _ in 0..10 {
+        for from in [1, 2, 3, 1000] {
+            let before = e.clone();
+            let out = e
+                .clone()
+                .step(&snap, &mut PastFrom { from, asked: 0 })
+                .unwrap();
+            let cut = out.report.lookahead_cut_at;
+            assert!(cut.is_none_or(|k| k == from), "{cut:?} {from}");
+            assert_eq!(
+                cut.is_some(),
+                out.report.status == SolveStatus::BudgetExhausted
+            );
+            let budget = u64::from(out.report.stats.best_responses);
+            let again = before
+                .clone()
+                .step(&snap, &mut RecordedBudget::new(budget, cut))
+                .unwrap();
+            assert_eq!(again, out, "tick {} cut at {from}", snap.tick);
+            if cut.is_some() {
+                // Without the check the replay runs the look-ahead to its end: another tick.
+                let uncut = before
+                    .clone()
+                    .step(&snap, &mut RecordedBudget::new(budget, None))
+                    .unwrap();
+                assert_ne!(uncut, out, "tick {} cut at {from}", snap.tick);
+            }
+            outputs.push(out);
+            replayed += 1;
+        }
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        snap = drive(&e, &snap, &out);
+    }
+    assert_eq!(replayed, 40);
+    let cut_early = outputs
+        .iter()
+        .filter(|o| o.report.lookahead_cut_at == Some(1))
+        .count();
+    assert!(cut_early > 0, "no tick was cut at its first check");
 }
 
 /// Stop-ability is judged at the contested conflict area (docs/MODEL.md §8.3): in paper Case 3

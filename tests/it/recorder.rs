@@ -444,3 +444,232 @@ fn a_recording_rotates_its_segments_and_keeps_the_newest() {
     assert_eq!(last, Some(n_ticks));
     assert!(checked > 100 && checked < n_ticks, "{checked} ticks kept");
 }
+
+/// An export never harms what it reads or leaves half a file: a CSV path that is the
+/// recording's own segment is refused (the segment still verifies), and an export that fails
+/// half-way (a corrupt line in the middle) leaves no CSV behind, nor an old one changed.
+#[test]
+fn an_export_never_overwrites_its_recording_nor_leaves_a_partial_csv() {
+    let dir = TempDir::new("export-safety");
+    let rec = dir.0.join("case.jsonl");
+    let out = rsu()
+        .args(["sim", "--scenario", "paper-case1-a", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let before = std::fs::read(&rec).unwrap();
+    let out = rsu()
+        .arg("export")
+        .arg(&rec)
+        .arg("--csv")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("is a segment of the recording"), "{err}");
+    assert_eq!(
+        std::fs::read(&rec).unwrap(),
+        before,
+        "the recording was changed"
+    );
+    let out = rsu()
+        .args(["replay", "--verify"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A corrupt line in the middle: the export fails, and the CSV is not there.
+    let text = String::from_utf8(before).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines.len() > 20, "{} lines", lines.len());
+    let mut broken = lines.clone();
+    broken[lines.len() / 2] = "{\"type\": \"tick\", garbage";
+    let bad = dir.0.join("bad.jsonl");
+    std::fs::write(&bad, broken.join("\n") + "\n").unwrap();
+    let csv = dir.0.join("out.csv");
+    let mut checked = 0;
+    for old in [None, Some("an old export\n")] {
+        if let Some(o) = old {
+            std::fs::write(&csv, o).unwrap();
+        }
+        let out = rsu()
+            .arg("export")
+            .arg(&bad)
+            .arg("--csv")
+            .arg(&csv)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        match old {
+            None => assert!(!csv.exists(), "a partial CSV was left"),
+            Some(o) => assert_eq!(std::fs::read_to_string(&csv).unwrap(), o),
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    let leftovers: Vec<_> = std::fs::read_dir(&dir.0)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// A recording directory removed under a running recorder is made again and the recorder
+/// writes on into a new segment, reporting the error (not writing into a deleted file); and
+/// old segments are pruned in the order they were written, past segment 99999 too.
+#[test]
+fn a_removed_directory_is_made_again_and_pruning_follows_the_segment_numbers() {
+    use intersection_manager::config::GameMode;
+    use intersection_manager::engine::Snapshot;
+    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    let dir = TempDir::new("vanish");
+    let rec_dir = dir.0.join("rec");
+    let mut config = intersection_manager::config::Config::default();
+    config.recorder.dir = rec_dir.display().to_string();
+    config.recorder.queue_records = 100_000;
+    let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
+    let entry = |tick: u64| TickEntry {
+        tick,
+        at_ms: tick * 100,
+        mode_request: None,
+        mode: GameMode::Fuzzy,
+        solve_ms: 0.1,
+        engine_reset: false,
+        snapshot: Snapshot {
+            tick,
+            vehicles: Vec::new(),
+        },
+        result: Err("refused for the test".into()),
+    };
+    let wait_for = |n: u64| {
+        for _ in 0..200 {
+            if rec.stats().records >= n {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!("the recorder did not write {n} records");
+    };
+    for tick in 1..=5 {
+        assert!(rec.tick(entry(tick)));
+    }
+    wait_for(5);
+    assert!(rec.stats().writing);
+    std::fs::remove_dir_all(&rec_dir).unwrap();
+    for tick in 6..=10 {
+        assert!(rec.tick(entry(tick)));
+    }
+    wait_for(10);
+    let files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
+        .expect("the directory was made again")
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let (t, _) = ticks(&files[0]);
+    assert_eq!(
+        t.first().map(|t| t.tick),
+        Some(6),
+        "the new segment starts at tick 6"
+    );
+    assert_eq!(t.len(), 5);
+    let stats = rec.stats();
+    assert_eq!((stats.write_errors, stats.dropped), (1, 0), "{stats:?}");
+    assert!(stats.writing, "writing again: {stats:?}");
+    assert!(
+        rec.finish().is_err(),
+        "the removal is the run's first error"
+    );
+
+    // Pruning: segments 99998 … 100001 of one run, keep 3: the oldest goes, not the newest.
+    let prune_dir = dir.0.join("prune");
+    std::fs::create_dir_all(&prune_dir).unwrap();
+    for seg in [99_998u32, 99_999, 100_000, 100_001] {
+        std::fs::write(
+            prune_dir.join(format!("rsu-1000000000000-1-0-{seg:05}.jsonl")),
+            "",
+        )
+        .unwrap();
+    }
+    config.recorder.dir = prune_dir.display().to_string();
+    config.recorder.keep_segments = 3;
+    let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
+    assert!(rec.tick(entry(1)));
+    rec.finish().unwrap();
+    let mut names: Vec<String> = std::fs::read_dir(&prune_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 3, "{names:?}");
+    assert!(
+        !names.iter().any(|n| n.ends_with("-99998.jsonl")),
+        "the oldest was kept: {names:?}"
+    );
+    for kept in ["-100000.jsonl", "-100001.jsonl"] {
+        assert!(
+            names.iter().any(|n| n.ends_with(kept)),
+            "{kept} deleted: {names:?}"
+        );
+    }
+}
+
+/// The last line of a segment that is complete (it ends with its newline) and does not parse
+/// is corruption, not a write cut short; without the newline it is a cut-short write and is
+/// ignored. An empty segment file in a directory (a writer killed before its header) does
+/// not make the rest of the directory unreadable.
+#[test]
+fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
+    let dir = TempDir::new("last-line");
+    let rec = dir.0.join("rsu-1-2-3-00000.jsonl");
+    let out = rsu()
+        .args(["sim", "--scenario", "paper-case1-a", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let last = lines.last_mut().unwrap();
+    *last = last.replacen("\"snapshot\":{", "\"snapshot\":\"x\",\"was\":{", 1);
+    let mut checked = 0;
+    for (newline, verifies) in [(true, false), (false, true)] {
+        let body = lines.join("\n") + if newline { "\n" } else { "" };
+        let f = dir.0.join("one.jsonl");
+        std::fs::write(&f, body).unwrap();
+        let out = rsu().args(["replay", "--verify"]).arg(&f).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.success(), verifies, "newline {newline}: {err}");
+        if !verifies {
+            assert!(err.contains("bad tick record"), "{err}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+    std::fs::write(dir.0.join("rsu-1-2-3-00001.jsonl"), "").unwrap();
+    std::fs::remove_file(dir.0.join("one.jsonl")).unwrap();
+    let out = rsu()
+        .args(["replay", "--verify"])
+        .arg(&dir.0)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

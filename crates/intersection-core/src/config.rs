@@ -430,7 +430,7 @@ impl Config {
             .map_err(|e: toml::de::Error| ConfigError::Syntax(format!("embedded default: {e}")))?;
         let user: toml::Table = text
             .parse()
-            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+            .map_err(|e: toml::de::Error| syntax_error(text, &e))?;
         merge(&mut base, user, "")?;
         let config: Config = toml::Value::Table(base)
             .try_into()
@@ -1179,6 +1179,21 @@ impl RecorderConfig {
 /// the log filter and `rsu load --token`.
 pub const ENV_RESERVED: [&str; 3] = ["RSU_CONFIG", "RSU_LOG", "RSU_LOAD_TOKEN"];
 
+/// A TOML syntax error on one line: where it is (line and column of `text`) and what is wrong,
+/// without the multi-line excerpt of the parser's own message.
+fn syntax_error(text: &str, e: &toml::de::Error) -> ConfigError {
+    let message = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |k| k + 1) + 1;
+            ConfigError::Syntax(format!("line {line}, column {column}: {message}"))
+        }
+        None => ConfigError::Syntax(message),
+    }
+}
+
 impl Config {
     /// Parses a configuration text merged over the embedded default, then applies `RSU_…`
     /// environment overrides (`RSU_<SECTION>_<KEY>`, e.g. `RSU_TICK_PERIOD_MS=50`,
@@ -1194,7 +1209,7 @@ impl Config {
             .map_err(|e: toml::de::Error| ConfigError::Syntax(format!("embedded default: {e}")))?;
         let mut user: toml::Table = text
             .parse()
-            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+            .map_err(|e: toml::de::Error| syntax_error(text, &e))?;
         let mut vars: Vec<(String, String)> = env
             .into_iter()
             .filter(|(k, _)| k.starts_with("RSU_") && !ENV_RESERVED.contains(&k.as_str()))

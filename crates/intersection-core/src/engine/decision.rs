@@ -153,6 +153,10 @@ pub struct TickReport {
     /// The verification of the first allocation (None in noncooperative mode or without
     /// players).
     pub verification: Option<Verification>,
+    /// The budget's deadline check, counted from 1, at which a wall-clock deadline cut the
+    /// order planner's look-ahead; None when it did not. Replay cuts at the same check
+    /// (`RecordedBudget`).
+    pub lookahead_cut_at: Option<u32>,
 }
 
 /// Everything one tick produces.

@@ -49,6 +49,74 @@ impl Budget for BestResponseBudget {
     }
 }
 
+/// A budget that counts its deadline checks and remembers the first that said the deadline had
+/// passed: where a wall-clock deadline cut the order planner's look-ahead
+/// (`TickReport::lookahead_cut_at`), so that a recording can be replayed to the same cut
+/// ([`RecordedBudget`]).
+pub(crate) struct DeadlineChecks<'b> {
+    inner: &'b mut dyn Budget,
+    asked: u32,
+    pub(crate) cut_at: Option<u32>,
+}
+
+impl<'b> DeadlineChecks<'b> {
+    pub(crate) fn new(inner: &'b mut dyn Budget) -> Self {
+        DeadlineChecks {
+            inner,
+            asked: 0,
+            cut_at: None,
+        }
+    }
+}
+
+impl Budget for DeadlineChecks<'_> {
+    fn exhausted(&mut self) -> bool {
+        self.inner.exhausted()
+    }
+
+    fn past_deadline(&mut self) -> bool {
+        self.asked += 1;
+        let past = self.inner.past_deadline();
+        if past && self.cut_at.is_none() {
+            self.cut_at = Some(self.asked);
+        }
+        past
+    }
+}
+
+/// The budget a recorded tick ran under, for replay: its best responses
+/// (`stats.best_responses`), and the deadline check, counted from 1, from which its wall-clock
+/// deadline had passed for the order planner (`lookahead_cut_at`; None: it never had).
+#[derive(Debug, Clone, Copy)]
+pub struct RecordedBudget {
+    best_responses: BestResponseBudget,
+    cut_at: Option<u32>,
+    asked: u32,
+}
+
+impl RecordedBudget {
+    /// The budget of a tick that did `best_responses` best responses and whose look-ahead was
+    /// cut at check `lookahead_cut_at` (its `TickReport` fields).
+    pub fn new(best_responses: u64, lookahead_cut_at: Option<u32>) -> RecordedBudget {
+        RecordedBudget {
+            best_responses: BestResponseBudget(best_responses),
+            cut_at: lookahead_cut_at,
+            asked: 0,
+        }
+    }
+}
+
+impl Budget for RecordedBudget {
+    fn exhausted(&mut self) -> bool {
+        self.best_responses.exhausted()
+    }
+
+    fn past_deadline(&mut self) -> bool {
+        self.asked += 1;
+        self.cut_at.is_some_and(|k| self.asked >= k)
+    }
+}
+
 /// How a game solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

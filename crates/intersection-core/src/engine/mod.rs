@@ -34,7 +34,7 @@ pub mod vehicle_model;
 
 pub use aggressiveness::efficiency_weight;
 pub use decision::{Decision, Fallback, FallbackCounts, Isolated, TickOutput, TickReport};
-pub use game::{BestResponseBudget, Budget, SolveStatus, Unlimited};
+pub use game::{BestResponseBudget, Budget, RecordedBudget, SolveStatus, Unlimited};
 pub use geometry::{Intersection, VehicleClass};
 pub use signal::{Aspect, SignalPlan};
 pub use snapshot::{

@@ -19,7 +19,9 @@ use super::cost::{Agent, CostModel, Pred};
 use super::decision::{
     ConflictRef, Decision, Fallback, FallbackCounts, Isolated, TickOutput, TickReport,
 };
-use super::game::{objectives, solve_game, Budget, GameSolution, SolveStats, SolveStatus};
+use super::game::{
+    objectives, solve_game, Budget, DeadlineChecks, GameSolution, SolveStats, SolveStatus,
+};
 use super::geometry::Intersection;
 use super::roles::{assign_roles, is_player_class, make_agent, GateCounts};
 use super::safe_command::{lane_keeping_steer, lane_keeping_steer_ahead, safe_accel};
@@ -451,13 +453,15 @@ impl Engine {
         let v_s = t.costs(&nc.preds);
         let mut settled = coalition(&t, &mut solver, &nc, &v_s, &start_mode);
         let mut u = safe_commands(&t, &mut settled);
+        let mut deadline = DeadlineChecks::new(&mut *solver.budget);
         let planned = plan_slots(
             &t,
             &mut self.schedule,
             &self.supervisor,
             &settled.p,
-            &mut *solver.budget,
+            &mut deadline,
         );
+        let lookahead_cut_at = deadline.cut_at;
         let planned = planned.map(|(plan, cut)| {
             if cut {
                 // The tick's work was cut at the wall-clock budget, as a game cut there is.
@@ -486,7 +490,8 @@ impl Engine {
         let sent = solution_at(&t.model, &t.agents, u);
         let decisions = decisions(&t, &sent, &settled, &v_s, supervision.as_deref());
         remember(&mut self.memory, &t, &sent.u, &settled, &nc);
-        let report = tick_report(&t, settled, &solver, &sent.violations, safety);
+        let mut report = tick_report(&t, settled, &solver, &sent.violations, safety);
+        report.lookahead_cut_at = lookahead_cut_at;
         Ok(TickOutput { decisions, report })
     }
 }
@@ -1156,6 +1161,7 @@ fn tick_report(
         safety,
         gates: t.gates,
         verification: s.verification,
+        lookahead_cut_at: None,
     }
 }
 
