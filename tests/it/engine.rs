@@ -481,6 +481,39 @@ proptest! {
     }
 }
 
+/// A snapshot the engine refuses leaves its state unchanged (ARCHITECTURE.md): mid-run in paper
+/// Case 3, after a refused snapshot (duplicate ids, too many vehicles) the engine decides the
+/// next tick bit for bit as a copy that never saw it.
+#[test]
+fn a_refused_snapshot_leaves_the_engines_state_unchanged() {
+    let mut c = Config::default();
+    c.tick.max_vehicles = 8;
+    let mut e = Engine::new(c).unwrap();
+    let mut snap = case("paper-case3", &e);
+    for _ in 0..15 {
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        snap = drive(&e, &snap, &out);
+    }
+    let mut refused = 0;
+    let mut dup = snap.clone();
+    dup.vehicles[1].id = dup.vehicles[0].id.clone();
+    let mut crowd = snap.clone();
+    for k in 0..2 {
+        let mut extra = crowd.vehicles[0].clone();
+        extra.id = format!("X{k}");
+        crowd.vehicles.push(extra);
+    }
+    for bad in [dup, crowd] {
+        let untouched = e.clone();
+        assert!(e.step(&bad, &mut Unlimited).is_err());
+        let after = e.clone().step(&snap, &mut Unlimited).unwrap();
+        let never = untouched.clone().step(&snap, &mut Unlimited).unwrap();
+        assert_eq!(after, never, "the refused snapshot changed the engine");
+        refused += 1;
+    }
+    assert_eq!(refused, 2);
+}
+
 #[test]
 fn too_many_vehicles_is_refused_and_too_many_players_are_held() {
     let mut c = Config::default();
@@ -531,6 +564,66 @@ fn stale_vehicles_are_held_and_get_safe_commands() {
     assert!(d.stale && !d.player);
     assert_eq!(d.fallback, Fallback::SafeStop);
     assert!(d.accel_mps2 < 0.0, "a stale RV is told to brake: {d:?}");
+}
+
+/// Nobody is asked to trust a stale vehicle's estimate (ARCHITECTURE.md): behind a leader whose
+/// report is 2 s old (6 m/s then), a follower is held exactly as behind a leader standing where
+/// braking at b_max since that report would have stopped it, 6²/(2·8) = 2.25 m on, not where
+/// the report put it, nor as far on as it could have driven (12 m).
+#[test]
+fn a_stale_leader_counts_as_standing_where_it_can_have_stopped() {
+    let follower = |x_m: f64| {
+        let mut r = report("F");
+        r.x_m = x_m;
+        r.speed_mps = 6.0;
+        r
+    };
+    let leader = |x_m: f64, speed_mps: f64, age_ms: f64| {
+        let mut r = report("L");
+        r.x_m = x_m;
+        r.speed_mps = speed_mps;
+        r.report_age_ms = age_ms;
+        r
+    };
+    let command = |l: VehicleReport, f_x_m: f64| {
+        let mut e = engine(GameMode::Fuzzy);
+        let snap = Snapshot {
+            tick: 0,
+            vehicles: vec![l, follower(f_x_m)],
+        };
+        let out = e.step(&snap, &mut Unlimited).unwrap();
+        let d = out
+            .decisions
+            .iter()
+            .find(|d| d.vehicle_id == "F")
+            .unwrap()
+            .clone();
+        d
+    };
+    let mut checked = 0;
+    for f_x_m in [-34.0, -32.0, -30.0] {
+        let stale = command(leader(-20.0, 6.0, 2000.0), f_x_m);
+        let standing = command(leader(-20.0 + 2.25, 0.0, 0.0), f_x_m);
+        assert_eq!(stale.leader.as_deref(), Some("L"));
+        assert!(
+            stale.overrides.iter().any(|r| r.rule() == "following"),
+            "{f_x_m}: {stale:?}"
+        );
+        assert!(
+            (stale.accel_mps2 - standing.accel_mps2).abs() < 1e-9,
+            "{f_x_m}: {} behind the stale leader, {} behind the standing one",
+            stale.accel_mps2,
+            standing.accel_mps2
+        );
+        // Not where the report put it (standing there is closer: harder braking)...
+        let at_report = command(leader(-20.0, 0.0, 0.0), f_x_m);
+        assert!(at_report.accel_mps2 < stale.accel_mps2 - 1e-6, "{f_x_m}");
+        // ...nor as far on as it could have got.
+        let far_on = command(leader(-20.0 + 12.0, 0.0, 0.0), f_x_m);
+        assert!(far_on.accel_mps2 > stale.accel_mps2 + 1e-6, "{f_x_m}");
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
 }
 
 fn arb_report(k: usize) -> impl Strategy<Value = (usize, f64, f64, f64, f64, f64, f64, f64, f64)> {

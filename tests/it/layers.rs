@@ -191,3 +191,38 @@ fn every_public_item_of_the_core_is_documented() {
     assert!(checked > 300, "only {checked} public items found");
     assert!(missing.is_empty(), "undocumented: {missing:#?}");
 }
+
+/// The supervisor does not read the risk gate (ARCHITECTURE.md): no line of its code, comments
+/// aside, names the gate's weights, switch, counts or field. The gate must never be what keeps
+/// vehicles apart.
+#[test]
+fn the_supervisor_does_not_read_the_risk_gate() {
+    const GATE: [&str; 8] = [
+        "w_log",
+        "w_lat",
+        "gate_enabled",
+        "above_gate",
+        "risk_field",
+        "GateCounts",
+        ".gates",
+        "weight_on",
+    ];
+    let path = root().join("crates/intersection-core/src/engine/supervisor.rs");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut code_lines = 0;
+    let mut found = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let code = line.split("//").next().unwrap_or("");
+        if code.trim().is_empty() {
+            continue;
+        }
+        code_lines += 1;
+        for g in GATE {
+            if code.contains(g) {
+                found.push(format!("supervisor.rs:{}: {g}", k + 1));
+            }
+        }
+    }
+    assert!(code_lines > 500, "only {code_lines} lines of code read");
+    assert!(found.is_empty(), "{found:#?}");
+}

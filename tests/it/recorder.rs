@@ -673,3 +673,49 @@ fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The recorder never delays a tick (ARCHITECTURE.md): with a queue of one record, ticks sent
+/// faster than the writer writes are dropped at once, never waited for, and every one is
+/// accounted for: written or counted as dropped.
+#[test]
+fn a_full_queue_drops_the_record_and_counts_it() {
+    use intersection_manager::config::GameMode;
+    use intersection_manager::engine::Snapshot;
+    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    let dir = TempDir::new("full-queue");
+    let mut config = intersection_manager::config::Config::default();
+    config.recorder.dir = dir.0.display().to_string();
+    config.recorder.queue_records = 1;
+    let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
+    let n = 20_000u64;
+    let started = Instant::now();
+    let mut refused = 0u64;
+    for tick in 1..=n {
+        let queued = rec.tick(TickEntry {
+            tick,
+            at_ms: tick,
+            mode_request: None,
+            mode: GameMode::Fuzzy,
+            solve_ms: 0.1,
+            engine_reset: false,
+            snapshot: Snapshot {
+                tick,
+                vehicles: Vec::new(),
+            },
+            result: Err("refused for the test".into()),
+        });
+        refused += u64::from(!queued);
+    }
+    let sending = started.elapsed();
+    let stats = rec.finish().expect("no write error");
+    assert!(refused > 0, "no record was dropped: the test shows nothing");
+    assert_eq!(stats.dropped, refused, "{stats:?}");
+    assert_eq!(stats.records + stats.dropped, n, "{stats:?}");
+    // Dropping is immediate: 20,000 sends take far less than the writes would.
+    assert!(sending < Duration::from_secs(5), "{sending:?}");
+    // What was written is in order, with the gaps where records were dropped.
+    let (written, _) = ticks(&dir.0);
+    assert_eq!(written.len() as u64, stats.records);
+    assert!(written.windows(2).all(|w| w[1].tick > w[0].tick));
+    assert!(written.windows(2).any(|w| w[1].tick > w[0].tick + 1) || written.len() < 2);
+}
