@@ -259,6 +259,7 @@ impl Admission {
             Slot {
                 adm: self.clone(),
                 id,
+                header_started: Arc::new(tokio::sync::Notify::new()),
             },
             kill,
             evicted,
@@ -286,13 +287,18 @@ impl Admission {
         })
     }
 
-    /// Bytes came in on connection `id`: between requests, the start of the next header.
-    fn note_read(&self, id: u64) {
-        if let Some(e) = self.table().conns.get_mut(&id) {
-            if e.busy == 0 && !e.upgraded && e.header_since.is_none() {
-                e.header_since = Some(Instant::now());
-            }
+    /// Bytes came in on connection `id`: between requests, the start of the next header
+    /// (true when this is that start).
+    fn note_read(&self, id: u64) -> bool {
+        let mut t = self.table();
+        let Some(e) = t.conns.get_mut(&id) else {
+            return false;
+        };
+        let starts = e.busy == 0 && !e.upgraded && e.header_since.is_none();
+        if starts {
+            e.header_since = Some(Instant::now());
         }
+        starts
     }
 
     fn is_busy(&self, id: u64) -> bool {
@@ -313,6 +319,9 @@ impl Admission {
 pub struct Slot {
     adm: Arc<Admission>,
     id: u64,
+    /// Told when the first byte of a request header comes between requests, so the
+    /// connection's loop moves its deadline to the header read time.
+    header_started: Arc<tokio::sync::Notify>,
 }
 
 impl Drop for Slot {
@@ -405,6 +414,7 @@ pub async fn run(
             shutdown: shutdown.clone(),
             idle_timeout,
             header_timeout,
+            header_started: slot.header_started.clone(),
         };
         let io = Io { stream, slot };
         match tls.clone() {
@@ -497,6 +507,7 @@ struct Connection {
     shutdown: CancellationToken,
     idle_timeout: Duration,
     header_timeout: Duration,
+    header_started: Arc<tokio::sync::Notify>,
 }
 
 impl Connection {
@@ -579,6 +590,8 @@ impl Connection {
                     conn.as_mut().graceful_shutdown();
                     draining = true;
                 }
+                // A request header began: its read time, not the idle time, is the deadline now.
+                _ = self.header_started.notified() => {}
                 _ = tokio::time::sleep_until(wake.into()) => {
                     if let Some((at, reason)) = deadline().filter(|(at, _)| *at <= Instant::now()) {
                         debug!(?at, reason, "connection closed");
@@ -620,7 +633,10 @@ impl AsyncRead for Io {
         let before = buf.filled().len();
         let r = Pin::new(&mut self.stream).poll_read(cx, buf);
         if matches!(r, Poll::Ready(Ok(()))) && buf.filled().len() > before {
-            self.slot.adm.note_read(self.slot.id);
+            let slot = &self.slot;
+            if slot.adm.note_read(slot.id) {
+                slot.header_started.notify_one();
+            }
         }
         r
     }

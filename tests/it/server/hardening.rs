@@ -108,6 +108,49 @@ async fn a_slowloris_socket_is_closed_after_the_header_read_timeout() {
     s.stop().await;
 }
 
+/// The header read time also holds for a later request on a keep-alive connection: from its
+/// first byte, not from the end of the previous request (the idle time is much longer here).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_second_request_is_closed_after_the_header_read_timeout() {
+    let s = TestServer::start("[server]\nheader_read_timeout_ms = 300\nidle_timeout_ms = 20000\n")
+        .await;
+    let mut c = TcpStream::connect(s.addr).await.unwrap();
+    c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let mut b = [0u8; 1024];
+    let n = tokio::time::timeout(Duration::from_secs(2), c.read(&mut b))
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&b[..n]).starts_with("HTTP/1.1 200"));
+    // Idle for longer than the header time: still open.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    c.write_all(b"GET /healthz HTTP/1.1\r\n").await.unwrap();
+    let start = Instant::now();
+    let mut closed = false;
+    for _ in 0..60 {
+        if c.write_all(b"X").await.is_err() {
+            closed = true;
+            break;
+        }
+        match tokio::time::timeout(Duration::from_millis(50), c.read(&mut b)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => {
+                closed = true;
+                break;
+            }
+            _ => {}
+        }
+    }
+    let t = start.elapsed();
+    assert!(closed, "slow second request still open after {t:?}");
+    assert!(
+        t >= Duration::from_millis(250) && t < Duration::from_millis(1500),
+        "{t:?}"
+    );
+    s.stop().await;
+}
+
 /// A keep-alive connection waiting for its next request is closed at `idle_timeout_ms`, not at
 /// the header read time, which starts only with the next request's first byte.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
