@@ -46,6 +46,39 @@ fn load_options(url: String, vehicles: usize, duration_s: f64) -> LoadOptions {
     }
 }
 
+/// `rsu sim --scenario paper-case1-a --record path`: a small recording, made in well under a
+/// second.
+fn record_case(path: &Path) {
+    let out = rsu()
+        .args(["sim", "--scenario", "paper-case1-a", "--record"])
+        .arg(path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A tick record of an empty snapshot that the engine refused (the writer's tests need only
+/// records, not decisions).
+fn refused_tick(tick: u64, at_ms: u64) -> intersection_manager::recorder::TickEntry {
+    intersection_manager::recorder::TickEntry {
+        tick,
+        at_ms,
+        mode_request: None,
+        mode: intersection_manager::config::GameMode::Fuzzy,
+        solve_ms: 0.1,
+        engine_reset: false,
+        snapshot: intersection_manager::engine::Snapshot {
+            tick,
+            vehicles: Vec::new(),
+        },
+        result: Err("refused for the test".into()),
+    }
+}
+
 /// Every tick record of a recording (file or directory), in order.
 fn ticks(path: &Path) -> (Vec<TickRecord>, usize) {
     let mut out = Vec::new();
@@ -373,9 +406,7 @@ async fn sigkill_under_load_loses_at_most_the_last_tick() {
 /// one before it, and the counts add up.
 #[test]
 fn a_recording_rotates_its_segments_and_keeps_the_newest() {
-    use intersection_manager::config::GameMode;
-    use intersection_manager::engine::Snapshot;
-    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    use intersection_manager::recorder::{Recorder, Source};
     let dir = TempDir::new("rotate");
     let mut config = intersection_manager::config::Config::default();
     config.recorder.dir = dir.0.display().to_string();
@@ -385,19 +416,7 @@ fn a_recording_rotates_its_segments_and_keeps_the_newest() {
     let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
     let n_ticks = 3_000u64;
     for tick in 1..=n_ticks {
-        let queued = rec.tick(TickEntry {
-            tick,
-            at_ms: tick * 100,
-            mode_request: None,
-            mode: GameMode::Fuzzy,
-            solve_ms: 0.1,
-            engine_reset: false,
-            snapshot: Snapshot {
-                tick,
-                vehicles: Vec::new(),
-            },
-            result: Err("refused for the test".into()),
-        });
+        let queued = rec.tick(refused_tick(tick, tick * 100));
         assert!(queued, "tick {tick} dropped");
         if tick % 10 == 0 {
             rec.connect(tick, tick * 100);
@@ -452,16 +471,7 @@ fn a_recording_rotates_its_segments_and_keeps_the_newest() {
 fn an_export_never_overwrites_its_recording_nor_leaves_a_partial_csv() {
     let dir = TempDir::new("export-safety");
     let rec = dir.0.join("case.jsonl");
-    let out = rsu()
-        .args(["sim", "--scenario", "paper-case1-a", "--record"])
-        .arg(&rec)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    record_case(&rec);
     let before = std::fs::read(&rec).unwrap();
     let out = rsu()
         .arg("export")
@@ -530,28 +540,14 @@ fn an_export_never_overwrites_its_recording_nor_leaves_a_partial_csv() {
 /// old segments are pruned in the order they were written, past segment 99999 too.
 #[test]
 fn a_removed_directory_is_made_again_and_pruning_follows_the_segment_numbers() {
-    use intersection_manager::config::GameMode;
-    use intersection_manager::engine::Snapshot;
-    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    use intersection_manager::recorder::{Recorder, Source};
     let dir = TempDir::new("vanish");
     let rec_dir = dir.0.join("rec");
     let mut config = intersection_manager::config::Config::default();
     config.recorder.dir = rec_dir.display().to_string();
     config.recorder.queue_records = 100_000;
     let rec = Recorder::to_dir(&config.recorder, &config, Source::Sim, None).unwrap();
-    let entry = |tick: u64| TickEntry {
-        tick,
-        at_ms: tick * 100,
-        mode_request: None,
-        mode: GameMode::Fuzzy,
-        solve_ms: 0.1,
-        engine_reset: false,
-        snapshot: Snapshot {
-            tick,
-            vehicles: Vec::new(),
-        },
-        result: Err("refused for the test".into()),
-    };
+    let entry = |tick: u64| refused_tick(tick, tick * 100);
     let wait_for = |n: u64| {
         for _ in 0..200 {
             if rec.stats().records >= n {
@@ -632,16 +628,7 @@ fn a_removed_directory_is_made_again_and_pruning_follows_the_segment_numbers() {
 fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
     let dir = TempDir::new("last-line");
     let rec = dir.0.join("rsu-1-2-3-00000.jsonl");
-    let out = rsu()
-        .args(["sim", "--scenario", "paper-case1-a", "--record"])
-        .arg(&rec)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    record_case(&rec);
     let text = std::fs::read_to_string(&rec).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let last = lines.last_mut().unwrap();
@@ -679,9 +666,7 @@ fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
 /// accounted for: written or counted as dropped.
 #[test]
 fn a_full_queue_drops_the_record_and_counts_it() {
-    use intersection_manager::config::GameMode;
-    use intersection_manager::engine::Snapshot;
-    use intersection_manager::recorder::{Recorder, Source, TickEntry};
+    use intersection_manager::recorder::{Recorder, Source};
     let dir = TempDir::new("full-queue");
     let mut config = intersection_manager::config::Config::default();
     config.recorder.dir = dir.0.display().to_string();
@@ -691,19 +676,7 @@ fn a_full_queue_drops_the_record_and_counts_it() {
     let started = Instant::now();
     let mut refused = 0u64;
     for tick in 1..=n {
-        let queued = rec.tick(TickEntry {
-            tick,
-            at_ms: tick,
-            mode_request: None,
-            mode: GameMode::Fuzzy,
-            solve_ms: 0.1,
-            engine_reset: false,
-            snapshot: Snapshot {
-                tick,
-                vehicles: Vec::new(),
-            },
-            result: Err("refused for the test".into()),
-        });
+        let queued = rec.tick(refused_tick(tick, tick));
         refused += u64::from(!queued);
     }
     let sending = started.elapsed();

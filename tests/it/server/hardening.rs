@@ -34,6 +34,24 @@ async fn read_until_closed(s: &mut TcpStream, limit: Duration) -> Result<Vec<u8>
     }
 }
 
+/// Sends one header byte every 50 ms, never finishing the header, for at most 3 s: whether the
+/// server hung up, and after how long.
+async fn drip_until_closed(c: &mut TcpStream) -> (bool, Duration) {
+    let start = Instant::now();
+    let mut b = [0u8; 64];
+    for _ in 0..60 {
+        if c.write_all(b"X").await.is_err() {
+            return (true, start.elapsed());
+        }
+        if let Ok(Ok(0) | Err(_)) =
+            tokio::time::timeout(Duration::from_millis(50), c.read(&mut b)).await
+        {
+            return (true, start.elapsed());
+        }
+    }
+    (false, start.elapsed())
+}
+
 fn healthz_client(local: Option<&str>) -> reqwest::Client {
     let mut b = reqwest::Client::builder().timeout(Duration::from_secs(1));
     if let Some(ip) = local {
@@ -77,24 +95,7 @@ async fn a_slowloris_socket_is_closed_after_the_header_read_timeout() {
     c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
         .await
         .unwrap();
-    let start = Instant::now();
-    // One header byte every 50 ms, never finishing; the server must hang up.
-    let mut closed = false;
-    for _ in 0..60 {
-        if c.write_all(b"X").await.is_err() {
-            closed = true;
-            break;
-        }
-        let mut b = [0u8; 64];
-        match tokio::time::timeout(Duration::from_millis(50), c.read(&mut b)).await {
-            Ok(Ok(0)) | Ok(Err(_)) => {
-                closed = true;
-                break;
-            }
-            _ => {}
-        }
-    }
-    let t = start.elapsed();
+    let (closed, t) = drip_until_closed(&mut c).await;
     assert!(closed, "slowloris socket still open after {t:?}");
     assert!(
         t >= Duration::from_millis(250) && t < Duration::from_millis(1500),
@@ -127,22 +128,7 @@ async fn a_slow_second_request_is_closed_after_the_header_read_timeout() {
     // Idle for longer than the header time: still open.
     tokio::time::sleep(Duration::from_millis(600)).await;
     c.write_all(b"GET /healthz HTTP/1.1\r\n").await.unwrap();
-    let start = Instant::now();
-    let mut closed = false;
-    for _ in 0..60 {
-        if c.write_all(b"X").await.is_err() {
-            closed = true;
-            break;
-        }
-        match tokio::time::timeout(Duration::from_millis(50), c.read(&mut b)).await {
-            Ok(Ok(0)) | Ok(Err(_)) => {
-                closed = true;
-                break;
-            }
-            _ => {}
-        }
-    }
-    let t = start.elapsed();
+    let (closed, t) = drip_until_closed(&mut c).await;
     assert!(closed, "slow second request still open after {t:?}");
     assert!(
         t >= Duration::from_millis(250) && t < Duration::from_millis(1500),
