@@ -885,6 +885,13 @@ fn run_load(args: LoadArgs) -> Result<()> {
         Format::Json => println!("{}", serde_json::to_string_pretty(&s)?),
         Format::Table => print!("{}", s.table()),
     }
+    if s.clients_gave_up == s.vehicles {
+        bail!(
+            "every client gave up after {:.0} s, its connections failing: the server at {} went away",
+            s.duration_s,
+            opts.url
+        );
+    }
     if s.collisions > 0 {
         bail!("{} collision(s) among the simulated vehicles", s.collisions);
     }

@@ -125,11 +125,18 @@ impl<T: AsyncRead + AsyncWrite + Unpin + Send> Io for T {}
 pub struct Minter {
     key: jsonwebtoken::EncodingKey,
     exp: u64,
+    /// The `aud` claim, when the server checks one (`server.vehicle_jwt_audience`).
+    aud: Option<String>,
 }
 
 impl Minter {
-    /// From a PKCS#8 PEM Ed25519 private key; every token expires at `exp` (seconds).
-    pub fn from_file(path: &std::path::Path, exp: u64) -> Result<Minter, LoadError> {
+    /// From a PKCS#8 PEM Ed25519 private key; every token expires at `exp` (seconds) and is
+    /// for the audience `aud`, if one is given.
+    pub fn from_file(
+        path: &std::path::Path,
+        exp: u64,
+        aud: Option<&str>,
+    ) -> Result<Minter, LoadError> {
         let bad = |reason: String| LoadError::File {
             what: "--jwt-key",
             path: path.display().to_string(),
@@ -137,11 +144,18 @@ impl Minter {
         };
         let pem = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
         let key = jsonwebtoken::EncodingKey::from_ed_pem(&pem).map_err(|e| bad(e.to_string()))?;
-        Ok(Minter { key, exp })
+        Ok(Minter {
+            key,
+            exp,
+            aud: aud.map(str::to_string),
+        })
     }
 
     pub fn token(&self, id: &str) -> Result<String, LoadError> {
-        let claims = json!({ "sub": id, "exp": self.exp, "iat": unix_ms() as u64 / 1000 });
+        let mut claims = json!({ "sub": id, "exp": self.exp, "iat": unix_ms() as u64 / 1000 });
+        if let Some(aud) = &self.aud {
+            claims["aud"] = json!(aud);
+        }
         jsonwebtoken::encode(
             &jsonwebtoken::Header::new(jsonwebtoken::Algorithm::EdDSA),
             &claims,
@@ -161,6 +175,9 @@ enum End {
 /// Runs slot `slot` until the run stops. `phase` offsets its report schedule.
 pub async fn run_slot(ctx: Arc<Ctx>, slot: usize, ws: bool, phase: Duration) {
     let mut failures = 0u32;
+    // The vehicle's reports and decisions over its sessions so far (a failed session is
+    // tried again with the same vehicle).
+    let mut so_far: Option<(String, u64, u64)> = None;
     while !ctx.stop.is_cancelled() {
         let Some(id) = ctx.world().vehicle_of(slot) else {
             tokio::select! {
@@ -174,17 +191,22 @@ pub async fn run_slot(ctx: Arc<Ctx>, slot: usize, ws: bool, phase: Duration) {
         } else {
             http_vehicle(&ctx, slot, &mut session, phase).await
         };
+        let (reports, decisions) = match so_far.take() {
+            Some((v, r, d)) if v == id => (r + session.reports, d + session.decisions),
+            _ => (session.reports, session.decisions),
+        };
         match end {
             End::Done => {
                 failures = 0;
-                ctx.stats.vehicle_done(session.reports, session.decisions);
+                ctx.stats.vehicle_done(reports, decisions);
                 ctx.world().release(slot, &id);
             }
             End::Failed => {
                 failures += 1;
+                so_far = Some((id.clone(), reports, decisions));
                 if failures >= MAX_FAILED_SESSIONS {
                     tracing::warn!(slot, "client gives up after {failures} failed sessions");
-                    ctx.stats.vehicle_done(session.reports, session.decisions);
+                    ctx.stats.vehicle_done(reports, decisions);
                     ctx.world().retire(slot);
                     break;
                 }
@@ -510,8 +532,6 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
         if let Some(t) = &bearer {
             req = req.bearer_auth(t);
         }
-        ctx.stats.report_sent();
-        s.sent(out.seq, intended);
         let r = tokio::select! {
             _ = ctx.stop.cancelled() => {
                 leave_http(ctx, &s.id).await;
@@ -521,6 +541,9 @@ async fn http_vehicle(ctx: &Ctx, slot: usize, s: &mut Session, phase: Duration) 
         };
         match r {
             Ok(resp) => {
+                // Sent: the server answered (a report that never reached it is an error).
+                ctx.stats.report_sent();
+                s.sent(out.seq, intended);
                 connect_failures = 0;
                 on_http_response(ctx, slot, s, resp).await;
             }

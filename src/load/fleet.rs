@@ -215,6 +215,11 @@ impl World {
         self.retired[slot] = true;
     }
 
+    /// How many clients have given up.
+    pub fn retired(&self) -> usize {
+        self.retired.iter().filter(|&&r| r).count()
+    }
+
     /// Arrivals that came but found no free client.
     pub fn arrivals_unserved(&self) -> u64 {
         self.stream.waiting.iter().map(|w| w.len() as u64).sum()

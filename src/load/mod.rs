@@ -10,8 +10,9 @@
 //! or `--config`) and check it against the server's `GET /v1/intersection`, which is
 //! authoritative: a difference stops the run before it starts.
 //!
-//! Bounds: at most [`MAX_VEHICLES`] clients, [`MAX_DURATION_S`] seconds, [`MAX_REPORT_HZ`]
-//! reports per second per vehicle; a client gives up after a few failed connection attempts;
+//! Bounds: at most [`MAX_VEHICLES`] clients, [`MAX_DURATION_S`] seconds, [`MIN_REPORT_HZ`] to
+//! [`MAX_REPORT_HZ`] reports per second per vehicle; a client gives up after a few failed
+//! connection attempts, and the run ends early once every client has;
 //! the run stops itself at the end of its duration and waits at most [`STOP_GRACE`] for the
 //! clients to say goodbye.
 //!
@@ -54,6 +55,9 @@ pub struct Security {
 pub const MAX_VEHICLES: usize = 5000;
 pub const MAX_DURATION_S: f64 = 3600.0;
 pub const MAX_REPORT_HZ: f64 = 50.0;
+/// The fewest reports per second per vehicle: a queue head that the daemon has not decided
+/// for leaves after 2 s (`fleet`), so it must have reported well within that.
+pub const MIN_REPORT_HZ: f64 = 1.0;
 /// How long the clients have to leave once the duration is over.
 pub const STOP_GRACE: Duration = Duration::from_secs(3);
 /// Wall-time step of the simulated world.
@@ -145,9 +149,12 @@ impl LoadOptions {
         {
             return bad(format!("--duration-s must be in (0, {MAX_DURATION_S}]"));
         }
-        if !(self.report_hz.is_finite() && self.report_hz > 0.0 && self.report_hz <= MAX_REPORT_HZ)
+        if !(self.report_hz.is_finite()
+            && (MIN_REPORT_HZ..=MAX_REPORT_HZ).contains(&self.report_hz))
         {
-            return bad(format!("--report-hz must be in (0, {MAX_REPORT_HZ}]"));
+            return bad(format!(
+                "--report-hz must be in [{MIN_REPORT_HZ}, {MAX_REPORT_HZ}]"
+            ));
         }
         if let Some(d) = self.demand_vph {
             if !(d.is_finite() && d > 0.0 && d <= 10_000.0) {
@@ -237,6 +244,7 @@ pub async fn run_secure(
         Some(path) => Some(client::Minter::from_file(
             path,
             client::unix_ms() as u64 / 1000 + opts.duration_s.ceil() as u64 + JWT_MARGIN_S,
+            Some(config.server.vehicle_jwt_audience.as_str()).filter(|a| !a.is_empty()),
         )?),
     };
     let check_token = match &jwt {
@@ -353,7 +361,8 @@ fn spawn_clients(ctx: &Arc<Ctx>, opts: &LoadOptions, period: Duration) -> tokio:
     tasks
 }
 
-/// Calls `progress` once a second until the run's duration is over.
+/// Calls `progress` once a second until the run's duration is over, or until every client has
+/// given up (the server went away).
 async fn report_until(
     ctx: &Ctx,
     opts: &LoadOptions,
@@ -366,10 +375,13 @@ async fn report_until(
         tokio::select! {
             _ = tokio::time::sleep_until(deadline) => break,
             _ = tick.tick() => {
-                let (completed, collisions) = {
+                let (completed, collisions, gave_up) = {
                     let w = ctx.world();
-                    (w.completed, w.collisions)
+                    (w.completed, w.collisions, w.retired())
                 };
+                if gave_up == opts.vehicles {
+                    break;
+                }
                 progress(&Progress {
                     elapsed_s: start.elapsed().as_secs_f64(),
                     duration_s: opts.duration_s,
@@ -412,6 +424,7 @@ fn world_counts(w: &World) -> WorldCounts {
         expiry_rule_applied: w.expiry_rule_applied,
         arrivals_unserved: w.arrivals_unserved(),
         left_unadmitted: w.left_unadmitted(),
+        clients_gave_up: w.retired(),
     }
 }
 

@@ -2,7 +2,7 @@
 //! *intended* send time, so a client that falls behind shows up as latency rather than as fewer
 //! samples) and of tick-to-delivery, counters of decisions missed, late, stale and of reports
 //! superseded, reports rejected by reason and errors by kind; and the summary of
-//! `rsu load --format json` (its fields are in README, `rsu load`).
+//! `rsu load --format json` (its fields are in docs/OUTPUTS.md).
 
 use crate::stats::histogram_quantile;
 use hdrhistogram::Histogram;
@@ -180,6 +180,7 @@ impl Stats {
             vehicles_without_decision: s.vehicles_without_decision,
             arrivals_unserved: world.arrivals_unserved,
             vehicles_left_unadmitted: world.left_unadmitted,
+            clients_gave_up: world.clients_gave_up,
             seed: head.seed,
         }
     }
@@ -205,6 +206,7 @@ pub struct WorldCounts {
     pub expiry_rule_applied: u64,
     pub arrivals_unserved: u64,
     pub left_unadmitted: u64,
+    pub clients_gave_up: usize,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -264,13 +266,17 @@ pub struct Summary {
     pub vehicles_entered: u32,
     /// Vehicle sessions the clients ran (queued, driving, or both).
     pub vehicles_served: u64,
-    /// Vehicles that sent at least three reports and never received a decision.
+    /// Vehicles that sent at least three reports (over all their sessions) and never received
+    /// a decision.
     pub vehicles_without_decision: u64,
     /// Arrivals (`--demand-vph`) that no client was free to drive.
     pub arrivals_unserved: u64,
     /// Queue heads the daemon never decided for (it refused them: a full table, say) that left
     /// instead of entering the zone undecided.
     pub vehicles_left_unadmitted: u64,
+    /// Clients that gave up after failed sessions in a row (the server gone or refusing
+    /// connections); the run ends early once every client has.
+    pub clients_gave_up: usize,
     pub seed: u64,
 }
 

@@ -132,6 +132,11 @@ async fn unreachable_server_and_bad_options_are_refused() {
             report_hz: 1000.0,
             ..options(&s, Protocol::Ws, 5, 1.0)
         },
+        // Below 1 Hz a queue head would leave (after 2 s) before it had reported.
+        LoadOptions {
+            report_hz: 0.5,
+            ..options(&s, Protocol::Ws, 5, 1.0)
+        },
         LoadOptions {
             url: "ftp://127.0.0.1:1".into(),
             ..options(&s, Protocol::Ws, 5, 1.0)
@@ -148,6 +153,36 @@ async fn unreachable_server_and_bad_options_are_refused() {
         .unwrap_err();
     assert!(matches!(e, LoadError::GeometryMismatch), "{e}");
     s.stop().await;
+}
+
+/// A daemon that stops in the middle of a run: every client gives up after its failed
+/// sessions, and the run ends then (not at its duration) and says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_ends_when_every_client_has_given_up() {
+    let mut checked = 0;
+    for protocol in [Protocol::Ws, Protocol::Http] {
+        let s = TestServer::start("").await;
+        let opts = options(&s, protocol, 6, 40.0);
+        let config = s.config.clone();
+        let run = tokio::spawn(async move { load::run(&config, &opts, &|_| {}).await });
+        tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
+        s.stop().await;
+        let r = tokio::time::timeout(std::time::Duration::from_secs(20), run)
+            .await
+            .expect("the run ends well before its 40 s")
+            .unwrap()
+            .expect("a summary");
+        assert_eq!(r.clients_gave_up, 6, "{protocol:?}: {r:#?}");
+        assert!(r.duration_s < 20.0, "{protocol:?}: {}", r.duration_s);
+        assert!(r.decisions_received > 0, "{protocol:?}: {r:#?}");
+        // Connection attempts that failed are errors, not reports sent.
+        assert!(
+            r.errors_by_kind.get("connect").copied().unwrap_or(0) > 0,
+            "{r:#?}"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
 }
 
 /// The world alone, saturated, 48 slots, for 30 simulated seconds against a scripted daemon that

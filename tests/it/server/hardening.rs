@@ -852,8 +852,9 @@ async fn rsu_load_drives_a_tls_server_with_per_vehicle_jwts() {
     let (private, public) = ed25519_pair();
     let pub_file = dir.write("fleet.pub.pem", &public);
     let priv_file = dir.write("fleet.pem", &private);
+    // With an audience the server checks: the load's tokens carry it (its configuration's).
     let s = TlsServer::start(&format!(
-        "vehicle_jwt_public_key_file = \"{pub_file}\"\nadmin_token = \"{ADMIN_TOKEN}\"\n"
+        "vehicle_jwt_public_key_file = \"{pub_file}\"\nvehicle_jwt_audience = \"rsu-load-test\"\nadmin_token = \"{ADMIN_TOKEN}\"\n"
     ))
     .await;
     s.ready().await;
