@@ -322,7 +322,12 @@ fn http_client(
                 "an https:// or wss:// --url needs --ca PEM (the CA to trust)".into(),
             ))
         }
-        (_, false) => None,
+        (Some(_), false) => {
+            return Err(LoadError::Options(
+                "--ca is for an https:// or wss:// --url; this one is plain".into(),
+            ))
+        }
+        (None, false) => None,
     };
     let http = http
         .build()
@@ -455,6 +460,22 @@ pub fn world(config: &Config, x: Intersection, opts: &LoadOptions, id_prefix: St
     )
 }
 
+/// An error and its causes, `error: cause: …` (reqwest's own message alone says only "error
+/// sending request" for a refused connection or a failed TLS handshake).
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.ends_with(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// The server answers, and its intersection is the one the clients drive.
 async fn check_server(
     http: &reqwest::Client,
@@ -469,7 +490,7 @@ async fn check_server(
     }
     let unreachable = |e: reqwest::Error| LoadError::Unreachable {
         url: base.to_string(),
-        reason: e.without_url().to_string(),
+        reason: with_causes(&e.without_url()),
     };
     let resp = req.send().await.map_err(unreachable)?;
     if !resp.status().is_success() {

@@ -115,6 +115,22 @@ async fn unreachable_server_and_bad_options_are_refused() {
     o.url = format!("http://127.0.0.1:{port}");
     let e = load::run(&s.config, &o, &|_| {}).await.unwrap_err();
     assert!(matches!(e, LoadError::Unreachable { .. }), "{e}");
+    // The reason names the cause, not only "error sending request".
+    assert!(e.to_string().to_lowercase().contains("refused"), "{e}");
+    // A CA to trust for a plain URL is a mistake, not something to ignore.
+    let security = load::Security {
+        jwt_key: None,
+        ca: Some("ca.pem".into()),
+    };
+    let e = load::run_secure(
+        &s.config,
+        &options(&s, Protocol::Ws, 5, 1.0),
+        &security,
+        &|_| {},
+    )
+    .await
+    .unwrap_err();
+    assert!(e.to_string().contains("--ca"), "{e}");
     for bad in [
         LoadOptions {
             vehicles: 0,
