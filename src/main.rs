@@ -818,6 +818,13 @@ fn run_sim(args: SimArgs) -> Result<()> {
     if let Some(dir) = &out {
         intersection_manager::sim::output::write_outputs(dir, &r, &x)
             .with_context(|| format!("writing {}", dir.display()))?;
+        if r.trajectory_truncated {
+            let until = r.trajectory.last().map_or(0.0, |t| t.time_s);
+            eprintln!(
+                "sim: trajectories.csv and the plots stop at {until:.1} s: the run kept its first {} rows",
+                intersection_manager::sim::MAX_TRAJECTORY_ROWS
+            );
+        }
     }
     unsafe_runs_fail(r.collisions, r.gridlocks)
 }

@@ -195,7 +195,14 @@ pub struct SimResult {
     pub sim_speed_x: f64,
     #[serde(skip)]
     pub trajectory: Vec<TrajectoryRow>,
+    /// The trajectory stopped at [`MAX_TRAJECTORY_ROWS`] rows (a long run with `--out`).
+    #[serde(skip)]
+    pub trajectory_truncated: bool,
 }
+
+/// The most rows of a run's trajectory kept in memory for `--out` (about 1 GB; a day of busy
+/// traffic would be tens of GB): beyond them the trajectory stops, and the run says so.
+pub const MAX_TRAJECTORY_ROWS: usize = 5_000_000;
 
 impl SimResult {
     /// Smallest min-TTC over all pairs.
@@ -700,7 +707,7 @@ impl<'a> World<'a> {
                 blocked.contains(l.sim.id.as_str()),
             );
             self.tracks[l.track].off_path(projections[k].lateral_m);
-            if self.options.record {
+            if self.options.record && self.trajectory.len() < MAX_TRAJECTORY_ROWS {
                 self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
             }
         }
@@ -761,6 +768,7 @@ impl<'a> World<'a> {
             &waiting_arrivals_s,
             self.tally,
         );
+        r.trajectory_truncated = self.trajectory.len() >= MAX_TRAJECTORY_ROWS;
         r.trajectory = self.trajectory;
         r
     }
@@ -1075,6 +1083,7 @@ fn finish(
         wall_s: 0.0,
         sim_speed_x: 0.0,
         trajectory: Vec::new(),
+        trajectory_truncated: false,
     }
 }
 
