@@ -822,7 +822,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
             let until = r.trajectory.last().map_or(0.0, |t| t.time_s);
             eprintln!(
                 "sim: trajectories.csv and the plots stop at {until:.1} s: the run kept its first {} rows",
-                intersection_manager::sim::MAX_TRAJECTORY_ROWS
+                r.trajectory.len()
             );
         }
     }

@@ -57,8 +57,10 @@ pub struct SimOptions {
     pub adversary_rate: f64,
     /// Throughput, delay, queues and conflicts count only after this time (s).
     pub warmup_s: f64,
-    /// Keep one row per vehicle per tick for `trajectories.csv` and the plots.
+    /// Keep one row per vehicle per tick for `trajectories.csv` and the plots...
     pub record: bool,
+    /// ...at most this many ([`MAX_TRAJECTORY_ROWS`] by default).
+    pub max_trajectory_rows: usize,
 }
 
 impl Default for SimOptions {
@@ -77,6 +79,7 @@ impl Default for SimOptions {
             adversary_rate: 0.0,
             warmup_s: 0.0,
             record: false,
+            max_trajectory_rows: MAX_TRAJECTORY_ROWS,
         }
     }
 }
@@ -195,7 +198,7 @@ pub struct SimResult {
     pub sim_speed_x: f64,
     #[serde(skip)]
     pub trajectory: Vec<TrajectoryRow>,
-    /// The trajectory stopped at [`MAX_TRAJECTORY_ROWS`] rows (a long run with `--out`).
+    /// The trajectory stopped at `SimOptions::max_trajectory_rows` (a long run with `--out`).
     #[serde(skip)]
     pub trajectory_truncated: bool,
 }
@@ -707,7 +710,7 @@ impl<'a> World<'a> {
                 blocked.contains(l.sim.id.as_str()),
             );
             self.tracks[l.track].off_path(projections[k].lateral_m);
-            if self.options.record && self.trajectory.len() < MAX_TRAJECTORY_ROWS {
+            if self.options.record && self.trajectory.len() < self.options.max_trajectory_rows {
                 self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
             }
         }
@@ -768,7 +771,7 @@ impl<'a> World<'a> {
             &waiting_arrivals_s,
             self.tally,
         );
-        r.trajectory_truncated = self.trajectory.len() >= MAX_TRAJECTORY_ROWS;
+        r.trajectory_truncated = self.trajectory.len() >= self.options.max_trajectory_rows;
         r.trajectory = self.trajectory;
         r
     }

@@ -865,3 +865,31 @@ fn hard_brakes_count_every_vehicle_that_braked_beyond_b_safe() {
         "hard braking without an emergency stop exists (lossy links)"
     );
 }
+
+/// The trajectory a run keeps for `--out` is bounded: at the bound it stops, says so, and the
+/// run's measures are those of the whole run.
+#[test]
+fn the_trajectory_kept_for_out_is_bounded() {
+    let cfg = Config::default();
+    let x = Intersection::from_config(&cfg).unwrap();
+    let sc = build("paper-case3", &x, None, 0).unwrap();
+    let mut checked = 0;
+    for (max, truncated) in [(100usize, true), (1_000_000, false)] {
+        let options = SimOptions {
+            record: true,
+            max_trajectory_rows: max,
+            ..Default::default()
+        };
+        let r = run(&cfg, &sc, &options, &mut |_, _, _| {}).unwrap();
+        assert_eq!(r.trajectory_truncated, truncated, "{max}");
+        assert_eq!(
+            r.trajectory.len() == max,
+            truncated,
+            "{max}: {}",
+            r.trajectory.len()
+        );
+        assert_eq!(r.completed, 8, "the run went on to its end");
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
+}
