@@ -61,6 +61,15 @@ fn record_case(path: &Path) {
     );
 }
 
+/// `rsu replay --verify path`.
+fn replay_verify(path: &Path) -> std::process::Output {
+    rsu()
+        .args(["replay", "--verify"])
+        .arg(path)
+        .output()
+        .unwrap()
+}
+
 /// A tick record of an empty snapshot that the engine refused (the writer's tests need only
 /// records, not decisions).
 fn refused_tick(tick: u64, at_ms: u64) -> intersection_manager::recorder::TickEntry {
@@ -269,11 +278,7 @@ async fn one_flipped_bit_or_a_missing_tick_fails_verification() {
     let tick = flip_one_bit(&mut flipped);
     let bad = tmp.0.join("flipped.jsonl");
     std::fs::write(&bad, &flipped).unwrap();
-    let out = rsu()
-        .args(["replay", "--verify"])
-        .arg(&bad)
-        .output()
-        .unwrap();
+    let out = replay_verify(&bad);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_ne!(out.status.code(), Some(0), "a flipped bit verified");
     assert!(
@@ -302,20 +307,12 @@ async fn one_flipped_bit_or_a_missing_tick_fails_verification() {
         .collect();
     let gapped = tmp.0.join("gap.jsonl");
     std::fs::write(&gapped, gap).unwrap();
-    let out = rsu()
-        .args(["replay", "--verify"])
-        .arg(&gapped)
-        .output()
-        .unwrap();
+    let out = replay_verify(&gapped);
     assert_ne!(out.status.code(), Some(0), "a missing tick verified");
     assert!(String::from_utf8_lossy(&out.stderr).contains("not contiguous"));
 
     // And the untouched copy still verifies (the failures above are the edits').
-    let out = rsu()
-        .args(["replay", "--verify"])
-        .arg(&seg)
-        .output()
-        .unwrap();
+    let out = replay_verify(&seg);
     assert!(
         out.status.success(),
         "{}",
@@ -488,11 +485,7 @@ fn an_export_never_overwrites_its_recording_nor_leaves_a_partial_csv() {
         before,
         "the recording was changed"
     );
-    let out = rsu()
-        .args(["replay", "--verify"])
-        .arg(&rec)
-        .output()
-        .unwrap();
+    let out = replay_verify(&rec);
     assert!(
         out.status.success(),
         "{}",
@@ -638,7 +631,7 @@ fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
         let body = lines.join("\n") + if newline { "\n" } else { "" };
         let f = dir.0.join("one.jsonl");
         std::fs::write(&f, body).unwrap();
-        let out = rsu().args(["replay", "--verify"]).arg(&f).output().unwrap();
+        let out = replay_verify(&f);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.success(), verifies, "newline {newline}: {err}");
         if !verifies {
@@ -649,11 +642,7 @@ fn a_corrupt_last_record_fails_and_an_empty_segment_is_skipped() {
     assert_eq!(checked, 2);
     std::fs::write(dir.0.join("rsu-1-2-3-00001.jsonl"), "").unwrap();
     std::fs::remove_file(dir.0.join("one.jsonl")).unwrap();
-    let out = rsu()
-        .args(["replay", "--verify"])
-        .arg(&dir.0)
-        .output()
-        .unwrap();
+    let out = replay_verify(&dir.0);
     assert!(
         out.status.success(),
         "{}",
