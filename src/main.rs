@@ -427,11 +427,9 @@ fn threads_or_cores(threads: Option<usize>) -> usize {
     threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-/// The most demand per lane the simulator takes (veh/h), as `signal.design_demand_vph`.
-const DEMAND_MAX_VPH: f64 = 10_000.0;
-
 /// A demand per lane the simulator takes: in (0, 10000] veh/h.
 fn check_demand(flag: &str, d: f64) -> Result<()> {
+    use intersection_manager::arrivals::DEMAND_MAX_VPH;
     if !(d.is_finite() && d > 0.0 && d <= DEMAND_MAX_VPH) {
         bail!("{flag}: {d} is not a demand in (0, {DEMAND_MAX_VPH}] veh/h per lane");
     }

@@ -25,7 +25,7 @@ pub(crate) mod client;
 pub mod fleet;
 pub mod stats;
 
-use crate::arrivals::{ArrivalStream, RandomTraffic};
+use crate::arrivals::{ArrivalStream, RandomTraffic, DEMAND_MAX_VPH};
 use crate::config::Config;
 use crate::engine::vehicle_model::VehicleParams;
 use crate::engine::Intersection;
@@ -157,8 +157,8 @@ impl LoadOptions {
             ));
         }
         if let Some(d) = self.demand_vph {
-            if !(d.is_finite() && d > 0.0 && d <= 10_000.0) {
-                return bad("--demand-vph must be in (0, 10000]".into());
+            if !(d.is_finite() && d > 0.0 && d <= DEMAND_MAX_VPH) {
+                return bad(format!("--demand-vph must be in (0, {DEMAND_MAX_VPH}]"));
             }
         }
         let url = self.url.trim_end_matches('/');

@@ -150,6 +150,10 @@ impl ArrivalStream {
     }
 }
 
+/// The most demand per approach lane (veh/h) that random traffic, the signal's design demand
+/// and the load generator take.
+pub const DEMAND_MAX_VPH: f64 = 10_000.0;
+
 /// The name of the `count`-th vehicle of random traffic.
 fn random_id(count: u64) -> String {
     format!("R{count:05}")

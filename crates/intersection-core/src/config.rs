@@ -714,7 +714,7 @@ impl SignalConfig {
             "signal.design_demand_vph",
             self.design_demand_vph,
             0.0,
-            10_000.0,
+            crate::arrivals::DEMAND_MAX_VPH,
         )?;
         check_f(
             "signal.saturation_flow_vph",
