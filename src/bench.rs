@@ -225,9 +225,11 @@ impl Queues {
         }
     }
 
-    /// The gap between queued vehicles on a route whose zone entry is at `entry` (m).
+    /// The gap between queued vehicles on a route whose zone entry is at `entry` (m): room for
+    /// the queue, at least a body and a metre, at most 12 m unless the bodies are longer.
     fn spacing(&self, entry: f64) -> f64 {
-        ((entry - 2.0) / self.per_lane as f64).clamp(self.params.length_m + 1.0, 12.0)
+        let least = self.params.length_m + 1.0;
+        ((entry - 2.0) / self.per_lane as f64).clamp(least, 12.0f64.max(least))
     }
 
     /// `n` vehicles queued round-robin over the lanes, each not much faster than the one ahead

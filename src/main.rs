@@ -460,6 +460,18 @@ fn check_runs(seeds: u64, first_seed: u64, demands_vph: &[f64], duration_s: f64)
     Ok(())
 }
 
+/// A paper case can be placed only on a layout that has its routes (the default's).
+fn check_case_fits(scenario: &str, x: &Intersection) -> Result<()> {
+    let missing = paper_case(scenario).and_then(|c| c.missing_route(x));
+    if let Some(route) = missing {
+        bail!(
+            "scenario `{scenario}` needs route {route}, which this configuration's layout \
+             (intersection.movements, intersection.lanes_per_arm) does not have"
+        );
+    }
+    Ok(())
+}
+
 /// Makes the `--out` directory and checks that files can be written in it, before any run: a
 /// long comparison must not be lost to a path it cannot write at the end.
 fn prepare_out(out: &Option<PathBuf>) -> Result<()> {
@@ -619,6 +631,7 @@ fn run_campaign(args: CampaignArgs) -> Result<()> {
     } = args;
     let cfg = load_config(&config)?;
     let x = Intersection::from_config(&cfg)?;
+    check_case_fits(&scenario, &x)?;
     let Some(sc) = intersection_manager::sim::scenario::build(&scenario, &x, None, 0) else {
         bail!("unknown scenario `{scenario}` (see `rsu scenarios`)");
     };
@@ -759,6 +772,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
         check_demand("--demand-vph", d)?;
     }
     prepare_out(&out)?;
+    check_case_fits(&scenario, &x)?;
     let sc = intersection_manager::sim::scenario::build(&scenario, &x, demand_vph, seed)
         .with_context(|| format!("unknown scenario `{scenario}` (see `rsu scenarios`)"))?;
     steady.check_adversaries(&sc)?;
@@ -937,10 +951,12 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         bail!("--vehicles: {n} is not in [1, {max}] (tick.max_vehicles)");
     }
     let case = match &scenario {
-        Some(name) => Some(
-            paper_case(name)
-                .with_context(|| format!("unknown scenario `{name}` (paper-case1-a … paper-case1-f, paper-case2, paper-case3)"))?,
-        ),
+        Some(name) => {
+            let case = paper_case(name)
+                .with_context(|| format!("unknown scenario `{name}` (paper-case1-a … paper-case1-f, paper-case2, paper-case3)"))?;
+            check_case_fits(name, &Intersection::from_config(&cfg)?)?;
+            Some(case)
+        }
         None => None,
     };
     let tty = std::io::stderr().is_terminal();

@@ -576,6 +576,12 @@ fn a_closed_output_pipe_ends_a_command_without_a_panic() {
 fn bad_run_flags_are_refused_before_any_run() {
     let blocker = temp_file("not-a-dir", "");
     let blocked = blocker.join("out");
+    // A layout without the paper cases' routes (right and left turns only).
+    let layout = temp_file(
+        "turns-only.toml",
+        "[intersection]\nmovements = [[\"right\"], [\"left\"]]\n",
+    );
+    let layout = layout.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
             vec!["compare", "--seeds", "1", "--demands-vph", "150,150"],
@@ -644,6 +650,14 @@ fn bad_run_flags_are_refused_before_any_run() {
             "--vehicles: 257",
         ),
         (
+            vec!["sim", "--scenario", "paper-case3", "--config", layout],
+            "needs route M1-inside-left",
+        ),
+        (
+            vec!["bench", "--scenario", "paper-case2", "--config", layout],
+            "needs route",
+        ),
+        (
             vec![
                 "sim",
                 "--scenario",
@@ -683,6 +697,18 @@ fn bad_run_flags_are_refused_before_any_run() {
         checked += 1;
     }
     assert_eq!(checked, cases.len());
+    // Vehicles longer than the bench's usual queue spacing are queued further apart.
+    let long = temp_file("long.toml", "[vehicle]\nlength_m = 15.0\n");
+    let (code, _, err) = rsu(&[
+        "bench",
+        "--vehicles",
+        "4",
+        "--ticks",
+        "2",
+        "--config",
+        long.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
     // A named random-traffic vehicle is accepted (it may come in a longer run).
     let (code, _, err) = rsu(&[
         "sim",

@@ -120,7 +120,17 @@ impl InitialVehicle {
 }
 
 impl PaperCase {
-    /// The snapshot at t = 0: each vehicle on its lane centre, heading along its route,
+    /// The first route of the case that layout `x` does not have (a configuration whose
+    /// `intersection.movements` or `lanes_per_arm` leave it out), if any: the case cannot be
+    /// placed on such a layout.
+    pub fn missing_route(&self, x: &Intersection) -> Option<&'static str> {
+        self.vehicles
+            .iter()
+            .map(|v| v.route)
+            .find(|r| x.route_index(r).is_none())
+    }
+
+    /// The snapshot at t = 0 (on a layout that has the case's routes: [`Self::missing_route`]): each vehicle on its lane centre, heading along its route,
     /// coasting with the wheels straight, reports fresh.
     pub fn snapshot(&self, x: &Intersection) -> Snapshot {
         Snapshot {
