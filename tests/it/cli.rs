@@ -57,6 +57,9 @@ fn bad_config_fails_naming_the_key() {
             "[limits]\nspeed_max_mps = \"fast\"\n",
             "limits.speed_max_mps",
         ),
+        // Values the typed tree cannot take: the key is named all the same.
+        ("[tick]\nperiod_ms = -1\n", "tick.period_ms"),
+        ("[game]\nmode = \"chaos\"\n", "game.mode"),
         // A syntax error: where it is, on one line.
         ("[game]\nmode = \"grand\n", "line 2, column"),
     ] {

@@ -26,8 +26,9 @@ pub enum ConfigError {
         expected: &'static str,
         found: &'static str,
     },
-    /// A value the typed tree cannot take (for example an unknown mode name).
-    #[error("invalid value: {0}")]
+    /// A value the typed tree cannot take (for example an unknown mode name), with the key
+    /// where it can be found.
+    #[error("{0}")]
     Invalid(String),
     /// A value outside its allowed range.
     #[error("key `{key}` = {value}: {expected}")]
@@ -431,10 +432,17 @@ impl Config {
         let user: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| syntax_error(text, &e))?;
-        merge(&mut base, user, "")?;
-        let config: Config = toml::Value::Table(base)
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+        merge(&mut base, user.clone(), "")?;
+        let config: Config =
+            toml::Value::Table(base)
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    let message = e.message().trim();
+                    ConfigError::Invalid(match culprit(&user) {
+                        Some(key) => format!("key '{key}': {message}"),
+                        None => format!("invalid value: {message}"),
+                    })
+                })?;
         config.validate()?;
         Ok(config)
     }
@@ -1178,6 +1186,28 @@ impl RecorderConfig {
 /// Environment variables that are the command line's, not config keys: the `--config` file,
 /// the log filter and `rsu load --token`.
 pub const ENV_RESERVED: [&str; 3] = ["RSU_CONFIG", "RSU_LOG", "RSU_LOAD_TOKEN"];
+
+/// The key of `user` whose value the typed tree cannot take: each key is merged alone over the
+/// embedded default until one fails (only after a failure, so the cost does not matter; the
+/// parser's own message does not say where).
+fn culprit(user: &toml::Table) -> Option<String> {
+    for (section, keys) in user {
+        let Some(keys) = keys.as_table() else {
+            continue;
+        };
+        for (key, value) in keys {
+            let mut base: toml::Table = DEFAULT_TOML.parse().ok()?;
+            let one = toml::Table::from_iter([(key.clone(), value.clone())]);
+            let single = toml::Table::from_iter([(section.clone(), toml::Value::Table(one))]);
+            if merge(&mut base, single, "").is_ok()
+                && toml::Value::Table(base).try_into::<Config>().is_err()
+            {
+                return Some(format!("{section}.{key}"));
+            }
+        }
+    }
+    None
+}
 
 /// A TOML syntax error on one line: where it is (line and column of `text`) and what is wrong,
 /// without the multi-line excerpt of the parser's own message.
