@@ -203,8 +203,9 @@ pub struct SimResult {
     pub trajectory_truncated: bool,
 }
 
-/// The most rows of a run's trajectory kept in memory for `--out` (about 1 GB; a day of busy
-/// traffic would be tens of GB): beyond them the trajectory stops, and the run says so.
+/// The most rows of a run's trajectory kept in memory for `--out` (a row per vehicle per
+/// tick, so a day of busy traffic would hold tens of millions; the memory per row was not
+/// measured): beyond them the trajectory stops, and the run says so.
 pub const MAX_TRAJECTORY_ROWS: usize = 5_000_000;
 
 impl SimResult {
