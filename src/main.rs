@@ -1028,6 +1028,7 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
     );
     println!("min TTC per compliant pair (s): {}", q(&s.min_ttc_s));
     println!("PET per compliant pair (s):     {}", q(&s.pet_s));
+    println!("body PET per compliant pair (s): {}", q(&s.pet_body_s));
     println!("solve ms, worst run p99: {:.3}", s.solve_ms_p99_max);
     let worst = |what: &str, w: &Option<intersection_manager::sim::campaign::WorstRun>| {
         if let Some(w) = w {
@@ -1041,6 +1042,7 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
     worst("farthest off path (m):", &s.worst.farthest_off_path);
     worst("lowest min TTC (s):", &s.worst.lowest_ttc);
     worst("lowest PET (s):", &s.worst.lowest_pet);
+    worst("lowest body PET (s):", &s.worst.lowest_pet_body);
     worst("most emergency stops:", &s.worst.most_emergency_stops);
     if !s.failures.is_empty() {
         println!("failing runs (demand, seed, lossy): {:?}", s.failures);

@@ -68,6 +68,8 @@ pub struct CampaignSummary {
     /// collisions are): its minimum TTC, and its post-encroachment time.
     pub min_ttc_s: Option<LowQuantiles>,
     pub pet_s: Option<LowQuantiles>,
+    /// And its body-based post-encroachment time (`PairSummary::pet_body_s`).
+    pub pet_body_s: Option<LowQuantiles>,
     pub solve_ms_p99_max: f64,
     /// Simulated seconds per wall second of one run, over all runs (per worker thread).
     pub sim_speed_x: f64,
@@ -87,6 +89,8 @@ pub struct WorstRuns {
     pub lowest_ttc: Option<WorstRun>,
     /// The lowest post-encroachment time of a compliant pair (s).
     pub lowest_pet: Option<WorstRun>,
+    /// The lowest body-based post-encroachment time of a compliant pair (s).
+    pub lowest_pet_body: Option<WorstRun>,
     /// The most emergency stops in one run.
     pub most_emergency_stops: Option<WorstRun>,
 }
@@ -182,6 +186,7 @@ pub fn campaign(
 fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSummary {
     let mut ttc = Vec::new();
     let mut pet = Vec::new();
+    let mut pet_body = Vec::new();
     let mut delays = Vec::new();
     let mut sum = empty_summary(spec, results.len());
     let (mut wall_s, mut present) = (0.0, 0u32);
@@ -196,6 +201,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
         offer_extremes(&mut sum.worst, *job, r, &compliant);
         ttc.extend(compliant.iter().filter_map(|p| p.min_ttc_s));
         pet.extend(compliant.iter().filter_map(|p| p.pet_s));
+        pet_body.extend(compliant.iter().filter_map(|p| p.pet_body_s));
         delays.extend(
             r.vehicles
                 .iter()
@@ -215,6 +221,7 @@ fn summarise(spec: &CampaignSpec, results: &[(Job, SimResult)]) -> CampaignSumma
     sum.delay_s = Spread::of(delays);
     sum.min_ttc_s = LowQuantiles::of(ttc);
     sum.pet_s = LowQuantiles::of(pet);
+    sum.pet_body_s = LowQuantiles::of(pet_body);
     sum
 }
 
@@ -245,6 +252,7 @@ fn empty_summary(spec: &CampaignSpec, runs: usize) -> CampaignSummary {
         delay_s: Spread::of(Vec::new()),
         min_ttc_s: None,
         pet_s: None,
+        pet_body_s: None,
         solve_ms_p99_max: 0.0,
         sim_speed_x: 0.0,
         failures: Vec::new(),
@@ -280,6 +288,8 @@ fn offer_extremes(worst: &mut WorstRuns, job: Job, r: &SimResult, compliant: &[&
     WorstRuns::offer(&mut worst.farthest_off_path, job, off, true);
     WorstRuns::offer(&mut worst.lowest_ttc, job, lowest(|p| p.min_ttc_s), false);
     WorstRuns::offer(&mut worst.lowest_pet, job, lowest(|p| p.pet_s), false);
+    let pet_body = lowest(|p| p.pet_body_s);
+    WorstRuns::offer(&mut worst.lowest_pet_body, job, pet_body, false);
     let stops = (r.emergency_stops > 0).then_some(f64::from(r.emergency_stops));
     WorstRuns::offer(&mut worst.most_emergency_stops, job, stops, true);
 }

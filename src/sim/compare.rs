@@ -96,6 +96,8 @@ pub struct CompareRow {
     pub conflicts_per_1000_vehicles: f64,
     pub min_ttc_s: Option<f64>,
     pub min_pet_s: Option<f64>,
+    /// The least body-based post-encroachment time (`PairSummary::pet_body_s`).
+    pub min_pet_body_s: Option<f64>,
     pub emergency_stops_per_vehicle: f64,
     pub comfort_exceedances_per_vehicle: f64,
     /// Compliant vehicles that braked harder than b_safe, whoever commanded it
@@ -175,6 +177,7 @@ pub struct SeedRun {
     pub longest_wait_s: f64,
     pub min_ttc_s: Option<f64>,
     pub min_pet_s: Option<f64>,
+    pub min_pet_body_s: Option<f64>,
 }
 
 /// The comparison: one row per (mode, demand), modes in the order asked, each mode paired with
@@ -215,6 +218,7 @@ struct Digest {
     vehicles: usize,
     min_ttc_s: Option<f64>,
     min_pet_s: Option<f64>,
+    min_pet_body_s: Option<f64>,
     emergencies: u32,
     comfort: u32,
     hard_brakes: u32,
@@ -257,6 +261,7 @@ impl Digest {
             vehicles: r.vehicles.len(),
             min_ttc_s: r.min_ttc_s(),
             min_pet_s: r.min_pet_s(),
+            min_pet_body_s: r.min_pet_body_s(),
             emergencies: r.emergency_stops,
             comfort: r.comfort_exceedances,
             hard_brakes: r.hard_brakes,
@@ -391,6 +396,7 @@ fn seed_run((mode, demand_vph, seed): (GameMode, f64, u64), g: &Digest) -> SeedR
         longest_wait_s: g.longest_wait_s,
         min_ttc_s: g.min_ttc_s,
         min_pet_s: g.min_pet_s,
+        min_pet_body_s: g.min_pet_body_s,
     }
 }
 
@@ -515,6 +521,7 @@ fn row(spec: &CompareSpec, mode: GameMode, demand_vph: f64, runs: &[&Digest]) ->
         },
         min_ttc_s: min(|g| g.min_ttc_s),
         min_pet_s: min(|g| g.min_pet_s),
+        min_pet_body_s: min(|g| g.min_pet_body_s),
         emergency_stops_per_vehicle: f64::from(sum(|g| g.emergencies)) / vehicles,
         comfort_exceedances_per_vehicle: f64::from(sum(|g| g.comfort)) / vehicles,
         hard_brakes_per_vehicle: f64::from(sum(|g| g.hard_brakes)) / vehicles,

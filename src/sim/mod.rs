@@ -221,6 +221,14 @@ impl SimResult {
     pub fn min_pet_s(&self) -> Option<f64> {
         self.pairs.iter().filter_map(|p| p.pet_s).reduce(f64::min)
     }
+
+    /// Smallest body-based post-encroachment time over all pairs.
+    pub fn min_pet_body_s(&self) -> Option<f64> {
+        self.pairs
+            .iter()
+            .filter_map(|p| p.pet_body_s)
+            .reduce(f64::min)
+    }
 }
 
 /// A vehicle in the world.
@@ -711,6 +719,13 @@ impl<'a> World<'a> {
                 blocked.contains(l.sim.id.as_str()),
             );
             self.tracks[l.track].off_path(projections[k].lateral_m);
+            let footprint = (
+                l.sim.position(),
+                l.sim.state.heading_rad,
+                self.params.length_m,
+                self.params.width_m,
+            );
+            self.tracks[l.track].occupy(t_next, s_now[k], footprint);
             if self.options.record && self.trajectory.len() < self.options.max_trajectory_rows {
                 self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
             }
@@ -924,14 +939,9 @@ fn sample_pairs(
                 route: l.sim.route,
                 s_m: s,
                 speed_mps: l.sim.state.speed_mps,
+                body: params.body(),
             };
-            let ttc = path_ttc_s(
-                x,
-                mover(la, s_now[i]),
-                mover(lb, s_now[j]),
-                params.length_m,
-                params.width_m,
-            );
+            let ttc = path_ttc_s(x, mover(la, s_now[i]), mover(lb, s_now[j]));
             entry.sample(
                 (s_now[i], la.sim.state.speed_mps, la.sim.position()),
                 (s_now[j], lb.sim.state.speed_mps, lb.sim.position()),
@@ -1137,6 +1147,7 @@ fn pair_summary(p: &PairTrack, tracks: &[VehicleTrack]) -> PairSummary {
         start_ttc_s: p.start_ttc_s,
         min_dttc_s: p.min_dttc_s,
         pet_s: p.pet_s(&tracks[p.a], &tracks[p.b]),
+        pet_body_s: p.pet_body_s(&tracks[p.a], &tracks[p.b]),
     }
 }
 

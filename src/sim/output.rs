@@ -84,7 +84,7 @@ fn pair_rows(o: &mut String, r: &SimResult, many: bool) {
     if !pairs.is_empty() {
         let _ = writeln!(
             o,
-            "\n{:<8} {:<8} {:<10} {:>10} {:>9} {:>11} {:>10} {:>7}{}",
+            "\n{:<8} {:<8} {:<10} {:>10} {:>9} {:>11} {:>10} {:>7} {:>10}{}",
             "pair",
             "",
             "kind",
@@ -93,13 +93,14 @@ fn pair_rows(o: &mut String, r: &SimResult, many: bool) {
             "start TTC s",
             "min dTTC s",
             "PET s",
+            "body PET s",
             if many { "   (10 lowest TTC)" } else { "" }
         );
         for p in pairs.iter().take(shown) {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
             let _ = writeln!(
                 o,
-                "{:<8} {:<8} {:<10} {:>10.2} {:>9} {:>11} {:>10} {:>7}",
+                "{:<8} {:<8} {:<10} {:>10.2} {:>9} {:>11} {:>10} {:>7} {:>10}",
                 p.a,
                 p.b,
                 p.kind,
@@ -107,7 +108,8 @@ fn pair_rows(o: &mut String, r: &SimResult, many: bool) {
                 f(p.min_ttc_s),
                 f(p.start_ttc_s),
                 f(p.min_dttc_s),
-                f(p.pet_s)
+                f(p.pet_s),
+                f(p.pet_body_s)
             );
         }
     }
@@ -475,7 +477,7 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
         "mode",
         "demand",
         "seeds",
@@ -489,6 +491,7 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
         "LOS",
         "confl/1000",
         "min PET",
+        "body PET",
         "e-stop/v",
         "hard/v",
         "coll",
@@ -500,13 +503,13 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
     );
     let _ = writeln!(
         o,
-        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
-        "", "veh/h", "", "veh/h", "s", "s", "s", "s", "s", "s", "", "", "s", "", "", "", "", "veh", "s", "ms", "x"
+        "{:<15} {:>7} {:>5} {:>14} {:>14} {:>8} {:>8} {:>8} {:>8} {:>14} {:>4} {:>10} {:>7} {:>8} {:>8} {:>8} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7}",
+        "", "veh/h", "", "veh/h", "s", "s", "s", "s", "s", "s", "", "", "s", "s", "", "", "", "", "veh", "s", "ms", "x"
     );
     for r in &s.results {
         let _ = writeln!(
             o,
-            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8.1} {:>8} {:>8} {:>14} {:>4} {:>10.1} {:>7} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.2} {:>7.1}",
+            "{:<15} {:>7.0} {:>5} {:>14} {:>14} {:>8.1} {:>8.1} {:>8} {:>8} {:>14} {:>4} {:>10.1} {:>7} {:>8} {:>8.3} {:>8.3} {:>5} {:>5} {:>8.1} {:>8.1} {:>8.2} {:>7.1}",
             r.mode.as_str(),
             r.demand_vph,
             r.seeds,
@@ -520,6 +523,7 @@ fn compare_rows(s: &super::compare::CompareSummary) -> String {
             r.los.unwrap_or("-"),
             r.conflicts_per_1000_vehicles,
             r.min_pet_s.map_or("-".to_string(), |v| format!("{v:.2}")),
+            r.min_pet_body_s.map_or("-".to_string(), |v| format!("{v:.2}")),
             r.emergency_stops_per_vehicle,
             r.hard_brakes_per_vehicle,
             r.collisions,

@@ -1247,3 +1247,62 @@ fn a_vehicle_that_ignores_its_decisions_is_capped_and_counted() {
     }
     assert_eq!(checked, 2);
 }
+
+/// The supervisor's TTC rule (`safety.ttc_min_s`, docs/MODEL.md §8.3) acts in paper Case 3
+/// (V3 behind V1 and V5 behind V3, at their crossings while they turn in the zone), and every
+/// vehicle it caps is, one tick later, at least `ttc_min_s` from touching the vehicle it was
+/// capped for (the path-based TTC of §9 on the driven snapshot). With the rule off it never
+/// caps.
+#[test]
+fn the_ttc_rule_caps_and_the_capped_pair_keeps_the_bound_a_tick_later() {
+    use intersection_manager::engine::geometry::path::Vec2;
+    use intersection_manager::engine::geometry::ttc::{path_ttc_s, Mover};
+    let ttc_caps = |e: Engine| -> Vec<(String, String, Option<f64>)> {
+        let x = e.intersection().clone();
+        let body = VehicleParams::from_config(&e.config().vehicle).body();
+        let traj = trajectory_of(e, "paper-case3", 120);
+        let mut caps = Vec::new();
+        for w in traj.windows(2) {
+            let ((_, _, out), (_, next, _)) = (&w[0], &w[1]);
+            let mover = |id: &str| {
+                let v = next.vehicles.iter().find(|v| v.id == id).unwrap();
+                let route = x.route_index(&v.route).unwrap();
+                let at = Vec2 { x: v.x_m, y: v.y_m };
+                Mover {
+                    route,
+                    s_m: x.routes[route].path.project(at).s_m,
+                    speed_mps: v.speed_mps,
+                    body,
+                }
+            };
+            for d in &out.decisions {
+                for other in d.overrides.iter().filter(|r| r.rule() == "ttc") {
+                    let other = other.other().expect("a TTC cap names its leader");
+                    let ttc = path_ttc_s(&x, mover(other), mover(&d.vehicle_id));
+                    caps.push((d.vehicle_id.clone(), other.to_string(), ttc));
+                }
+            }
+        }
+        caps
+    };
+    let mut checked = 0;
+    for mode in SUPERVISED_MODES {
+        let e = engine(mode);
+        let bound = e.config().safety.ttc_min_s;
+        let caps = ttc_caps(e);
+        assert!(!caps.is_empty(), "{mode}: the rule never acted in Case 3");
+        for (me, other, ttc) in &caps {
+            assert!(
+                ttc.is_none_or(|t| t >= bound),
+                "{mode}: {me} capped for {other}, TTC a tick later {ttc:?}"
+            );
+            checked += 1;
+        }
+        let mut off = Config::default();
+        off.game.mode = mode;
+        off.safety.ttc_min_s = 0.0;
+        let none = ttc_caps(Engine::new(off).unwrap());
+        assert_eq!(none, Vec::new(), "{mode}: caps with the rule off");
+    }
+    assert!(checked >= 8, "only {checked} caps checked");
+}

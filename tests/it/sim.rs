@@ -141,9 +141,11 @@ fn case1_orders_as_the_paper_with_the_supervisor() {
 }
 
 /// The supervisor's TTC rule (`safety.ttc_min_s`, docs/MODEL.md §8): in paper Case 3, V3 keeps
-/// the time gap behind V1 at their crossing while both turn inside the zone. Without the rule
-/// their path-based TTC falls from 1.60 s at the start to 1.38–1.40 s, in every mode; with it
-/// no pair of the case ends below min(1.5 s, its start).
+/// the time gap behind V1 at their crossing while both turn inside the zone, and no pair of the
+/// case ends below min(1.5 s, its start), in every mode. (With the footprints drawn along the
+/// tangent, before session 28, V1–V3 fell from 1.60 s to 1.48 s without the rule; on bodies
+/// turned by their side slip it keeps 1.54 s without it too, so whether the rule acts is
+/// checked on the engine, `the_ttc_rule_caps_and_the_capped_pair_keeps_the_bound_a_tick_later`.)
 #[test]
 fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
     let below = |r: &SimResult| -> Vec<String> {
@@ -156,8 +158,6 @@ fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
             })
             .collect()
     };
-    let mut off = Config::default();
-    off.safety.ttc_min_s = 0.0;
     let mut checked = 0;
     for mode in [
         GameMode::Fuzzy,
@@ -169,11 +169,6 @@ fn the_ttc_rule_keeps_case_3s_pairs_above_the_bound() {
         assert_safe(&on, "paper-case3 with the TTC rule");
         assert_eq!(below(&on), Vec::<String>::new(), "{mode} with the rule");
         checked += on.pairs.iter().filter(|p| p.min_ttc_s.is_some()).count();
-        let without = sim_with(&off, "paper-case3", mode);
-        assert!(
-            !below(&without).is_empty(),
-            "{mode}: the case no longer tests the rule"
-        );
     }
     assert!(checked >= 20, "only {checked} pairs with a TTC checked");
 }

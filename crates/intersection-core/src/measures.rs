@@ -9,6 +9,7 @@
 //! long queue at oversaturation), and every rate says what it is per.
 
 use crate::config::GameMode;
+use crate::engine::geometry::footprint::rects_overlap;
 pub use crate::engine::geometry::ttc::{path_ttc_s, Mover, TTC_HORIZON_S, TTC_STEP_S};
 use crate::engine::geometry::{ConflictKind, Vec2};
 use crate::engine::Intersection;
@@ -99,8 +100,13 @@ pub struct PairSummary {
     /// Crossing and merging pairs: the least |t_a − t_b| of the two arrival times at the
     /// shared point while both are before it (an arrival-time gap, not a TTC).
     pub min_dttc_s: Option<f64>,
-    /// Post-encroachment time at the shared point, if both passed it.
+    /// Post-encroachment time at the shared point, if both passed it: the time between the
+    /// two *centres* passing it.
     pub pet_s: Option<f64>,
+    /// SSAM's post-encroachment time, on the bodies: the least time between one vehicle's
+    /// footprint covering some ground and the other's covering any of it, over the pair's
+    /// conflict areas (None if the two footprints never covered common ground there).
+    pub pet_body_s: Option<f64>,
 }
 
 /// A collision: two footprints overlapped.
@@ -143,10 +149,30 @@ pub struct VehicleTrack {
     /// waiting vehicles): not a long stop, the vehicle is held behind an obstacle.
     blocked_since_s: Option<f64>,
     pub longest_blocked_stop_s: f64,
-    /// The conflict points on its route (index, arc length) and when it passed each. Kept
-    /// per vehicle, not per pair, so a post-encroachment time is still measured when the
-    /// first vehicle of a pair has left the zone before the second reaches the point.
-    points: Vec<(usize, f64, Option<f64>)>,
+    /// The conflict points on its route, when it passed each and where its body was while
+    /// in each one's area. Kept per vehicle, not per pair, so a post-encroachment time is
+    /// still measured when the first vehicle of a pair has left the zone before the second
+    /// reaches the point.
+    points: Vec<Watched>,
+}
+
+/// A footprint as `rects_overlap` takes it: centre, yaw, length, width.
+pub type Footprint = (Vec2, f64, f64, f64);
+
+/// One conflict point on a vehicle's route, as its track watches it.
+#[derive(Debug, Clone)]
+struct Watched {
+    /// Index in `Intersection::conflict_points`.
+    point: usize,
+    /// Its arc length on the vehicle's route.
+    s_m: f64,
+    /// Its conflict area on the route: where a body on the route can overlap one on the other.
+    area_m: (f64, f64),
+    /// When the vehicle's centre reached `s_m`.
+    passed_s: Option<f64>,
+    /// The vehicle's footprints, with their times, at the samples at which its centre was in
+    /// `area_m`.
+    inside: Vec<(f64, Footprint)>,
 }
 
 impl VehicleTrack {
@@ -193,7 +219,13 @@ impl VehicleTrack {
     pub fn watching(mut self, x: &Intersection) -> Self {
         self.points = x.conflicts_of_route[self.route]
             .iter()
-            .map(|&k| (k, x.conflict_points[k].s_on(self.route), None))
+            .map(|&k| Watched {
+                point: k,
+                s_m: x.conflict_points[k].s_on(self.route),
+                area_m: x.conflict_points[k].area_on(self.route),
+                passed_s: None,
+                inside: Vec::new(),
+            })
             .collect();
         self
     }
@@ -201,16 +233,30 @@ impl VehicleTrack {
     /// When the vehicle passed conflict point `point` (its centre reached the point's arc
     /// length), if it has.
     pub fn passed_s(&self, point: usize) -> Option<f64> {
-        self.points.iter().find(|p| p.0 == point).and_then(|p| p.2)
+        self.watched(point).and_then(|w| w.passed_s)
+    }
+
+    fn watched(&self, point: usize) -> Option<&Watched> {
+        self.points.iter().find(|w| w.point == point)
+    }
+
+    /// Where its body is at time `t`, its centre at arc length `s`: kept for each conflict
+    /// area the centre is in, for the body-based post-encroachment time.
+    pub fn occupy(&mut self, t: f64, s: f64, footprint: Footprint) {
+        for w in &mut self.points {
+            if (w.area_m.0..=w.area_m.1).contains(&s) {
+                w.inside.push((t, footprint));
+            }
+        }
     }
 
     /// A sample at a tick: speed, the acceleration being applied, and whether the vehicle is
     /// waiting on an adversary.
     pub fn sample(&mut self, t: f64, s: f64, v: f64, a: f64, period_s: f64, blocked: bool) {
         self.n += 1;
-        for p in self.points.iter_mut().filter(|p| p.2.is_none()) {
-            if self.s_last_m < p.1 && s >= p.1 {
-                p.2 = Some(t);
+        for w in self.points.iter_mut().filter(|w| w.passed_s.is_none()) {
+            if self.s_last_m < w.s_m && s >= w.s_m {
+                w.passed_s = Some(t);
             }
         }
         self.s_last_m = s;
@@ -435,6 +481,59 @@ impl PairTrack {
             })
             .reduce(f64::min)
     }
+
+    /// SSAM's post-encroachment time on the bodies: over the pair's conflict points, the
+    /// least |t_a − t_b| of two samples at which `a`'s and `b`'s footprints, each recorded
+    /// while its centre was in the point's conflict area, overlap. A following pair has none
+    /// (its headway is not an encroachment).
+    pub fn pet_body_s(&self, a: &VehicleTrack, b: &VehicleTrack) -> Option<f64> {
+        self.relations
+            .iter()
+            .filter_map(|r| match *r {
+                Relation::Point { point, .. } => {
+                    body_pet_s(&a.watched(point)?.inside, &b.watched(point)?.inside)
+                }
+                Relation::Lane { .. } => None,
+            })
+            .reduce(f64::min)
+    }
+}
+
+/// The least |t_a − t_b| over samples whose footprints overlap (None if none do). Samples
+/// are in time order; for each of `b`'s, `a`'s are searched outwards in time from it, on
+/// either side, to the first overlap or to the best gap so far.
+fn body_pet_s(a: &[(f64, Footprint)], b: &[(f64, Footprint)]) -> Option<f64> {
+    let mut best: Option<f64> = None;
+    for &(tb, fb) in b {
+        let (before, after) = a.split_at(a.partition_point(|&(ta, _)| ta < tb));
+        let sides = [
+            nearest_overlap(before.iter().rev(), (tb, fb), best),
+            nearest_overlap(after.iter(), (tb, fb), best),
+        ];
+        for gap in sides.into_iter().flatten() {
+            best = Some(best.map_or(gap, |m| m.min(gap)));
+        }
+    }
+    best
+}
+
+/// Along `side` (samples ever farther in time from `tb`), the time gap to the first footprint
+/// that overlaps `fb`; None if there is none nearer than `best`.
+fn nearest_overlap<'a>(
+    side: impl Iterator<Item = &'a (f64, Footprint)>,
+    (tb, fb): (f64, Footprint),
+    best: Option<f64>,
+) -> Option<f64> {
+    for &(ta, fa) in side {
+        let gap = (ta - tb).abs();
+        if best.is_some_and(|m| gap >= m) {
+            return None;
+        }
+        if rects_overlap(fa, fb) {
+            return Some(gap);
+        }
+    }
+    None
 }
 
 /// One vehicle in the decision zone at a tick, as the gridlock detector sees it.
@@ -529,12 +628,17 @@ pub fn longest_queue_veh(
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::engine::geometry::footprint::rects_overlap;
-    use crate::engine::geometry::ttc::pose_at;
+    use crate::engine::geometry::footprint::Body;
     use std::f64::consts::FRAC_PI_2;
 
     const L: f64 = 4.5;
     const W: f64 = 1.8;
+    /// The default vehicle's body (`[vehicle]`).
+    const BODY: Body = Body {
+        length_m: L,
+        width_m: W,
+        rear_axle_m: 1.35,
+    };
 
     #[test]
     fn a_track_keeps_its_hardest_braking() {
@@ -579,7 +683,7 @@ mod tests {
         let h0 = p.heading_at(from.max(0.0));
         (0..=20).all(|k| {
             let s = from + (to - from) * f64::from(k) / 20.0;
-            (pose_at(p, s).1 - h0).abs() < 1e-9
+            (BODY.pose_on(p, s).1 - h0).abs() < 1e-9
         })
     }
 
@@ -607,6 +711,70 @@ mod tests {
                     && straight(x, b, sb - 25.0, sb + 10.0)
             })
             .expect("the default layout has straight crossings at right angles")
+    }
+
+    /// On straight paths crossing at right angles, 4.5 × 1.8 footprints overlap exactly when
+    /// both centres are within 2.25 + 0.9 = 3.15 m of the crossing. A passes at 8 m/s at t = 2 s
+    /// (its body leaves the shared ground at 2 + 3.15/8 s), B at 8 m/s at t = 5 s (its body
+    /// reaches it at 5 − 3.15/8 s): the centre PET is 3 s, the body PET 3 − 6.3/8 = 2.2125 s.
+    #[test]
+    fn the_body_pet_is_the_centre_pet_less_the_time_to_cover_the_bodies() {
+        let x = intersection();
+        let (ra, sa, rb, sb) = right_angle_crossing(&x);
+        let track = |id: &str, route, s| {
+            VehicleTrack::new(id.into(), 0.0, route, true, 0.0, 0.0, s).watching(&x)
+        };
+        let (mut a, mut b) = (track("A", ra, sa - 16.0), track("B", rb, sb - 40.0));
+        let pair = PairTrack::new(0, 1, relations(&x, ra, rb));
+        let step_s = 0.01;
+        let mut samples = 0;
+        for k in 1..=800 {
+            let t = f64::from(k) * step_s;
+            for (track, route, s) in [
+                (&mut a, ra, sa + 8.0 * (t - 2.0)),
+                (&mut b, rb, sb + 8.0 * (t - 5.0)),
+            ] {
+                track.sample(t, s, 8.0, 0.0, step_s, false);
+                track.occupy(t, s, BODY.rect_on(&x.routes[route].path, s, 0.0));
+            }
+            samples += 1;
+        }
+        assert_eq!(samples, 800);
+        let centre = pair.pet_s(&a, &b).expect("both passed");
+        assert!((centre - 3.0).abs() <= step_s + 1e-9, "centre PET {centre}");
+        let body = pair
+            .pet_body_s(&a, &b)
+            .expect("the bodies covered common ground");
+        assert!(
+            (body - 2.2125).abs() <= 2.0 * step_s + 1e-9,
+            "body PET {body}"
+        );
+        assert_eq!(pair.pet_body_s(&b, &a), Some(body), "symmetric in the pair");
+    }
+
+    /// The body PET's search: the least gap over overlapping footprints, on either side in
+    /// time, 0 for footprints that overlap at the same time, none for ones that never do.
+    #[test]
+    fn the_body_pet_search_finds_the_least_gap_of_overlapping_footprints() {
+        let at = |x: f64| (Vec2::new(x, 0.0), 0.0, 4.5, 1.8);
+        let a = [
+            (1.0, at(0.0)),
+            (2.0, at(3.0)),
+            (3.0, at(20.0)),
+            (9.0, at(0.0)),
+        ];
+        let mut checked = 0;
+        for (b, want) in [
+            (vec![(4.0, at(1.0))], Some(2.0)),
+            (vec![(4.0, at(1.0)), (8.5, at(1.0))], Some(0.5)),
+            (vec![(3.0, at(19.0))], Some(0.0)),
+            (vec![(0.0, at(40.0)), (5.0, at(-30.0))], None),
+            (Vec::new(), None),
+        ] {
+            assert_eq!(body_pet_s(&a, &b), want, "{b:?}");
+            checked += 1;
+        }
+        assert_eq!(checked, 5);
     }
 
     #[test]
@@ -649,20 +817,11 @@ mod tests {
         // 2.315 s, B from (15 − 3.15)/8 = 1.48125 s to 2.26875 s. First overlap: 1.685 s.
         let x = intersection();
         let (ra, sa, rb, sb) = right_angle_crossing(&x);
-        let a = Mover {
-            route: ra,
-            s_m: sa - 20.0,
-            speed_mps: 10.0,
-        };
-        let b = Mover {
-            route: rb,
-            s_m: sb - 15.0,
-            speed_mps: 8.0,
-        };
-        let ttc = path_ttc_s(&x, a, b, L, W).expect("they meet");
+        let (a, b) = (mover(ra, sa - 20.0, 10.0), mover(rb, sb - 15.0, 8.0));
+        let ttc = path_ttc_s(&x, a, b).expect("they meet");
         assert!((ttc - 1.685).abs() < 1e-3, "TTC {ttc}");
         // Symmetric in the pair.
-        let rev = path_ttc_s(&x, b, a, L, W).unwrap();
+        let rev = path_ttc_s(&x, b, a).unwrap();
         assert!((rev - ttc).abs() < 1e-6);
         // B slower (6 m/s): in [1.975, 3.025] s, so the first overlap is B's arrival.
         let slow = path_ttc_s(
@@ -672,8 +831,6 @@ mod tests {
                 speed_mps: 6.0,
                 ..b
             },
-            L,
-            W,
         )
         .unwrap();
         assert!((slow - 1.975).abs() < 1e-3, "TTC {slow}");
@@ -684,6 +841,7 @@ mod tests {
             route,
             s_m,
             speed_mps,
+            body: BODY,
         }
     }
 
@@ -701,9 +859,9 @@ mod tests {
             for db in [3.0, 9.0, 15.0, 24.0] {
                 for (va, vb) in [(8.0, 8.0), (10.0, 5.0), (4.0, 9.0), (6.0, 0.5)] {
                     let (a, b) = (mover(ra, sa - da, va), mover(rb, sb - db, vb));
-                    let ttc = path_ttc_s(&x, a, b, L, W);
+                    let ttc = path_ttc_s(&x, a, b);
                     for h in [0.5, 1.5, 3.0] {
-                        let touches = touch_within(&x, a, b, L, W, h);
+                        let touches = touch_within(&x, a, b, h);
                         if touches {
                             assert!(
                                 ttc.is_some_and(|t| t <= h + 1e-9),
@@ -723,6 +881,43 @@ mod tests {
         assert!(both[0] > 10 && both[1] > 10, "{both:?}: both answers occur");
     }
 
+    /// Opposite left turns do not cross; bodies that track them touch only because each is
+    /// turned outside the tangent by its side slip (docs/MODEL.md §2, "Bodies on a path"). The
+    /// TTC draws bodies so: two such vehicles timed to reach their closest approach together
+    /// have one, and the same bodies drawn along the tangent (no slip: l_r = 0) would not. The
+    /// bodies touch over about 0.3 m of travel only, so the pair is slow enough for the search's
+    /// 0.1 s samples to land there (faster ones can step over the touch, docs/MODEL.md §9).
+    #[test]
+    fn opposite_left_turns_have_a_ttc_because_bodies_slip() {
+        let x = intersection();
+        let route = |id: &str| x.routes.iter().position(|r| r.id == id).unwrap();
+        let (ra, rb) = (route("M1-inside-left"), route("M3-inside-left"));
+        let (_, cp) = x
+            .conflicts_between(ra, rb)
+            .next()
+            .expect("a closest approach");
+        let tangent = Body {
+            rear_axle_m: 0.0,
+            ..BODY
+        };
+        let mut checked = 0;
+        for (lead_m, speed_mps) in [(8.0, 1.0), (10.0, 1.5), (4.0, 1.0)] {
+            let (a, b) = (
+                mover(ra, cp.s_on(ra) - lead_m, speed_mps),
+                mover(rb, cp.s_on(rb) - lead_m, speed_mps),
+            );
+            let ttc = path_ttc_s(&x, a, b).expect("bodies that slip touch");
+            assert!(
+                ttc < lead_m / speed_mps,
+                "{ttc} before the closest approach"
+            );
+            let (a, b) = (Mover { body: tangent, ..a }, Mover { body: tangent, ..b });
+            assert_eq!(path_ttc_s(&x, a, b), None, "tangent-drawn bodies miss");
+            checked += 1;
+        }
+        assert_eq!(checked, 3);
+    }
+
     #[test]
     fn vehicles_that_never_meet_have_no_ttc() {
         // A 5 m before the crossing at 10 m/s is past it by (5 + 3.15)/10 = 0.815 s; B 30 m
@@ -733,16 +928,12 @@ mod tests {
         let mut checked = 0;
         for (da, va, db, vb) in [(5.0, 10.0, 30.0, 10.0), (5.0, 10.0, 24.0, 0.0)] {
             let (a, b) = (mover(ra, sa - da, va), mover(rb, sb - db, vb));
-            assert_eq!(path_ttc_s(&x, a, b, L, W), None, "{da} {va} {db} {vb}");
+            assert_eq!(path_ttc_s(&x, a, b), None, "{da} {va} {db} {vb}");
             checked += 1;
         }
         // Two standing vehicles far apart: never.
-        let still = |route, s_m| Mover {
-            route,
-            s_m,
-            speed_mps: 0.0,
-        };
-        assert_eq!(path_ttc_s(&x, still(ra, 0.0), still(rb, 0.0), L, W), None);
+        let still = |route, s_m| mover(route, s_m, 0.0);
+        assert_eq!(path_ttc_s(&x, still(ra, 0.0), still(rb, 0.0)), None);
         checked += 1;
         assert_eq!(checked, 3);
     }
@@ -755,11 +946,7 @@ mod tests {
         let route = (0..x.routes.len())
             .find(|&r| straight(&x, r, 0.0, 50.0))
             .expect("a route straight for 50 m");
-        let m = |s_m, speed_mps| Mover {
-            route,
-            s_m,
-            speed_mps,
-        };
+        let m = |s_m, speed_mps| mover(route, s_m, speed_mps);
         let cases = [
             (m(10.0, 10.0), m(30.0, 5.0), Some(3.1)),
             // 4 m/s faster than a leader 12.5 m ahead (8 m gap): 2 s.
@@ -769,14 +956,14 @@ mod tests {
             (m(10.0, 4.0), m(30.0, 5.0), None),
         ];
         for (f, l, want) in cases {
-            let got = path_ttc_s(&x, f, l, L, W);
+            let got = path_ttc_s(&x, f, l);
             match (got, want) {
                 (Some(g), Some(w)) => assert!((g - w).abs() < 1e-3, "{g} against {w}"),
                 (g, w) => assert_eq!(g, w),
             }
         }
         // Footprints that already overlap: a collision, TTC 0.
-        assert_eq!(path_ttc_s(&x, m(10.0, 1.0), m(13.0, 1.0), L, W), Some(0.0));
+        assert_eq!(path_ttc_s(&x, m(10.0, 1.0), m(13.0, 1.0)), Some(0.0));
         assert_eq!(cases.len(), 4);
     }
 

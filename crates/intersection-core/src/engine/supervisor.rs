@@ -39,6 +39,7 @@
 //! It does not read the risk gate: the gate only switches cost terms of the game.
 
 use super::cost::Agent;
+use super::geometry::footprint::Body;
 use super::geometry::ttc::{touch_within, Mover};
 use super::geometry::{Intersection, VehicleClass};
 pub use super::kinematics::{distance_during, stop_distance, time_to_travel};
@@ -747,12 +748,18 @@ impl Rules<'_> {
         bound: f64,
     ) -> Option<(f64, OverrideReason)> {
         let (ai, aj) = (self.agent(i), self.agent(j));
-        let length_m = ai.params.length_m.max(aj.params.length_m);
-        let width_m = ai.params.width_m.max(aj.params.width_m);
+        // Both footprints are the larger of the two vehicles' (each turned on an arc by its own
+        // side slip): the rule errs on the side of a longer body.
+        let larger = |a: &Agent| Body {
+            length_m: ai.params.length_m.max(aj.params.length_m),
+            width_m: ai.params.width_m.max(aj.params.width_m),
+            ..a.params.body()
+        };
         let ahead = |a: &Agent, accel: f64, dt: f64| Mover {
             route: a.route,
             s_m: a.s_m + distance_during(a.state.speed_mps, accel, dt),
             speed_mps: (a.state.speed_mps + accel * dt).max(0.0),
+            body: larger(a),
         };
         // A decision is applied from the next tick on, and for as long as the response time
         // if the next ones are lost: the TTC must hold at both ends.
@@ -762,7 +769,7 @@ impl Rules<'_> {
         let ok = |a: f64| {
             ends.iter().all(|&dt| {
                 let (lead, me) = (ahead(ai, a_i, dt), ahead(aj, a, dt));
-                !touch_within(self.x, lead, me, length_m, width_m, horizon_s)
+                !touch_within(self.x, lead, me, horizon_s)
             })
         };
         let hi = self.accel_max();

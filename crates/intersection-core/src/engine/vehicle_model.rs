@@ -7,6 +7,7 @@
 //! of gravity moves on a circle of curvature sin β / l_r, and the heading turns by
 //! tan β / l_r per metre of longitudinal travel. Speed is clipped to [0, v_max].
 
+use super::geometry::footprint::Body;
 use super::geometry::path::path_slip_rad;
 use super::geometry::Vec2;
 use crate::config::VehicleConfig;
@@ -41,6 +42,15 @@ impl VehicleParams {
             length_m: length_m.unwrap_or(self.length_m),
             width_m: width_m.unwrap_or(self.width_m),
             ..self
+        }
+    }
+
+    /// Its body as the geometry draws it (footprint and centre of gravity).
+    pub fn body(&self) -> Body {
+        Body {
+            length_m: self.length_m,
+            width_m: self.width_m,
+            rear_axle_m: self.rear_axle_m,
         }
     }
 

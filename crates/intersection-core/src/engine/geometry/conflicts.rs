@@ -10,7 +10,7 @@
 //! Footprints are drawn as the body of a vehicle whose centre of gravity follows the path
 //! exactly (`Path::body_pose`): on an arc its yaw is the tangent less the side-slip angle.
 
-use super::footprint::rects_overlap;
+use super::footprint::{rects_overlap, Body};
 use super::layout::Route;
 use super::path::{wrap_angle, Path, Segment, Vec2};
 use crate::config::Config;
@@ -392,22 +392,6 @@ fn cross(
     }
 }
 
-/// A nominal vehicle body: its footprint, and where its centre of gravity sits (for its yaw on
-/// an arc, `Path::body_pose`).
-struct Body {
-    length_m: f64,
-    width_m: f64,
-    rear_axle_m: f64,
-}
-
-impl Body {
-    /// Its footprint at arc length `s` of `path`, `widen_m` wider on each side.
-    fn rect(&self, path: &Path, s: f64, widen_m: f64) -> (Vec2, f64, f64, f64) {
-        let (centre, yaw) = path.body_pose(s, self.rear_axle_m);
-        (centre, yaw, self.length_m, self.width_m + 2.0 * widen_m)
-    }
-}
-
 /// Arc-length sampling step of the footprint searches (m).
 const FOOTPRINT_STEP_M: f64 = 0.25;
 
@@ -428,12 +412,12 @@ fn overlapping_samples(
     let reach = body.length_m + body.width_m + 2.0 * widen_m;
     let mut out = Vec::new();
     for sa in samples(range_a) {
-        let ra = body.rect(a, sa, widen_m);
+        let ra = body.rect_on(a, sa, widen_m);
         for sb in samples(range_b) {
             if ra.0.dist(b.point_at(sb)) > reach {
                 continue;
             }
-            if rects_overlap(ra, body.rect(b, sb, widen_m)) {
+            if rects_overlap(ra, body.rect_on(b, sb, widen_m)) {
                 out.push((sa, sb));
             }
         }
