@@ -9,7 +9,7 @@
 //! long queue at oversaturation), and every rate says what it is per.
 
 use crate::config::GameMode;
-use crate::engine::geometry::footprint::rects_overlap;
+use crate::engine::geometry::footprint::{rects_overlap, Footprint};
 pub use crate::engine::geometry::ttc::{path_ttc_s, Mover, TTC_HORIZON_S, TTC_STEP_S};
 use crate::engine::geometry::{ConflictKind, Vec2};
 use crate::engine::Intersection;
@@ -155,9 +155,6 @@ pub struct VehicleTrack {
     /// reaches the point.
     points: Vec<Watched>,
 }
-
-/// A footprint as `rects_overlap` takes it: centre, yaw, length, width.
-pub type Footprint = (Vec2, f64, f64, f64);
 
 /// One conflict point on a vehicle's route, as its track watches it.
 #[derive(Debug, Clone)]

@@ -5,6 +5,9 @@
 
 use super::path::{Path, Vec2};
 
+/// An oriented rectangle: centre, yaw (rad), length and width (m).
+pub type Footprint = (Vec2, f64, f64, f64);
+
 /// A vehicle's body as the geometry sees it: its footprint, and where its centre of gravity
 /// sits between the axles, which sets its yaw on an arc (`Path::body_pose`). The conflict
 /// areas and the path-based time to collision draw bodies with it.
@@ -31,17 +34,14 @@ impl Body {
 
     /// Its footprint at arc length `s` of `path` ([`Body::pose_on`]), `widen_m` wider on each
     /// side, as [`rects_overlap`] takes it.
-    pub fn rect_on(&self, path: &Path, s: f64, widen_m: f64) -> (Vec2, f64, f64, f64) {
+    pub fn rect_on(&self, path: &Path, s: f64, widen_m: f64) -> Footprint {
         let (centre, yaw) = self.pose_on(path, s);
         (centre, yaw, self.length_m, self.width_m + 2.0 * widen_m)
     }
 }
 
 /// Whether two oriented rectangles overlap (separating-axis test).
-pub fn rects_overlap(
-    (ca, ha, la, wa): (Vec2, f64, f64, f64),
-    (cb, hb, lb, wb): (Vec2, f64, f64, f64),
-) -> bool {
+pub fn rects_overlap((ca, ha, la, wa): Footprint, (cb, hb, lb, wb): Footprint) -> bool {
     let ua = Vec2::from_heading(ha);
     let ub = Vec2::from_heading(hb);
     let axes = [ua, ua.left(), ub, ub.left()];

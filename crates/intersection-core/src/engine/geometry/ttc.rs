@@ -3,7 +3,7 @@
 //! (`measures`, every pair at every step) and the supervisor's TTC rule (`engine::supervisor`,
 //! which keeps the measured TTC of a crossing pair above `safety.ttc_min_s`).
 
-use super::footprint::{rects_overlap, Body};
+use super::footprint::{rects_overlap, Body, Footprint};
 use super::Intersection;
 
 /// How far ahead the time to collision looks (s): pairs that would not touch within it have
@@ -23,7 +23,7 @@ pub struct Mover {
 
 impl Mover {
     /// Its footprint `tau` seconds ahead at its current speed ([`Body::rect_on`]).
-    fn rect_after(&self, x: &Intersection, tau: f64) -> (super::Vec2, f64, f64, f64) {
+    fn rect_after(&self, x: &Intersection, tau: f64) -> Footprint {
         let path = &x.routes[self.route].path;
         self.body
             .rect_on(path, self.s_m + self.speed_mps * tau, 0.0)
