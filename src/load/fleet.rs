@@ -467,10 +467,7 @@ impl World {
                 if a.position().dist(b.position()) >= len + wid {
                     continue;
                 }
-                if rects_overlap(
-                    (a.position(), a.state.heading_rad, len, wid),
-                    (b.position(), b.state.heading_rad, len, wid),
-                ) {
+                if rects_overlap(a.footprint(), b.footprint()) {
                     let key = if a.id < b.id {
                         (a.id.clone(), b.id.clone())
                     } else {

@@ -719,13 +719,7 @@ impl<'a> World<'a> {
                 blocked.contains(l.sim.id.as_str()),
             );
             self.tracks[l.track].off_path(projections[k].lateral_m);
-            let footprint = (
-                l.sim.position(),
-                l.sim.state.heading_rad,
-                self.params.length_m,
-                self.params.width_m,
-            );
-            self.tracks[l.track].occupy(t_next, s_now[k], footprint);
+            self.tracks[l.track].occupy(t_next, s_now[k], l.sim.footprint());
             if self.options.record && self.trajectory.len() < self.options.max_trajectory_rows {
                 self.trajectory.push(trajectory_row(t_next, l, s_now[k]));
             }
@@ -885,20 +879,8 @@ fn footprint_collisions(
     near.sort_unstable();
     for (i, j) in near {
         let (a, b) = (&live[i], &live[j]);
-        let fa = (
-            pos[i],
-            a.sim.state.heading_rad,
-            params.length_m,
-            params.width_m,
-        );
-        let fb = (
-            pos[j],
-            b.sim.state.heading_rad,
-            params.length_m,
-            params.width_m,
-        );
         let key = (a.track.min(b.track), a.track.max(b.track));
-        if rects_overlap(fa, fb) && tally.collided.insert(key) {
+        if rects_overlap(a.sim.footprint(), b.sim.footprint()) && tally.collided.insert(key) {
             tally.collisions.push(Collision {
                 a: a.sim.id.clone(),
                 b: b.sim.id.clone(),

@@ -2,6 +2,7 @@
 //! sends. The one copy of vehicle behaviour that the benchmark, the simulator and the load
 //! generator share.
 
+use crate::engine::geometry::footprint::Footprint;
 use crate::engine::geometry::Vec2;
 use crate::engine::safe_command::lane_keeping;
 use crate::engine::vehicle_model::{advance, State, VehicleParams};
@@ -74,6 +75,17 @@ impl SimVehicle {
     /// The centre of gravity.
     pub fn position(&self) -> Vec2 {
         self.state.position()
+    }
+
+    /// Its footprint where it is: the rectangle the collision checks and the body-based PET
+    /// test against each other's.
+    pub fn footprint(&self) -> Footprint {
+        (
+            self.position(),
+            self.state.heading_rad,
+            self.params.length_m,
+            self.params.width_m,
+        )
     }
 
     /// Arc length along the vehicle's route.
