@@ -1009,8 +1009,14 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
         s.vehicles, s.completed, s.throughput_vph_mean, s.delay_s.mean, s.delay_s.p95
     );
     println!(
-        "collisions among compliant vehicles {}  with adversaries {}  gridlocks {}  long stops {} (longest wait {:.1} s)",
-        s.collisions, s.collisions_with_adversaries, s.gridlocks, s.long_stops, s.longest_wait_s
+        "collisions among compliant vehicles {}  with adversaries {}  gridlocks {} (circular waits {}; ticks with a wait cycle {})  long stops {} (longest wait {:.1} s)",
+        s.collisions,
+        s.collisions_with_adversaries,
+        s.gridlocks,
+        s.circular_waits,
+        s.wait_cycle_ticks,
+        s.long_stops,
+        s.longest_wait_s
     );
     println!(
         "emergency stops {} ({:.3} per vehicle)  hard brakes {} ({:.3})  comfort exceedances {}  conflicts {} ({:.1} per 1000 vehicles)",

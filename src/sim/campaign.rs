@@ -46,6 +46,10 @@ pub struct CampaignSummary {
     pub collisions: u32,
     pub collisions_with_adversaries: u32,
     pub gridlocks: u32,
+    /// Of `gridlocks`, circular waits; and the ticks of any run at which compliant vehicles
+    /// waited on each other round a cycle (`SimResult::wait_cycle_ticks`).
+    pub circular_waits: u32,
+    pub wait_cycle_ticks: u32,
     pub long_stops: u32,
     pub longest_wait_s: f64,
     pub emergency_stops: u32,
@@ -237,6 +241,8 @@ fn empty_summary(spec: &CampaignSpec, runs: usize) -> CampaignSummary {
         collisions: 0,
         collisions_with_adversaries: 0,
         gridlocks: 0,
+        circular_waits: 0,
+        wait_cycle_ticks: 0,
         long_stops: 0,
         longest_wait_s: 0.0,
         emergency_stops: 0,
@@ -268,6 +274,8 @@ fn add_totals(sum: &mut CampaignSummary, r: &SimResult) {
     sum.collisions += r.collisions;
     sum.collisions_with_adversaries += r.collisions_with_adversaries;
     sum.gridlocks += r.gridlocks;
+    sum.circular_waits += r.circular_waits;
+    sum.wait_cycle_ticks += r.wait_cycle_ticks;
     sum.long_stops += r.long_stops;
     sum.longest_wait_s = sum.longest_wait_s.max(r.longest_wait_s);
     sum.emergency_stops += r.emergency_stops;
@@ -356,27 +364,37 @@ mod tests {
         assert_eq!(Some(pet.value), sum.pet_s.map(|q| q.min));
         let ttc = sum.worst.lowest_ttc.expect("pairs with a TTC in 4 runs");
         assert_eq!(Some(ttc.value), sum.min_ttc_s.map(|q| q.min));
+        let body = sum
+            .worst
+            .lowest_pet_body
+            .expect("overlapping bodies in 4 runs");
+        assert_eq!(Some(body.value), sum.pet_body_s.map(|q| q.min));
         let off = sum
             .worst
             .farthest_off_path
             .expect("vehicles deviate a little");
         assert_eq!(off.value, sum.max_offpath_m);
         let x = Intersection::from_config(&cfg).unwrap();
-        let again = run_job(
-            &cfg,
-            &x,
-            "random",
-            &spec.base,
-            spec.duration_s,
-            (pet.demand_vph, pet.seed, pet.lossy),
-        )
-        .unwrap()
-        .unwrap();
-        let lowest = compliant_pairs(&again)
-            .iter()
-            .filter_map(|p| p.pet_s)
-            .reduce(f64::min);
-        assert_eq!(lowest, Some(pet.value));
+        let replay = |w: &WorstRun| {
+            run_job(
+                &cfg,
+                &x,
+                "random",
+                &spec.base,
+                spec.duration_s,
+                (w.demand_vph, w.seed, w.lossy),
+            )
+            .unwrap()
+            .unwrap()
+        };
+        let lowest = |r: &SimResult, f: fn(&PairSummary) -> Option<f64>| {
+            compliant_pairs(r)
+                .iter()
+                .filter_map(|p| f(p))
+                .reduce(f64::min)
+        };
+        assert_eq!(lowest(&replay(&pet), |p| p.pet_s), Some(pet.value));
+        assert_eq!(lowest(&replay(&body), |p| p.pet_body_s), Some(body.value));
         // A campaign of that seed alone (`first_seed`) names the same run.
         let alone = CampaignSpec {
             seeds: 1,

@@ -133,8 +133,14 @@ pub struct SimResult {
     pub collisions_with_adversaries: u32,
     pub collision_list: Vec<Collision>,
     /// Periods of 30 s in which the whole zone stood still while a compliant vehicle waited,
-    /// with no adversary involved (the exit status gates on them).
+    /// or stopped compliant vehicles waited on each other round a cycle, with no adversary
+    /// involved (the exit status gates on them).
     pub gridlocks: u32,
+    /// Of `gridlocks`, those found as a circular wait.
+    pub circular_waits: u32,
+    /// Ticks at which compliant vehicles, moving or not, waited on each other round a cycle
+    /// (only an obstacle allows that: docs/MODEL.md §8.2).
+    pub wait_cycle_ticks: u32,
     /// Compliant vehicles stopped for more than 30 s (queues at oversaturation do this).
     pub long_stops: u32,
     /// The longest stop of a compliant vehicle not held by an adversary (s).
@@ -692,10 +698,19 @@ impl<'a> World<'a> {
             measured,
         );
         let blocked = waiting_on_adversaries(&self.live);
+        let track_of: BTreeMap<&str, usize> = self
+            .live
+            .iter()
+            .map(|l| (l.sim.id.as_str(), l.track))
+            .collect();
         let zone: Vec<ZoneSample> = self
             .live
             .iter()
             .map(|l| ZoneSample {
+                waits_on: waits_on(l)
+                    .into_iter()
+                    .filter_map(|id| track_of.get(id).copied())
+                    .collect(),
                 track: l.track,
                 position: l.sim.position(),
                 speed_mps: l.sim.state.speed_mps,
@@ -1040,6 +1055,8 @@ fn finish(
             .count() as u32,
         collision_list: tally.collisions,
         gridlocks: tally.gridlock.episodes,
+        circular_waits: tally.gridlock.circular_waits,
+        wait_cycle_ticks: tally.gridlock.wait_cycle_ticks,
         long_stops: c.long_stops,
         longest_wait_s: c.longest_wait_s,
         blocked_by_adversaries: c.blocked_by_adversaries,
@@ -1146,6 +1163,18 @@ fn held_by_signal(engine: &Engine, x: &crate::engine::Intersection, l: &Live, t:
         && plan.aspect(route.entry_arm, t) != crate::engine::Aspect::Green
 }
 
+/// Whom a vehicle waits on, by its latest decision: the vehicles its overrides name, and its
+/// leader on the lane.
+fn waits_on(l: &Live) -> Vec<&str> {
+    l.last_decision.as_ref().map_or(Vec::new(), |d| {
+        d.overrides
+            .iter()
+            .filter_map(|r| r.other())
+            .chain(d.leader.as_deref())
+            .collect()
+    })
+}
+
 /// The vehicles that wait on an adversary this tick: the adversaries themselves, and every
 /// vehicle whose latest decision was overridden because of one of them or that follows one on
 /// its lane, directly or through a chain of vehicles waiting in turn.
@@ -1158,24 +1187,14 @@ fn waiting_on_adversaries(live: &[Live]) -> std::collections::BTreeSet<&str> {
     if set.is_empty() {
         return set;
     }
-    // Whom a vehicle waits on: the vehicles its overrides name, and its leader on the lane.
-    let others = |l: &Live| -> Vec<String> {
-        l.last_decision.as_ref().map_or(Vec::new(), |d| {
-            d.overrides
-                .iter()
-                .filter_map(|r| r.other().map(str::to_string))
-                .chain(d.leader.clone())
-                .collect()
-        })
-    };
-    let waits: Vec<(&str, Vec<String>)> = live
+    let waits: Vec<(&str, Vec<&str>)> = live
         .iter()
-        .map(|l| (l.sim.id.as_str(), others(l)))
+        .map(|l| (l.sim.id.as_str(), waits_on(l)))
         .collect();
     loop {
         let before = set.len();
         for (id, on) in &waits {
-            if !set.contains(id) && on.iter().any(|o| set.contains(o.as_str())) {
+            if !set.contains(id) && on.iter().any(|o| set.contains(o)) {
                 set.insert(id);
             }
         }

@@ -119,10 +119,12 @@ fn pair_rows(o: &mut String, r: &SimResult, many: bool) {
 fn summary_lines(o: &mut String, r: &SimResult) {
     let _ = writeln!(
         o,
-        "\ncollisions {} (with adversaries {})  gridlocks {}  long stops {} (longest wait {:.1} s; blocked by adversaries {})",
+        "\ncollisions {} (with adversaries {})  gridlocks {} (circular waits {}; ticks with a wait cycle {})  long stops {} (longest wait {:.1} s; blocked by adversaries {})",
         r.collisions,
         r.collisions_with_adversaries,
         r.gridlocks,
+        r.circular_waits,
+        r.wait_cycle_ticks,
         r.long_stops,
         r.longest_wait_s,
         r.blocked_by_adversaries,

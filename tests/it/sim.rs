@@ -215,8 +215,12 @@ fn cases_2_and_3_speeds_are_within_a_quarter_of_the_paper() {
     }
 }
 
+/// Random traffic on perfect links: safe, and waiting is never circular. On perfect links there
+/// is no obstacle (no stale or non-compliant vehicle), the only exception to the supervisor's
+/// one priority order (ARCHITECTURE.md, "Waiting is never circular"), so at no tick may the
+/// vehicles' decisions name each other round a cycle, moving or not.
 fn campaign(demand: f64, seeds: std::ops::Range<u64>) {
-    let mut vehicles = 0;
+    let (mut vehicles, mut ticks) = (0, 0);
     for seed in seeds {
         let r = sim(
             "random",
@@ -226,10 +230,14 @@ fn campaign(demand: f64, seeds: std::ops::Range<u64>) {
             Some(40.0),
             Vec::new(),
         );
-        assert_safe(&r, &format!("random {demand} veh/h seed {seed}"));
+        let what = format!("random {demand} veh/h seed {seed}");
+        assert_safe(&r, &what);
+        assert_eq!(r.wait_cycle_ticks, 0, "{what}: ticks with a wait cycle");
         vehicles += r.vehicles.len();
+        ticks += r.ticks;
     }
     assert!(vehicles > 0);
+    assert!(ticks >= 50 * 400, "{ticks} ticks checked");
 }
 
 #[test]

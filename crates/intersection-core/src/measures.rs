@@ -534,7 +534,7 @@ fn nearest_overlap<'a>(
 }
 
 /// One vehicle in the decision zone at a tick, as the gridlock detector sees it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ZoneSample {
     /// A stable identity (the vehicle's track index).
     pub track: usize,
@@ -546,25 +546,160 @@ pub struct ZoneSample {
     /// Standing before its stop line while its light (mode `signal`) is not green: waiting on
     /// the controller, not on another vehicle.
     pub held_by_signal: bool,
+    /// The vehicles (tracks) it waits on: those its decision names (the supervisor's
+    /// overrides, its leader on the lane).
+    pub waits_on: Vec<usize>,
 }
 
-/// Finds gridlocks: periods of `GRIDLOCK_S` in which no vehicle in the decision zone moves
-/// more than `GRIDLOCK_MOVE_M` while a compliant vehicle waits (is stopped), with no adversary
-/// involved (none in the zone, and the waiting vehicle not waiting on one). Each episode counts
-/// once, however long it lasts. A long queue that keeps creeping, or crossing traffic that
-/// flows while a queue waits, is not a gridlock.
+/// Finds gridlocks of two kinds, each lasting `GRIDLOCK_S`:
+///
+/// - **the zone standing still**: no vehicle in the decision zone moves more than
+///   `GRIDLOCK_MOVE_M` while a compliant vehicle waits (is stopped), with no adversary
+///   involved (none in the zone, and the waiting vehicle not waiting on one);
+/// - **a circular wait**: stopped compliant vehicles, none waiting on an adversary or a red
+///   light, each waiting on the next of them ([`ZoneSample::waits_on`]) round a cycle, none
+///   moving more than `GRIDLOCK_MOVE_M`, however much traffic flows elsewhere.
+///
+/// Each episode counts once, however long it lasts, and a circular wait that then brings the
+/// whole zone to a stand is one episode. A long queue that keeps creeping, or crossing traffic
+/// that flows while a queue waits for it, is not a gridlock.
 #[derive(Debug, Clone, Default)]
 pub struct GridlockDetector {
     /// Since when the zone has stood still, and where each vehicle stood then.
     since_s: Option<f64>,
     anchor: BTreeMap<usize, Vec2>,
     counted: bool,
+    circular: CircularWait,
     pub episodes: u32,
+    /// Of `episodes`, those found as a circular wait.
+    pub circular_waits: u32,
+    /// Ticks at which compliant vehicles, moving or not, waited on each other round a cycle.
+    /// The supervisor's one priority order allows that only with an obstacle (a stale or
+    /// non-compliant vehicle, which whoever can stop yields to wherever it stands in the
+    /// order: docs/MODEL.md §8.4), so on perfect links it stays 0.
+    pub wait_cycle_ticks: u32,
+}
+
+/// The circular-wait half of [`GridlockDetector`].
+#[derive(Debug, Clone, Default)]
+struct CircularWait {
+    /// Per vehicle on a cycle of stopped vehicles: since when it has been on one without
+    /// moving, and where it stood then.
+    since: BTreeMap<usize, (f64, Vec2)>,
+    /// Vehicles on a cycle already counted as an episode (until they leave it).
+    counted: std::collections::BTreeSet<usize>,
+}
+
+impl CircularWait {
+    /// The zone at tick `t`; whether a new episode begins.
+    fn observe(&mut self, t: f64, zone: &[ZoneSample]) -> bool {
+        let standing: BTreeMap<usize, &ZoneSample> = zone
+            .iter()
+            .filter(|v| {
+                v.compliant
+                    && v.speed_mps < STOPPED_MPS
+                    && !v.waiting_on_adversary
+                    && !v.held_by_signal
+            })
+            .map(|v| (v.track, v))
+            .collect();
+        let cycles = wait_cycles(&standing);
+        // A vehicle that has left every cycle, or moved, ends its wait; one that moved ends
+        // its whole cycle's episode (the cycle made progress).
+        let on_cycle = |k: &usize| cycles.iter().any(|c| c.contains(k));
+        let ended: Vec<usize> = self
+            .since
+            .iter()
+            .filter(|(k, (_, at))| {
+                !on_cycle(k) || standing[*k].position.dist(*at) > GRIDLOCK_MOVE_M
+            })
+            .map(|(k, _)| *k)
+            .collect();
+        for cycle in cycles
+            .iter()
+            .filter(|c| c.iter().any(|k| ended.contains(k)))
+        {
+            for k in cycle {
+                self.since.remove(k);
+                self.counted.remove(k);
+            }
+        }
+        for k in &ended {
+            self.since.remove(k);
+            self.counted.remove(k);
+        }
+        let mut new = false;
+        for cycle in &cycles {
+            for k in cycle {
+                self.since.entry(*k).or_insert((t, standing[k].position));
+            }
+            let longest_s = cycle
+                .iter()
+                .map(|k| t - self.since[k].0)
+                .fold(0.0, f64::max);
+            if longest_s >= GRIDLOCK_S && !cycle.iter().any(|k| self.counted.contains(k)) {
+                self.counted.extend(cycle.iter().copied());
+                new = true;
+            }
+        }
+        new
+    }
+}
+
+/// The strongly connected components with more than one vehicle of the graph "waits on",
+/// restricted to `standing`: each is a set of vehicles that wait on each other round a cycle.
+/// (A vehicle never waits on itself.) Quadratic in the vehicles, which are a few dozen.
+fn wait_cycles(standing: &BTreeMap<usize, &ZoneSample>) -> Vec<Vec<usize>> {
+    let reach = |from: usize| {
+        let mut seen = std::collections::BTreeSet::new();
+        let mut todo = vec![from];
+        while let Some(k) = todo.pop() {
+            for &n in &standing[&k].waits_on {
+                if standing.contains_key(&n) && seen.insert(n) {
+                    todo.push(n);
+                }
+            }
+        }
+        seen
+    };
+    let reaches: BTreeMap<usize, _> = standing.keys().map(|&k| (k, reach(k))).collect();
+    let mut cycles: Vec<Vec<usize>> = Vec::new();
+    for (&k, r) in &reaches {
+        if !r.contains(&k) || cycles.iter().any(|c| c.contains(&k)) {
+            continue;
+        }
+        cycles.push(
+            r.iter()
+                .copied()
+                .filter(|n| reaches[n].contains(&k))
+                .collect(),
+        );
+    }
+    cycles
 }
 
 impl GridlockDetector {
     /// The zone at tick `t`.
     pub fn observe(&mut self, t: f64, zone: &[ZoneSample]) {
+        let compliant: BTreeMap<usize, &ZoneSample> = zone
+            .iter()
+            .filter(|v| v.compliant)
+            .map(|v| (v.track, v))
+            .collect();
+        if !wait_cycles(&compliant).is_empty() {
+            self.wait_cycle_ticks += 1;
+        }
+        if self.circular.observe(t, zone) {
+            self.episodes += 1;
+            self.circular_waits += 1;
+            // A standstill of the whole zone under way now is this episode.
+            self.counted |= self.since_s.is_some();
+        }
+        self.observe_zone(t, zone);
+    }
+
+    /// The whole-zone half.
+    fn observe_zone(&mut self, t: f64, zone: &[ZoneSample]) {
         let adversary = zone.iter().any(|v| !v.compliant);
         let waiting = zone.iter().any(|v| {
             v.compliant && v.speed_mps < STOPPED_MPS && !v.waiting_on_adversary && !v.held_by_signal
@@ -594,7 +729,13 @@ impl GridlockDetector {
         }
         if !self.counted && t - since >= GRIDLOCK_S {
             self.counted = true;
-            self.episodes += 1;
+            // A circular wait counted already is this episode.
+            if !zone
+                .iter()
+                .any(|v| self.circular.counted.contains(&v.track))
+            {
+                self.episodes += 1;
+            }
         }
     }
 }
@@ -995,6 +1136,7 @@ mod tests {
                 compliant: true,
                 waiting_on_adversary: false,
                 held_by_signal: false,
+                waits_on: Vec::new(),
             });
         }
         for &k in standing {
@@ -1005,6 +1147,7 @@ mod tests {
                 compliant: adversary != Some(k),
                 waiting_on_adversary: adversary.is_some(),
                 held_by_signal: false,
+                waits_on: Vec::new(),
             });
         }
         v
@@ -1101,6 +1244,114 @@ mod tests {
             g.observe(f64::from(k) * 0.1, &z);
         }
         assert_eq!(g.episodes, 1);
+    }
+
+    /// `zone(t, moving, standing, None)` where the standing vehicles are those `waits` has
+    /// waiting (track → the track it waits on).
+    fn waiting_zone(t: f64, moving: &[usize], waits: &[(usize, usize)]) -> Vec<ZoneSample> {
+        let standing: Vec<usize> = waits
+            .iter()
+            .map(|w| w.0)
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let mut z = zone(t, moving, &standing, None);
+        for v in z.iter_mut() {
+            v.waits_on = waits
+                .iter()
+                .filter(|w| w.0 == v.track)
+                .map(|w| w.1)
+                .collect();
+        }
+        z
+    }
+
+    #[test]
+    fn a_circular_wait_is_a_gridlock_while_traffic_flows_elsewhere() {
+        // 1 → 2 → 3 → 1 stand for 60 s while a vehicle drives through the zone every 5 s: the
+        // whole zone never stands still, the cycle does: one episode, found as a circular
+        // wait, and every tick has a wait cycle.
+        let cycle = [(1, 2), (2, 3), (3, 1)];
+        let mut g = GridlockDetector::default();
+        let mut ticks = 0;
+        for k in 0..600 {
+            let t = f64::from(k) * 0.1;
+            let mover = 10 + (k / 50) as usize;
+            g.observe(
+                t,
+                &waiting_zone(t - (k / 50) as f64 * 5.0, &[mover], &cycle),
+            );
+            ticks += 1;
+        }
+        assert_eq!(
+            (g.episodes, g.circular_waits, g.wait_cycle_ticks),
+            (1, 1, 600)
+        );
+        // The same for 29.9 s: no episode, but the wait cycle is seen.
+        let mut short = GridlockDetector::default();
+        for k in 0..300 {
+            short.observe(f64::from(k) * 0.1, &waiting_zone(0.0, &[], &cycle));
+            ticks += 1;
+        }
+        assert_eq!((short.episodes, short.wait_cycle_ticks), (0, 300));
+        // A chain that ends at a moving vehicle (1 → 2 → 3 → 10) is a queue, not a cycle.
+        let mut chain = GridlockDetector::default();
+        for k in 0..600 {
+            let t = f64::from(k) * 0.1;
+            chain.observe(t, &waiting_zone(t, &[10], &[(1, 2), (2, 3), (3, 10)]));
+            ticks += 1;
+        }
+        assert_eq!((chain.episodes, chain.wait_cycle_ticks), (0, 0));
+        assert_eq!(ticks, 1500);
+    }
+
+    #[test]
+    fn a_circular_wait_is_one_episode_with_the_standstill_it_causes() {
+        // 1 ⇄ 2 stand while 3 drives for 10 s, then 3 stands too (waiting on 1): the cycle
+        // turns 30 s old at 30 s, the whole zone at 40 s; one episode either way.
+        let mut g = GridlockDetector::default();
+        let mut ticks = 0;
+        for k in 0..1000 {
+            let t = f64::from(k) * 0.1;
+            let z = if t < 10.0 {
+                waiting_zone(t, &[3], &[(1, 2), (2, 1)])
+            } else {
+                waiting_zone(t, &[], &[(1, 2), (2, 1), (3, 1)])
+            };
+            g.observe(t, &z);
+            ticks += 1;
+        }
+        assert_eq!((g.episodes, g.circular_waits), (1, 1));
+        // The cycle moves on (1 creeps 2 m) and forms again: a second episode 30 s later.
+        let mut z = waiting_zone(100.0, &[], &[(1, 2), (2, 1), (3, 1)]);
+        z[0].position.x += 2.0;
+        for k in 0..310 {
+            g.observe(100.0 + f64::from(k) * 0.1, &z);
+            ticks += 1;
+        }
+        assert_eq!((g.episodes, g.circular_waits), (2, 2));
+        assert_eq!(ticks, 1310);
+    }
+
+    #[test]
+    fn a_cycle_with_a_vehicle_held_by_an_adversary_or_a_light_is_not_a_circular_wait() {
+        let mut ticks = 0;
+        for hold in ["adversary", "light"] {
+            let mut g = GridlockDetector::default();
+            for k in 0..600 {
+                let t = f64::from(k) * 0.1;
+                let mut z = waiting_zone(t, &[10], &[(1, 2), (2, 1)]);
+                match hold {
+                    "adversary" => z[1].waiting_on_adversary = true,
+                    _ => z[1].held_by_signal = true,
+                }
+                g.observe(t, &z);
+                ticks += 1;
+            }
+            // Not a gridlock; but their decisions did name each other round a cycle.
+            assert_eq!((g.episodes, g.wait_cycle_ticks), (0, 600), "{hold}");
+        }
+        assert_eq!(ticks, 1200);
     }
 
     #[test]
