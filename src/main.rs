@@ -1040,7 +1040,7 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
         if let Some(w) = w {
             let link = if w.lossy { " --lossy" } else { "" };
             println!(
-                "{what:<28}{:.2}  (rsu sim --scenario {} --seed {} --demand-vph {}{link})",
+                "{what:<30}{:.2}  (rsu sim --scenario {} --seed {} --demand-vph {}{link})",
                 w.value, s.scenario, w.seed, w.demand_vph
             );
         }
@@ -1050,6 +1050,11 @@ fn print_campaign(s: &intersection_manager::sim::campaign::CampaignSummary) {
     worst("lowest PET (s):", &s.worst.lowest_pet);
     worst("lowest body PET (s):", &s.worst.lowest_pet_body);
     worst("most emergency stops:", &s.worst.most_emergency_stops);
+    worst("longest wait (s):", &s.worst.longest_wait);
+    worst(
+        "most ticks with a wait cycle:",
+        &s.worst.most_wait_cycle_ticks,
+    );
     if !s.failures.is_empty() {
         println!("failing runs (demand, seed, lossy): {:?}", s.failures);
     }

@@ -97,6 +97,10 @@ pub struct WorstRuns {
     pub lowest_pet_body: Option<WorstRun>,
     /// The most emergency stops in one run.
     pub most_emergency_stops: Option<WorstRun>,
+    /// The longest stop of a compliant vehicle not waiting on an adversary (s).
+    pub longest_wait: Option<WorstRun>,
+    /// The most ticks with a wait cycle in one run.
+    pub most_wait_cycle_ticks: Option<WorstRun>,
 }
 
 /// One run of a campaign and its value of a measure.
@@ -300,6 +304,10 @@ fn offer_extremes(worst: &mut WorstRuns, job: Job, r: &SimResult, compliant: &[&
     WorstRuns::offer(&mut worst.lowest_pet_body, job, pet_body, false);
     let stops = (r.emergency_stops > 0).then_some(f64::from(r.emergency_stops));
     WorstRuns::offer(&mut worst.most_emergency_stops, job, stops, true);
+    let wait = (r.longest_wait_s > 0.0).then_some(r.longest_wait_s);
+    WorstRuns::offer(&mut worst.longest_wait, job, wait, true);
+    let cycles = (r.wait_cycle_ticks > 0).then_some(f64::from(r.wait_cycle_ticks));
+    WorstRuns::offer(&mut worst.most_wait_cycle_ticks, job, cycles, true);
 }
 
 /// The pairs of `r` in which both vehicles are compliant: the safety record is about them, as
@@ -374,6 +382,9 @@ mod tests {
             .farthest_off_path
             .expect("vehicles deviate a little");
         assert_eq!(off.value, sum.max_offpath_m);
+        // (In runs this short nobody may stop: then no run holds it, and the record is 0.)
+        let wait = sum.worst.longest_wait.map_or(0.0, |w| w.value);
+        assert_eq!(wait, sum.longest_wait_s);
         let x = Intersection::from_config(&cfg).unwrap();
         let replay = |w: &WorstRun| {
             run_job(
