@@ -139,7 +139,7 @@ pub struct SimResult {
     /// Of `gridlocks`, those found as a circular wait.
     pub circular_waits: u32,
     /// Ticks at which compliant vehicles, moving or not, waited on each other round a cycle
-    /// (only an obstacle allows that: docs/MODEL.md §8.2).
+    /// with no obstacle on it (only an obstacle allows one: docs/MODEL.md §8.2).
     pub wait_cycle_ticks: u32,
     /// Compliant vehicles stopped for more than 30 s (queues at oversaturation do this).
     pub long_stops: u32,
@@ -711,6 +711,7 @@ impl<'a> World<'a> {
                     .into_iter()
                     .filter_map(|id| track_of.get(id).copied())
                     .collect(),
+                obstacle: l.last_decision.as_ref().is_some_and(|d| d.obstacle),
                 track: l.track,
                 position: l.sim.position(),
                 speed_mps: l.sim.state.speed_mps,

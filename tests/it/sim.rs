@@ -43,6 +43,8 @@ fn sim_of(cfg: &Config, name: &str, demand: Option<f64>, options: &SimOptions) -
     run(cfg, &sc, options, &mut |_, _, _| {}).unwrap()
 }
 
+/// No collision among compliant vehicles, no gridlock, and waiting never circular but through
+/// an obstacle (ARCHITECTURE.md, "Waiting is never circular").
 fn assert_safe(r: &SimResult, what: &str) {
     assert_eq!(
         r.collisions, 0,
@@ -50,6 +52,7 @@ fn assert_safe(r: &SimResult, what: &str) {
         r.collision_list
     );
     assert_eq!(r.gridlocks, 0, "{what}: gridlocks");
+    assert_eq!(r.wait_cycle_ticks, 0, "{what}: ticks with a wait cycle");
 }
 
 #[test]
@@ -215,10 +218,8 @@ fn cases_2_and_3_speeds_are_within_a_quarter_of_the_paper() {
     }
 }
 
-/// Random traffic on perfect links: safe, and waiting is never circular. On perfect links there
-/// is no obstacle (no stale or non-compliant vehicle), the only exception to the supervisor's
-/// one priority order (ARCHITECTURE.md, "Waiting is never circular"), so at no tick may the
-/// vehicles' decisions name each other round a cycle, moving or not.
+/// Random traffic on perfect links: safe ([`assert_safe`], which also holds the ticks with a
+/// wait cycle at 0), over at least 400 ticks a run.
 fn campaign(demand: f64, seeds: std::ops::Range<u64>) {
     let (mut vehicles, mut ticks) = (0, 0);
     for seed in seeds {
@@ -232,7 +233,6 @@ fn campaign(demand: f64, seeds: std::ops::Range<u64>) {
         );
         let what = format!("random {demand} veh/h seed {seed}");
         assert_safe(&r, &what);
-        assert_eq!(r.wait_cycle_ticks, 0, "{what}: ticks with a wait cycle");
         vehicles += r.vehicles.len();
         ticks += r.ticks;
     }

@@ -549,6 +549,8 @@ pub struct ZoneSample {
     /// The vehicles (tracks) it waits on: those its decision names (the supervisor's
     /// overrides, its leader on the lane).
     pub waits_on: Vec<usize>,
+    /// The supervisor held it for an obstacle (stale or not following its decisions).
+    pub obstacle: bool,
 }
 
 /// Finds gridlocks of two kinds, each lasting `GRIDLOCK_S`:
@@ -573,10 +575,10 @@ pub struct GridlockDetector {
     pub episodes: u32,
     /// Of `episodes`, those found as a circular wait.
     pub circular_waits: u32,
-    /// Ticks at which compliant vehicles, moving or not, waited on each other round a cycle.
-    /// The supervisor's one priority order allows that only with an obstacle (a stale or
-    /// non-compliant vehicle, which whoever can stop yields to wherever it stands in the
-    /// order: docs/MODEL.md §8.4), so on perfect links it stays 0.
+    /// Ticks at which compliant vehicles, moving or not, waited on each other round a cycle
+    /// with no obstacle on it. The supervisor's one priority order allows a cycle only
+    /// through an obstacle (a stale or non-compliant vehicle, which whoever can stop yields to
+    /// wherever it stands in the order: docs/MODEL.md §8.4), so this stays 0.
     pub wait_cycle_ticks: u32,
 }
 
@@ -681,12 +683,12 @@ fn wait_cycles(standing: &BTreeMap<usize, &ZoneSample>) -> Vec<Vec<usize>> {
 impl GridlockDetector {
     /// The zone at tick `t`.
     pub fn observe(&mut self, t: f64, zone: &[ZoneSample]) {
-        let compliant: BTreeMap<usize, &ZoneSample> = zone
+        let trusted: BTreeMap<usize, &ZoneSample> = zone
             .iter()
-            .filter(|v| v.compliant)
+            .filter(|v| v.compliant && !v.obstacle)
             .map(|v| (v.track, v))
             .collect();
-        if !wait_cycles(&compliant).is_empty() {
+        if !wait_cycles(&trusted).is_empty() {
             self.wait_cycle_ticks += 1;
         }
         if self.circular.observe(t, zone) {
@@ -1137,6 +1139,7 @@ mod tests {
                 waiting_on_adversary: false,
                 held_by_signal: false,
                 waits_on: Vec::new(),
+                obstacle: false,
             });
         }
         for &k in standing {
@@ -1148,6 +1151,7 @@ mod tests {
                 waiting_on_adversary: adversary.is_some(),
                 held_by_signal: false,
                 waits_on: Vec::new(),
+                obstacle: false,
             });
         }
         v
@@ -1302,7 +1306,17 @@ mod tests {
             ticks += 1;
         }
         assert_eq!((chain.episodes, chain.wait_cycle_ticks), (0, 0));
-        assert_eq!(ticks, 1500);
+        // Through an obstacle (2 is stale): the order allows that cycle, so no wait-cycle
+        // tick; standing 60 s, it is a gridlock all the same.
+        let mut through = GridlockDetector::default();
+        for k in 0..600 {
+            let mut z = waiting_zone(0.0, &[], &cycle);
+            z[1].obstacle = true;
+            through.observe(f64::from(k) * 0.1, &z);
+            ticks += 1;
+        }
+        assert_eq!((through.episodes, through.wait_cycle_ticks), (1, 0));
+        assert_eq!(ticks, 2100);
     }
 
     #[test]

@@ -70,6 +70,10 @@ pub struct Decision {
     pub priority: Option<u32>,
     /// The vehicle can no longer stop before the conflict zone (or is inside it).
     pub committed: bool,
+    /// The supervisor holds it for an obstacle (stale, or not following its decisions):
+    /// vehicles that can still stop yield to it wherever it stands in the order
+    /// (docs/MODEL.md §8.4). False with the supervisor off.
+    pub obstacle: bool,
     /// Why the supervisor changed the game's acceleration; empty when it did not.
     pub overrides: Vec<OverrideReason>,
     /// The engine could not use this vehicle's data (`reason` says why): it is told to brake
@@ -106,6 +110,7 @@ impl Decision {
             stale: false,
             priority: None,
             committed: false,
+            obstacle: false,
             overrides: Vec::new(),
             isolated: true,
         }

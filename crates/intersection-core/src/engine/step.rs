@@ -1081,6 +1081,7 @@ fn decisions(
                 stale: t.stale[i],
                 priority: supervision.map(|sv| sv[i].priority),
                 committed: supervision.is_some_and(|sv| sv[i].committed),
+                obstacle: supervision.is_some_and(|sv| sv[i].obstacle),
                 overrides: supervision.map_or_else(Vec::new, |sv| sv[i].reasons.clone()),
                 isolated: false,
             }
