@@ -605,7 +605,11 @@ impl CircularWait {
             })
             .map(|v| (v.track, v))
             .collect();
-        let cycles = wait_cycles(&standing);
+        let cycles = if has_wait_cycle(&standing) {
+            wait_cycles(&standing)
+        } else {
+            Vec::new()
+        };
         // A vehicle that has left every cycle, or moved, ends its wait; one that moved ends
         // its whole cycle's episode (the cycle made progress).
         let on_cycle = |k: &usize| cycles.iter().any(|c| c.contains(k));
@@ -648,6 +652,32 @@ impl CircularWait {
     }
 }
 
+/// Whether the graph "waits on", restricted to `among`, has a cycle: Kahn's peeling, linear
+/// in the vehicles and their waits (the simulator asks at every tick).
+fn has_wait_cycle(among: &BTreeMap<usize, &ZoneSample>) -> bool {
+    let index: BTreeMap<usize, usize> = among.keys().enumerate().map(|(i, &k)| (k, i)).collect();
+    let mut waits = vec![0usize; index.len()];
+    let mut waited_on_by: Vec<Vec<usize>> = vec![Vec::new(); index.len()];
+    for (i, v) in among.values().enumerate() {
+        for n in v.waits_on.iter().filter_map(|n| index.get(n)) {
+            waits[i] += 1;
+            waited_on_by[*n].push(i);
+        }
+    }
+    let mut free: Vec<usize> = (0..waits.len()).filter(|&i| waits[i] == 0).collect();
+    let mut peeled = 0;
+    while let Some(i) = free.pop() {
+        peeled += 1;
+        for &w in &waited_on_by[i] {
+            waits[w] -= 1;
+            if waits[w] == 0 {
+                free.push(w);
+            }
+        }
+    }
+    peeled < waits.len()
+}
+
 /// The strongly connected components with more than one vehicle of the graph "waits on",
 /// restricted to `standing`: each is a set of vehicles that wait on each other round a cycle.
 /// (A vehicle never waits on itself.) Quadratic in the vehicles, which are a few dozen.
@@ -688,7 +718,7 @@ impl GridlockDetector {
             .filter(|v| v.compliant && !v.obstacle)
             .map(|v| (v.track, v))
             .collect();
-        if !wait_cycles(&trusted).is_empty() {
+        if has_wait_cycle(&trusted) {
             self.wait_cycle_ticks += 1;
         }
         if self.circular.observe(t, zone) {
