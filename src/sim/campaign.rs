@@ -47,7 +47,8 @@ pub struct CampaignSummary {
     pub collisions_with_adversaries: u32,
     pub gridlocks: u32,
     /// Of `gridlocks`, circular waits; and the ticks of any run at which compliant vehicles
-    /// waited on each other round a cycle (`SimResult::wait_cycle_ticks`).
+    /// waited on each other round a cycle with no obstacle on it
+    /// (`SimResult::wait_cycle_ticks`).
     pub circular_waits: u32,
     pub wait_cycle_ticks: u32,
     pub long_stops: u32,
