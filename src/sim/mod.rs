@@ -697,7 +697,8 @@ impl<'a> World<'a> {
             self.params,
             measured,
         );
-        let blocked = waiting_on_adversaries(&self.live);
+        let waits: Vec<Vec<&str>> = self.live.iter().map(waits_on).collect();
+        let blocked = waiting_on_adversaries(&self.live, &waits);
         let track_of: BTreeMap<&str, usize> = self
             .live
             .iter()
@@ -706,9 +707,10 @@ impl<'a> World<'a> {
         let zone: Vec<ZoneSample> = self
             .live
             .iter()
-            .map(|l| ZoneSample {
-                waits_on: waits_on(l)
-                    .into_iter()
+            .zip(&waits)
+            .map(|(l, on)| ZoneSample {
+                waits_on: on
+                    .iter()
                     .filter_map(|id| track_of.get(id).copied())
                     .collect(),
                 obstacle: l.last_decision.as_ref().is_some_and(|d| d.obstacle),
@@ -1178,8 +1180,12 @@ fn waits_on(l: &Live) -> Vec<&str> {
 
 /// The vehicles that wait on an adversary this tick: the adversaries themselves, and every
 /// vehicle whose latest decision was overridden because of one of them or that follows one on
-/// its lane, directly or through a chain of vehicles waiting in turn.
-fn waiting_on_adversaries(live: &[Live]) -> std::collections::BTreeSet<&str> {
+/// its lane, directly or through a chain of vehicles waiting in turn. `waits` is [`waits_on`]
+/// of each of `live`.
+fn waiting_on_adversaries<'a>(
+    live: &'a [Live],
+    waits: &[Vec<&'a str>],
+) -> std::collections::BTreeSet<&'a str> {
     let mut set: std::collections::BTreeSet<&str> = live
         .iter()
         .filter(|l| l.behaviour != Behaviour::Compliant)
@@ -1188,13 +1194,9 @@ fn waiting_on_adversaries(live: &[Live]) -> std::collections::BTreeSet<&str> {
     if set.is_empty() {
         return set;
     }
-    let waits: Vec<(&str, Vec<&str>)> = live
-        .iter()
-        .map(|l| (l.sim.id.as_str(), waits_on(l)))
-        .collect();
     loop {
         let before = set.len();
-        for (id, on) in &waits {
+        for (id, on) in live.iter().map(|l| l.sim.id.as_str()).zip(waits) {
             if !set.contains(id) && on.iter().any(|o| set.contains(o)) {
                 set.insert(id);
             }

@@ -553,6 +553,17 @@ pub struct ZoneSample {
     pub obstacle: bool,
 }
 
+impl ZoneSample {
+    /// A compliant vehicle stopped with nothing but other vehicles to wait on: not an
+    /// adversary, nor a red light. Both halves of [`GridlockDetector`] look for these.
+    fn stands_waiting(&self) -> bool {
+        self.compliant
+            && self.speed_mps < STOPPED_MPS
+            && !self.waiting_on_adversary
+            && !self.held_by_signal
+    }
+}
+
 /// Finds gridlocks of two kinds, each lasting `GRIDLOCK_S`:
 ///
 /// - **the zone standing still**: no vehicle in the decision zone moves more than
@@ -597,12 +608,7 @@ impl CircularWait {
     fn observe(&mut self, t: f64, zone: &[ZoneSample]) -> bool {
         let standing: BTreeMap<usize, &ZoneSample> = zone
             .iter()
-            .filter(|v| {
-                v.compliant
-                    && v.speed_mps < STOPPED_MPS
-                    && !v.waiting_on_adversary
-                    && !v.held_by_signal
-            })
+            .filter(|v| v.stands_waiting())
             .map(|v| (v.track, v))
             .collect();
         let cycles = if has_wait_cycle(&standing) {
@@ -621,16 +627,11 @@ impl CircularWait {
             })
             .map(|(k, _)| *k)
             .collect();
-        for cycle in cycles
+        let progressed = cycles
             .iter()
             .filter(|c| c.iter().any(|k| ended.contains(k)))
-        {
-            for k in cycle {
-                self.since.remove(k);
-                self.counted.remove(k);
-            }
-        }
-        for k in &ended {
+            .flatten();
+        for k in ended.iter().chain(progressed) {
             self.since.remove(k);
             self.counted.remove(k);
         }
@@ -733,9 +734,7 @@ impl GridlockDetector {
     /// The whole-zone half.
     fn observe_zone(&mut self, t: f64, zone: &[ZoneSample]) {
         let adversary = zone.iter().any(|v| !v.compliant);
-        let waiting = zone.iter().any(|v| {
-            v.compliant && v.speed_mps < STOPPED_MPS && !v.waiting_on_adversary && !v.held_by_signal
-        });
+        let waiting = zone.iter().any(ZoneSample::stands_waiting);
         if adversary || !waiting {
             self.since_s = None;
             return;
